@@ -1,0 +1,129 @@
+"""A stage declared as data, and the context its run function receives.
+
+A stage module declares one `Stage`: its name, the artifacts it reads and writes (named folders
+under the work folder), its params (a frozen dataclass filled from the config section of the
+same name), and its scope: "once", or "per_video" (run once per item of its first input
+artifact, each item in its own subfolder, in parallel with --jobs). The engine builds the DAG
+from these declarations and nothing else.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+import numpy as np
+
+T = TypeVar("T")
+
+Scope = Literal["once", "per_video"]
+
+#: Name of the file in which a once-scoped artifact lists the items (videos) that per-video
+#: stages downstream of it iterate over.
+ITEMS_FILE = "items.json"
+
+
+@dataclass(frozen=True)
+class Stage:
+    """Declaration of one pipeline stage.
+
+    name: unique, also the config section of its params (unless `section` says otherwise).
+    run: called with a Context; fills ctx.outputs[...] folders; raises InputError on bad input.
+    inputs / outputs: artifact names. An artifact is produced by exactly one stage, or bound to
+        an external folder in the config's `inputs:` section (a lab's videos, say).
+    params: a frozen dataclass type; None when the stage has no params.
+    scope: "once" or "per_video".
+    code: extra modules (dotted names) whose source counts as this stage's code; the module of
+        `run` always counts. A change in any of them reruns the stage.
+    """
+
+    name: str
+    run: Callable[[Context], None]
+    inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+    params: type | None = None
+    section: str | None = None
+    scope: Scope = "once"
+    code: tuple[str, ...] = ()
+    doc: str = ""
+
+    @property
+    def config_section(self) -> str:
+        return self.section or self.name
+
+
+@dataclass
+class Context:
+    """Everything a stage's run function gets. It never needs to know where the work folder is.
+
+    inputs: artifact -> read-only folder (for a per-video stage, the item's subfolder of each
+        per-video input artifact; the whole folder of once-scoped ones).
+    outputs: artifact -> an empty temporary folder to fill; promoted atomically on success.
+    item: the video id for a per-video stage, else None.
+    """
+
+    stage: str
+    params: Any
+    inputs: dict[str, Path]
+    outputs: dict[str, Path]
+    device: str
+    seed: int
+    item: str | None = None
+    log: logging.Logger = field(default_factory=lambda: logging.getLogger("dlpose"))
+    show_progress: bool = True
+    metrics: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def rng(self) -> np.random.Generator:
+        """A generator seeded by (global seed, stage, item): reproducible and independent."""
+        if not hasattr(self, "_rng"):
+            key = [self.seed, *map(ord, self.stage), *map(ord, self.item or "")]
+            self._rng = np.random.default_rng(key)
+        return self._rng
+
+    @property
+    def out(self) -> Path:
+        """The output folder, for a stage with exactly one output artifact."""
+        if len(self.outputs) != 1:
+            raise AttributeError(f"stage {self.stage} has {len(self.outputs)} outputs; use ctx.outputs")
+        return next(iter(self.outputs.values()))
+
+    def progress(self, iterable: Iterable[T], total: int | None = None, desc: str = "") -> Iterator[T]:
+        """tqdm over a long loop, labelled with the stage and item."""
+        from tqdm import tqdm
+
+        label = f"{self.stage}[{self.item}]" if self.item else self.stage
+        return iter(
+            tqdm(
+                iterable,
+                total=total,
+                desc=f"{label} {desc}".strip(),
+                disable=not self.show_progress,
+                leave=False,
+                dynamic_ncols=True,
+            )
+        )
+
+    def metric(self, name: str, value: float) -> None:
+        """Record a named figure (e.g. "clips.boundary_error_frames"); collected into metrics.json."""
+        value = float(value)
+        self.metrics[name] = value
+        self.log.info("%s = %.6g", name, value)
+
+    def warn(self, message: str) -> None:
+        """A problem that does not stop the stage (a truncated video, say); kept in the manifest."""
+        self.warnings.append(message)
+        self.log.warning("%s%s: %s", self.stage, f"[{self.item}]" if self.item else "", message)
+
+    def set_items(self, items: Iterable[str], artifact: str | None = None) -> None:
+        """Declare the items (video ids) that per-video stages downstream iterate over."""
+        items = list(items)
+        if len(set(items)) != len(items):
+            raise ValueError(f"duplicate item ids: {items}")
+        folder = self.outputs[artifact] if artifact else self.out
+        (folder / ITEMS_FILE).write_text(json.dumps(items, indent=1))
