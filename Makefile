@@ -1,17 +1,48 @@
+# Thin calls of the dlpose CLI. On a fresh clone `make test` and `make demo` are one command each:
+# both build the virtual environment first when it is missing or older than pyproject.toml.
 SHELL := /bin/bash
-# Thin calls of the dlpose CLI. On a fresh clone `make test` and `make demo` are one command each.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# This workplace's pip config names local indexes that may be absent; silence their warnings.
-PIP := $(BIN)/pip --quiet --disable-pip-version-check
+DLPOSE := $(BIN)/dlpose
+JOBS ?= 2
+# This workplace's pip config names local package folders that may be absent; pip warns about
+# each one on every lookup. The filter keeps those lines out of the log and nothing else.
+PIP_NOISE := is ignored: it is neither a file nor a directory
 
-.PHONY: install test demo reproduce bench lint clean
+.PHONY: install test demo reproduce bench lint format clean
 
 install: $(STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(PIP) install -e '.[dev]' 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2)
+	$(BIN)/pip install --quiet --disable-pip-version-check -e '.[dev]' 2> >(grep -v "$(PIP_NOISE)" >&2)
 	touch $(STAMP)
+
+# pytest exits 5 when it collects no test: make treats that as a failure, as CI must.
+test: install
+	$(BIN)/python -m pytest
+
+demo: install
+	$(DLPOSE) run --preset demo --workdir work/demo --jobs $(JOBS)
+	$(DLPOSE) metrics --preset demo --workdir work/demo
+
+reproduce: install
+	$(DLPOSE) run --preset paper --workdir work/paper --jobs $(JOBS)
+	$(DLPOSE) metrics --preset paper --workdir work/paper
+
+bench: install
+	$(DLPOSE) bench --workdir work
+
+lint: install
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: install
+	$(BIN)/ruff check --fix .
+	$(BIN)/ruff format .
+
+clean:
+	rm -rf work .pytest_cache .ruff_cache build *.egg-info
+	find . -name __pycache__ -type d -prune -not -path './.venv/*' -exec rm -rf {} +

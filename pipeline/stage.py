@@ -90,10 +90,14 @@ class Context:
     def out(self) -> Path:
         """The output folder, for a stage with exactly one output artifact."""
         if len(self.outputs) != 1:
-            raise AttributeError(f"stage {self.stage} has {len(self.outputs)} outputs; use ctx.outputs")
+            raise AttributeError(
+                f"stage {self.stage} has {len(self.outputs)} outputs; use ctx.outputs"
+            )
         return next(iter(self.outputs.values()))
 
-    def progress(self, iterable: Iterable[T], total: int | None = None, desc: str = "") -> Iterator[T]:
+    def progress(
+        self, iterable: Iterable[T], total: int | None = None, desc: str = ""
+    ) -> Iterator[T]:
         """tqdm over a long loop, labelled with the stage and item."""
         from tqdm import tqdm
 
@@ -110,7 +114,7 @@ class Context:
         )
 
     def metric(self, name: str, value: float) -> None:
-        """Record a named figure (e.g. "clips.boundary_error_frames"); collected into metrics.json."""
+        """Record a named figure ("clips.boundary_error_frames", say) for metrics.json."""
         value = float(value)
         self.metrics[name] = value
         self.log.info("%s = %.6g", name, value)

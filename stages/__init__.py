@@ -1,1 +1,13 @@
-"""The science of dlpose: one module per stage; `STAGES` is the registry the engine reads."""
+"""The science of dlpose: one module per stage. This module is the registry the engine reads.
+
+STAGES lists the stage declarations in pipeline order (the engine sorts them topologically
+anyway); COMMANDS the extra `dlpose` subcommands; BENCHMARKS what `make bench` runs.
+"""
+
+from pathlib import Path
+
+PRESETS_DIR = Path(__file__).parent / "presets"
+
+STAGES = []
+COMMANDS = []
+BENCHMARKS = []

@@ -65,8 +65,17 @@ def fetch_wheel(cache_dir: Path | None = None) -> Path:
     if wheel.is_file():
         return wheel
     cache_dir.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", "--dest",
-           str(cache_dir), WHEEL_SPEC]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "pip",
+        "download",
+        "--no-deps",
+        "--quiet",
+        "--dest",
+        str(cache_dir),
+        WHEEL_SPEC,
+    ]
     try:
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     except (OSError, subprocess.TimeoutExpired) as exc:

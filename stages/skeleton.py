@@ -28,10 +28,10 @@ GRID_INDEX = np.array([list(range(0, 11)), list(range(21, 10, -1))], dtype=np.in
 
 #: Keypoint names for annotation tools (labelme labels), in index order.
 KEYPOINT_NAMES = (
-    ("tail",)
-    + tuple(f"side_a_{i:02d}" for i in range(1, 11))
-    + ("head",)
-    + tuple(f"side_b_{i:02d}" for i in range(10, 0, -1))
+    "tail",
+    *(f"side_a_{i:02d}" for i in range(1, 11)),
+    "head",
+    *(f"side_b_{i:02d}" for i in range(10, 0, -1)),
 )
 
 
@@ -96,8 +96,8 @@ def from_grid(grid: np.ndarray) -> np.ndarray:
     grid = np.asarray(grid)
     if grid.shape[-3:] != (2, 11, 2):
         raise ValueError(f"expected a grid of shape (..., 2, 11, 2), got {grid.shape}")
-    out = np.empty(grid.shape[:-3] + (N_KEYPOINTS, 2), dtype=grid.dtype)
-    out[..., GRID_INDEX.ravel(), :] = grid.reshape(grid.shape[:-3] + (N_KEYPOINTS, 2))
+    out = np.empty((*grid.shape[:-3], N_KEYPOINTS, 2), dtype=grid.dtype)
+    out[..., GRID_INDEX.ravel(), :] = grid.reshape((*grid.shape[:-3], N_KEYPOINTS, 2))
     return out
 
 
@@ -132,7 +132,7 @@ def contour_from_centerline(nodes: np.ndarray, half_widths: np.ndarray) -> np.nd
     normal = np.stack([tangent[..., 1], -tangent[..., 0]], axis=-1)
     offset = normal * half_widths[..., None]
     inner = nodes[..., 1:-1, :]
-    kp = np.empty(nodes.shape[:-2] + (N_KEYPOINTS, 2), dtype=np.float64)
+    kp = np.empty((*nodes.shape[:-2], N_KEYPOINTS, 2), dtype=np.float64)
     kp[..., TAIL, :] = nodes[..., 0, :]
     kp[..., HEAD, :] = nodes[..., -1, :]
     kp[..., PAIRS[:, 0], :] = inner + offset

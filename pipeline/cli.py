@@ -1,0 +1,222 @@
+"""The `dlpose` command: run, status, dag, config show, bench, plus the stages' own commands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+import yaml
+
+from pipeline import bench, dag, registry
+from pipeline.config import Config, load_config
+from pipeline.errors import DlposeError
+from pipeline.runner import Runner
+from pipeline.workdir import Workdir
+
+log = logging.getLogger("dlpose")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but usage errors are one line naming the problem (exit 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _common() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--workdir", type=Path, default=Path("work"), help="work folder (work/)")
+    common.add_argument("--preset", help="config preset shipped with the stages (demo, paper)")
+    common.add_argument(
+        "--config",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="YAML config file with a section per stage (repeatable)",
+    )
+    common.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        dest="sets",
+        help="override one config value (repeatable)",
+    )
+    common.add_argument("--device", help="auto | cpu | cuda | cuda:N (default: run.device)")
+    common.add_argument("--seed", type=int, help="global seed (default: run.seed)")
+    common.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    common.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    return common
+
+
+def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
+    parser = _Parser(prog="dlpose", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    common = _common()
+
+    run = sub.add_parser("run", parents=[common], help="run stages that are not up to date")
+    run.add_argument("stages", nargs="*", metavar="STAGE", help="stages to run (with upstream)")
+    run.add_argument("--until", metavar="STAGE", help="run the pipeline up to this stage")
+    run.add_argument("--force", action="store_true", help="rerun even if up to date")
+    run.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=1,
+        metavar="N",
+        help="worker processes for per-video stages",
+    )
+
+    sub.add_parser("status", parents=[common], help="which stages are up to date, and why not")
+    dag_cmd = sub.add_parser("dag", parents=[common], help="print the stage graph")
+    dag_cmd.add_argument("--dot", type=Path, metavar="FILE", help="also write it as Graphviz DOT")
+    config = sub.add_parser("config", help="inspect the config")
+    config_sub = config.add_subparsers(dest="config_command", required=True, parser_class=_Parser)
+    config_sub.add_parser("show", parents=[common], help="print the resolved config as YAML")
+    bench_cmd = sub.add_parser("bench", parents=[common], help="run the benchmarks")
+    bench_cmd.add_argument(
+        "--only",
+        action="append",
+        default=[],
+        metavar="WORD",
+        help="run only the benchmarks of modules named with WORD",
+    )
+    sub.add_parser("metrics", parents=[common], help="print the figures in metrics.json")
+
+    for command in reg.commands:
+        extra = sub.add_parser(command.name, help=command.help)
+        command.configure(extra)
+        extra.set_defaults(handler=command.run)
+    return parser
+
+
+def resolve_config(args, reg: registry.Registry) -> Config:
+    preset = reg.preset(args.preset) if args.preset else None
+    sets = list(args.sets)
+    if args.device:
+        sets.append(f"run.device={args.device}")
+    if args.seed is not None:
+        sets.append(f"run.seed={args.seed}")
+    return load_config(reg.param_types(), preset, tuple(args.config), tuple(sets))
+
+
+def resolve_device(device: str) -> str:
+    """auto -> cuda if torch sees a GPU, else cpu; an unavailable cuda is an error."""
+    if device == "cpu":
+        return device
+    try:
+        import torch
+    except ImportError:
+        if device == "auto":
+            return "cpu"
+        raise DlposeError(f"--device {device}: torch is not installed") from None
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if not torch.cuda.is_available():
+        raise DlposeError(f"--device {device}: CUDA is not available on this machine")
+    index = int(device.split(":")[1]) if ":" in device else 0
+    if index >= torch.cuda.device_count():
+        raise DlposeError(f"--device {device}: only {torch.cuda.device_count()} GPU(s) here")
+    return device
+
+
+def _setup_logging(args) -> None:
+    level = logging.DEBUG if getattr(args, "verbose", False) else logging.INFO
+    if getattr(args, "quiet", False):
+        level = logging.WARNING
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", force=True)
+
+
+def dispatch(args, reg: registry.Registry) -> int:
+    if getattr(args, "handler", None):
+        return int(args.handler(args) or 0)
+    config = resolve_config(args, reg)
+    if args.command == "config":
+        sys.stdout.write(yaml.safe_dump(config.as_dict(), sort_keys=False))
+        return 0
+    graph = dag.build_graph(reg.stages, bound=config.inputs)
+    if args.command == "dag":
+        print(dag.to_text(graph))
+        if args.dot:
+            args.dot.write_text(dag.to_dot(graph))
+            print(f"wrote {args.dot}")
+        return 0
+    workdir = Workdir(args.workdir)
+    if args.command == "bench":
+        results = bench.run_benchmarks(reg.benchmarks, tuple(args.only))
+        out = bench.write(results, args.workdir / "bench")
+        print(bench.table(results))
+        print(f"wrote {out}")
+        return 0
+    if args.command == "metrics":
+        if not workdir.metrics_file.is_file():
+            raise DlposeError(f"{workdir.metrics_file} does not exist yet: run the pipeline first")
+        figures = json.loads(workdir.metrics_file.read_text())
+        print(bench.table(figures))
+        return 0
+    if args.command == "status":
+        if not args.workdir.exists():
+            print(f"(work folder {args.workdir} does not exist yet: nothing has run)")
+        runner = Runner(graph, config, workdir)
+        for name, state in runner.status():
+            reason = f": {state.reason}" if state.reason else ""
+            print(f"{name:<18} {state.status}{reason}")
+        return 0
+    # run
+    runner = Runner(graph, config, workdir, jobs=args.jobs, show_progress=not args.quiet)
+    plan = runner.plan(args.stages, args.until)
+    skipped = [n for n in graph.unavailable if n not in plan]
+    workdir.open()
+    try:
+        for leftover in workdir.remove_leftovers():
+            log.info("removed the partial output of an interrupted run: %s", leftover)
+        runner.device = resolve_device(config.run.device)
+        force = (
+            set(plan)
+            if args.force and not args.stages
+            else set(args.stages)
+            if args.force
+            else set()
+        )
+        ok = runner.run(plan, force)
+    finally:
+        workdir.close()
+    if skipped and not args.stages and not args.until:
+        print(
+            "not run (unavailable): " + "; ".join(f"{n} ({graph.unavailable[n]})" for n in skipped)
+        )
+    if runner.workdir.metrics_file.exists():
+        print(f"figures: {runner.workdir.metrics_file}")
+    return 0 if ok else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        reg = registry.load()
+        parser = build_parser(reg)
+        args = parser.parse_args(argv)
+        _setup_logging(args)
+        return dispatch(args, reg)
+    except DlposeError as exc:
+        print(f"dlpose: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dlpose: interrupted; rerun to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,54 @@
+"""Where the engine finds its stages: the `stages` package, or the module $DLPOSE_REGISTRY names.
+
+A registry module exposes STAGES (list of Stage), and may expose COMMANDS (extra subcommands),
+BENCHMARKS (functions returning {key: number}) and PRESETS_DIR (a folder of <name>.yaml).
+Tests point $DLPOSE_REGISTRY at small test-only stages; a lab can point it at its own module.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+
+from pipeline.command import Command
+from pipeline.errors import ConfigError, DlposeError
+from pipeline.stage import Stage
+
+DEFAULT = "stages"
+
+
+@dataclass(frozen=True)
+class Registry:
+    module: ModuleType
+    stages: tuple[Stage, ...]
+    commands: tuple[Command, ...]
+    benchmarks: tuple
+    presets_dir: Path | None
+
+    def preset(self, name: str) -> Path:
+        names = sorted(p.stem for p in self.presets_dir.glob("*.yaml")) if self.presets_dir else []
+        if name not in names:
+            raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(names) or 'none'}")
+        return self.presets_dir / f"{name}.yaml"
+
+    def param_types(self) -> dict[str, type | None]:
+        return {stage.config_section: stage.params for stage in self.stages}
+
+
+def load(name: str | None = None) -> Registry:
+    name = name or os.environ.get("DLPOSE_REGISTRY") or DEFAULT
+    try:
+        module = importlib.import_module(name)
+    except ImportError as exc:
+        raise DlposeError(f"cannot import the stage registry {name!r}: {exc}") from None
+    presets = getattr(module, "PRESETS_DIR", None)
+    return Registry(
+        module=module,
+        stages=tuple(getattr(module, "STAGES", ())),
+        commands=tuple(getattr(module, "COMMANDS", ())),
+        benchmarks=tuple(getattr(module, "BENCHMARKS", ())),
+        presets_dir=Path(presets) if presets else None,
+    )

@@ -1,0 +1,416 @@
+"""The runner: decides what is stale, runs it, and promotes finished outputs atomically.
+
+A stage (or one video of a per-video stage) is up to date when every output folder holds a
+manifest whose key equals the current key (params, input content hashes, code hash, seed).
+Outputs are written to temporary folders and renamed into place only after the stage returned
+and its manifest was written, so an interrupted run, even by kill -9, leaves no folder that
+looks done but is not. Per-video stages fan out over --jobs worker processes; each worker
+promotes its own video's output, so a failing video loses nobody else's work.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import multiprocessing
+import os
+import random
+import shutil
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pipeline import manifest
+from pipeline.config import Config, to_plain
+from pipeline.dag import Graph
+from pipeline.errors import DlposeError, GraphError
+from pipeline.stage import ITEMS_FILE, Context, Stage
+from pipeline.workdir import Workdir, promote, temp_for, write_json_atomic
+
+log = logging.getLogger("dlpose")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One unit of work: a once-scoped stage, or one video of a per-video stage. Picklable."""
+
+    stage: Stage
+    item: str | None
+    params: Any
+    inputs: dict[str, Path]
+    finals: dict[str, Path]
+    key: dict[str, Any]
+    device: str
+    seed: int
+    threads: int
+    show_progress: bool
+
+    @property
+    def label(self) -> str:
+        return f"{self.stage.name}[{self.item}]" if self.item else self.stage.name
+
+
+@dataclass
+class Result:
+    label: str
+    ok: bool
+    seconds: float = 0.0
+    error: str = ""
+    trace: str = ""
+    metrics: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+def item_seed(seed: int, stage: str, item: str | None) -> int:
+    text = f"{seed}/{stage}/{item or ''}".encode()
+    return int.from_bytes(hashlib.sha256(text).digest()[:4], "little")
+
+
+def execute(job: Job) -> Result:
+    """Run one job and promote its outputs. Runs in a worker process or in the main one."""
+    started = time.time()
+    temps = {name: temp_for(final) for name, final in job.finals.items()}
+    try:
+        for tmp in temps.values():
+            tmp.mkdir(parents=True)
+        derived = item_seed(job.seed, job.stage.name, job.item)
+        random.seed(derived)
+        if "torch" in sys.modules:
+            torch = sys.modules["torch"]
+            torch.manual_seed(derived)
+            torch.set_num_threads(job.threads)
+        ctx = Context(
+            stage=job.stage.name,
+            params=job.params,
+            inputs=dict(job.inputs),
+            outputs=dict(temps),
+            device=job.device,
+            seed=job.seed,
+            item=job.item,
+            show_progress=job.show_progress,
+        )
+        job.stage.run(ctx)
+        seconds = time.time() - started
+        record = {
+            "stage": job.stage.name,
+            "item": job.item,
+            "key": job.key,
+            "metrics": ctx.metrics,
+            "warnings": ctx.warnings,
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(started)),
+            "seconds": round(seconds, 3),
+            "device": job.device,
+            "versions": manifest.versions(),
+        }
+        for tmp in temps.values():
+            manifest.write(tmp, record)
+        for name, tmp in temps.items():
+            promote(tmp, job.finals[name])
+        return Result(job.label, True, seconds, metrics=ctx.metrics, warnings=ctx.warnings)
+    except Exception as exc:
+        for tmp in temps.values():
+            shutil.rmtree(tmp, ignore_errors=True)
+        expected = isinstance(exc, DlposeError)
+        return Result(
+            job.label,
+            False,
+            time.time() - started,
+            error=str(exc) if expected else f"{type(exc).__name__}: {exc}",
+            trace="" if expected else traceback.format_exc(),
+        )
+
+
+@dataclass
+class State:
+    status: str  # "up to date", "stale", "never run", "waits", "unavailable"
+    reason: str = ""
+
+
+class Runner:
+    def __init__(
+        self,
+        graph: Graph,
+        config: Config,
+        workdir: Workdir,
+        device: str = "cpu",
+        jobs: int = 1,
+        show_progress: bool = True,
+        echo: Callable[[str], None] = print,
+    ):
+        self.graph = graph
+        self.config = config
+        self.workdir = workdir
+        self.device = device
+        self.jobs = jobs
+        self.show_progress = show_progress
+        self.echo = echo
+        self._code: dict[str, str] = {}
+
+    # -- where artifacts are -----------------------------------------------------------
+    def artifact(self, name: str) -> Path:
+        return self.workdir.artifact(name, self.config.inputs)
+
+    def is_per_video(self, artifact: str) -> bool:
+        maker = self.graph.producers.get(artifact)
+        return (
+            maker is not None
+            and artifact not in self.graph.bound
+            and self.graph.stages[maker].scope == "per_video"
+        )
+
+    def items(self, stage: Stage) -> list[str] | None:
+        """The videos a per-video stage runs over: its first input's items; None if not made."""
+        root = self.artifact(stage.inputs[0])
+        listing = root / ITEMS_FILE
+        if listing.is_file():
+            try:
+                items = json.loads(listing.read_text())
+            except ValueError:
+                raise DlposeError(f"{listing}: not a valid list of items") from None
+            return [str(i) for i in items]
+        if not root.is_dir() or self.is_per_video(stage.inputs[0]):
+            return None
+        return sorted(p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+    def view(self, artifact: str, item: str | None) -> Path:
+        """What a job reads of an artifact: the video's subfolder when it has one."""
+        root = self.artifact(artifact)
+        if item is not None and (root / item).is_dir():
+            return root / item
+        return root
+
+    def finals(self, stage: Stage, item: str | None) -> dict[str, Path]:
+        return {
+            name: self.artifact(name) / item if item is not None else self.artifact(name)
+            for name in stage.outputs
+        }
+
+    # -- keys and states ---------------------------------------------------------------
+    def code(self, stage: Stage) -> str:
+        if stage.name not in self._code:
+            self._code[stage.name] = manifest.code_hash(stage)
+        return self._code[stage.name]
+
+    def key(self, stage: Stage, item: str | None) -> dict[str, Any] | None:
+        """The current key, or None when an input is missing."""
+        params = self.config.sections[stage.config_section]
+        inputs = {}
+        for artifact in stage.inputs:
+            path = self.view(artifact, item)
+            if self.is_per_video(artifact) and item is not None and path == self.artifact(artifact):
+                return None  # the per-video input has not been made for this video
+            digest = self.workdir.content_hash(path)
+            if digest is None:
+                return None
+            inputs[artifact] = digest
+        return {
+            "params": to_plain(dataclasses.asdict(params)),
+            "inputs": inputs,
+            "code": self.code(stage),
+            "seed": self.config.run.seed,
+        }
+
+    def state_of(self, stage: Stage, item: str | None) -> tuple[State, dict | None]:
+        key = self.key(stage, item)
+        if key is None:
+            return State("waits", "inputs not made yet"), None
+        stored = [manifest.read(path) for path in self.finals(stage, item).values()]
+        if any(m is None for m in stored):
+            return State("never run"), key
+        for m in stored:
+            if m.get("key") != key:
+                return State("stale", "; ".join(manifest.diff_keys(m.get("key", {}), key))), key
+        return State("up to date"), key
+
+    def stage_states(self, stage: Stage) -> dict[str | None, tuple[State, dict | None]]:
+        if stage.scope == "once":
+            return {None: self.state_of(stage, None)}
+        items = self.items(stage)
+        if items is None:
+            return {}
+        return {item: self.state_of(stage, item) for item in items}
+
+    def status(self) -> list[tuple[str, State]]:
+        """One line per declared stage, in order."""
+        rows: list[tuple[str, State]] = []
+        not_current: set[str] = set()
+        for name, stage in self.graph.stages.items():
+            if name in self.graph.unavailable:
+                rows.append((name, State("unavailable", self.graph.unavailable[name])))
+                not_current.add(name)
+                continue
+            behind = [u for u in self.graph.upstream(name) if u in not_current]
+            if behind:
+                rows.append((name, State("waits", "after " + ", ".join(behind))))
+                not_current.add(name)
+                continue
+            states = self.stage_states(stage)
+            if not states:
+                rows.append((name, State("waits", f"no videos listed in {stage.inputs[0]} yet")))
+                not_current.add(name)
+                continue
+            rows.append((name, summarize(states)))
+            if rows[-1][1].status != "up to date":
+                not_current.add(name)
+        return rows
+
+    # -- running -----------------------------------------------------------------------
+    def plan(self, targets: list[str], until: str | None) -> list[str]:
+        self.graph.check_names([*targets, *([until] if until else [])])
+        for name in [*targets, *([until] if until else [])]:
+            if name in self.graph.unavailable:
+                raise GraphError(f"stage {name} cannot run: {self.graph.unavailable[name]}")
+        if until:
+            order = self.graph.active
+            return order[: order.index(until) + 1]
+        if targets:
+            return self.graph.closure(targets)
+        return self.graph.active
+
+    def run(self, plan: list[str], force: set[str]) -> bool:
+        """Run the plan in order; returns True when every stage ended up to date."""
+        failed: set[str] = set()
+        for name in plan:
+            stage = self.graph.stages[name]
+            broken = [u for u in self.graph.upstream(name) if u in failed]
+            if broken:
+                self.echo(f"- {name}: skipped, upstream {', '.join(broken)} failed")
+                failed.add(name)
+                continue
+            if not self._run_stage(stage, force=name in force):
+                failed.add(name)
+        self.collect_metrics()
+        return not failed
+
+    def _run_stage(self, stage: Stage, force: bool) -> bool:
+        states = self.stage_states(stage)
+        if stage.scope == "per_video" and not states:
+            self.echo(f"x {stage.name}: no videos to run over ({stage.inputs[0]} lists none)")
+            return False
+        todo = []
+        for item, (state, key) in states.items():
+            if key is None:
+                self.echo(f"x {stage.name}: input missing for {item or 'the stage'}")
+                return False
+            if state.status != "up to date" or force:
+                todo.append(self._job(stage, item, key))
+        if not todo:
+            self.echo(f"= {stage.name}: up to date" + _count(states))
+            return True
+        why = {item: s.reason or s.status for item, (s, _) in states.items()}
+        for job in todo:
+            reason = "forced" if force else why[job.item]
+            self.echo(f"> {job.label}: running ({reason})")
+        results = self._execute_all(todo)
+        for result in results:
+            for warning in result.warnings:
+                self.echo(f"! {result.label}: {warning}")
+            if result.ok:
+                self.echo(f"+ {result.label}: done in {result.seconds:.1f} s")
+            else:
+                if result.trace:
+                    self.echo(result.trace.rstrip())
+                self.echo(f"x {result.label}: failed: {result.error}")
+        bad = [r.label for r in results if not r.ok]
+        if bad:
+            self.echo(f"x {stage.name}: {len(bad)} of {len(states)} failed: {', '.join(bad)}")
+            return False
+        if stage.scope == "per_video":
+            self._finish_per_video(stage, list(states))
+        return True
+
+    def _job(self, stage: Stage, item: str | None, key: dict) -> Job:
+        # Parallel videos share the cores; a once-scoped stage gets them all.
+        parallel = self.jobs if item is not None else 1
+        threads = max(1, (os.cpu_count() or 1) // parallel)
+        return Job(
+            stage=stage,
+            item=item,
+            params=self.config.sections[stage.config_section],
+            inputs={a: self.view(a, item) for a in stage.inputs},
+            finals=self.finals(stage, item),
+            key=key,
+            device=self.device,
+            seed=self.config.run.seed,
+            threads=threads,
+            show_progress=self.show_progress,
+        )
+
+    def _execute_all(self, jobs: list[Job]) -> list[Result]:
+        for job in jobs:
+            for final in job.finals.values():
+                final.parent.mkdir(parents=True, exist_ok=True)
+        if self.jobs == 1 or len(jobs) == 1:
+            return [execute(job) for job in jobs]
+        # spawn, not fork: stages use torch and OpenMP, which do not survive a fork reliably.
+        context = multiprocessing.get_context("spawn")
+        results = []
+        with ProcessPoolExecutor(max_workers=min(self.jobs, len(jobs)), mp_context=context) as pool:
+            futures = {pool.submit(execute, job): job for job in jobs}
+            for future in as_completed(futures):
+                try:
+                    results.append(future.result())
+                except Exception as exc:
+                    results.append(Result(futures[future].label, False, error=repr(exc)))
+        order = {job.label: i for i, job in enumerate(jobs)}
+        return sorted(results, key=lambda r: order[r.label])
+
+    def _finish_per_video(self, stage: Stage, items: list[str]) -> None:
+        """List the videos in each output and drop folders of videos no longer listed."""
+        for name in stage.outputs:
+            root = self.artifact(name)
+            root.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(root / ITEMS_FILE, items)
+            for path in root.iterdir():
+                if path.is_dir() and not path.name.startswith(".") and path.name not in items:
+                    shutil.rmtree(path)
+
+    # -- figures -----------------------------------------------------------------------
+    def collect_metrics(self) -> dict[str, float]:
+        """Gather every stage's recorded figures into <workdir>/metrics.json (flat)."""
+        metrics: dict[str, float] = {}
+        for name, stage in self.graph.stages.items():
+            if name in self.graph.unavailable:
+                continue
+            root = self.artifact(stage.outputs[0])
+            folders = (
+                [root]
+                if stage.scope == "once"
+                else sorted(p for p in root.glob("*") if p.is_dir() and not p.name.startswith("."))
+            )
+            for folder in folders:
+                record = manifest.read(folder)
+                if record:
+                    metrics.update(record.get("metrics", {}))
+        if metrics or self.workdir.metrics_file.exists():
+            write_json_atomic(self.workdir.metrics_file, dict(sorted(metrics.items())))
+        return metrics
+
+
+def summarize(states: dict[str | None, tuple[State, dict | None]]) -> State:
+    if list(states) == [None]:
+        return states[None][0]
+    by_status: dict[str, list[str]] = {}
+    for item, (state, _) in states.items():
+        by_status.setdefault(state.status, []).append(item)
+    if list(by_status) == ["up to date"]:
+        return State("up to date", f"{len(states)} videos")
+    parts = []
+    for status in ("stale", "never run", "waits"):
+        names = by_status.get(status, [])
+        if names:
+            detail = [f"{i} ({states[i][0].reason})" if states[i][0].reason else i for i in names]
+            parts.append(f"{status}: " + ", ".join(detail))
+    worst = next(s for s in ("stale", "never run", "waits") if s in by_status)
+    return State(worst, "; ".join(parts) + f" (of {len(states)} videos)")
+
+
+def _count(states: dict) -> str:
+    return f" ({len(states)} videos)" if list(states) != [None] else ""

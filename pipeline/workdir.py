@@ -1,0 +1,166 @@
+"""The work folder: the one place that knows where each artifact, manifest and lock lives.
+
+Layout:
+    <workdir>/<artifact>/                 a once-scoped artifact (a stage's output folder)
+    <workdir>/<artifact>/<item>/          one video's part of a per-video artifact
+    <workdir>/<artifact>/.manifest.json   why that folder exists (see pipeline/manifest.py)
+    <workdir>/.tmp-* and <artifact>/.tmp-*  outputs being written; never read as results
+    <workdir>/.dlpose/lock                held by the one run allowed at a time
+    <workdir>/.dlpose/hashes.json         content-hash cache keyed by (path, size, mtime)
+    <workdir>/metrics.json                the named figures of all stages, flat name -> number
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import secrets
+import shutil
+from pathlib import Path
+
+from pipeline.errors import DlposeError
+
+MANIFEST = ".manifest.json"
+_CHUNK = 1 << 20
+
+
+class Workdir:
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self._lock_file = None
+        self._hashes: dict[str, list] | None = None
+
+    # -- where things live -------------------------------------------------------------
+    def artifact(self, name: str, bound: dict[str, Path] | None = None) -> Path:
+        """The folder of an artifact: its external binding if it has one, else in the workdir."""
+        if bound and name in bound:
+            return bound[name]
+        return self.root / name
+
+    def item(self, artifact: Path, item: str) -> Path:
+        return artifact / item
+
+    @property
+    def engine_dir(self) -> Path:
+        return self.root / ".dlpose"
+
+    @property
+    def metrics_file(self) -> Path:
+        return self.root / "metrics.json"
+
+    # -- guarding the folder -----------------------------------------------------------
+    def open(self) -> None:
+        """Create the work folder, check that it is writable, and take the run lock."""
+        try:
+            self.engine_dir.mkdir(parents=True, exist_ok=True)
+            probe = self.engine_dir / f".probe-{os.getpid()}"
+            probe.write_text("")
+            probe.unlink()
+            self._lock_file = open(self.engine_dir / "lock", "w")  # noqa: SIM115 (held until close)
+        except OSError as exc:
+            raise DlposeError(
+                f"cannot use work folder {self.root}: {exc.strerror or exc}"
+            ) from None
+        try:
+            fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise DlposeError(f"another dlpose run is using the work folder {self.root}") from None
+
+    def close(self) -> None:
+        self.save_hashes()
+        if self._lock_file is not None:
+            self._lock_file.close()
+            self._lock_file = None
+
+    def remove_leftovers(self) -> list[Path]:
+        """Delete temporary folders of interrupted runs (only while holding the lock)."""
+        removed = []
+        for pattern in (".tmp-*", "*/.tmp-*", ".old-*", "*/.old-*"):
+            for path in self.root.glob(pattern):
+                if path.is_dir():
+                    shutil.rmtree(path, ignore_errors=True)
+                else:
+                    path.unlink(missing_ok=True)
+                removed.append(path)
+        return removed
+
+    # -- content hashes ----------------------------------------------------------------
+    def _cache(self) -> dict[str, list]:
+        if self._hashes is None:
+            try:
+                self._hashes = json.loads((self.engine_dir / "hashes.json").read_text())
+            except (OSError, ValueError):
+                self._hashes = {}
+        return self._hashes
+
+    def save_hashes(self) -> None:
+        if self._hashes is None or not self.engine_dir.is_dir():
+            return
+        target = self.engine_dir / "hashes.json"
+        tmp = target.with_suffix(f".tmp{os.getpid()}")
+        tmp.write_text(json.dumps(self._hashes))
+        os.replace(tmp, target)
+
+    def file_hash(self, path: Path) -> str:
+        """sha256 of a file, cached by (absolute path, size, mtime_ns) as make and DVC do."""
+        st = path.stat()
+        key = str(path.resolve())
+        cache = self._cache()
+        hit = cache.get(key)
+        if hit and hit[0] == st.st_size and hit[1] == st.st_mtime_ns:
+            return hit[2]
+        digest = hashlib.sha256()
+        with open(path, "rb") as fh:
+            while block := fh.read(_CHUNK):
+                digest.update(block)
+        cache[key] = [st.st_size, st.st_mtime_ns, digest.hexdigest()]
+        return digest.hexdigest()
+
+    def content_hash(self, path: Path) -> str | None:
+        """Hash of a file or of a folder's files (names starting with '.' are the engine's and
+        are skipped); None if the path does not exist."""
+        if path.is_file():
+            return self.file_hash(path)
+        if not path.is_dir():
+            return None
+        digest = hashlib.sha256()
+        for file in sorted(iter_files(path)):
+            digest.update(file.relative_to(path).as_posix().encode() + b"\0")
+            digest.update(self.file_hash(file).encode())
+        return digest.hexdigest()
+
+
+def iter_files(folder: Path):
+    """Every regular file below `folder`, skipping names that start with '.'."""
+    for dirpath, dirnames, filenames in os.walk(folder):
+        dirnames[:] = [d for d in dirnames if not d.startswith(".")]
+        for name in filenames:
+            if not name.startswith("."):
+                yield Path(dirpath) / name
+
+
+def temp_for(final: Path) -> Path:
+    """A fresh temporary sibling of `final`, promoted onto it by `promote`."""
+    return final.parent / f".tmp-{final.name}-{secrets.token_hex(4)}"
+
+
+def promote(tmp: Path, final: Path) -> None:
+    """Put the finished folder `tmp` in place of `final` with renames only.
+
+    A kill at any point leaves either the old complete folder, the new complete folder, or no
+    folder at `final` (the old one parked under .old-*): never a partial one.
+    """
+    old = final.parent / f".old-{final.name}-{secrets.token_hex(4)}"
+    if final.exists():
+        os.rename(final, old)
+    os.rename(tmp, final)
+    if old.exists():
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_json_atomic(path: Path, data) -> None:
+    tmp = path.parent / f".tmp-{path.name}-{secrets.token_hex(4)}"
+    tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
+    os.replace(tmp, path)

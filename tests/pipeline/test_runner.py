@@ -1,0 +1,260 @@
+"""The engine's guarantees, on the test-only stages of toy_stages.py."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pipeline.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def run(workdir: Path, *args: str) -> int:
+    return main(["run", "--workdir", str(workdir), "-q", *args])
+
+
+def tree(folder: Path) -> dict[str, bytes]:
+    """Every result file below `folder` (engine files, whose names start with '.', left out)."""
+    out = {}
+    for path in sorted(folder.rglob("*")):
+        rel = path.relative_to(folder)
+        if path.is_file() and not any(p.startswith(".") for p in rel.parts):
+            out[rel.as_posix()] = path.read_bytes()
+    return out
+
+
+def ran(capsys) -> list[str]:
+    """The jobs that ran during the last command, from its '> job: running' lines."""
+    lines = capsys.readouterr().out.splitlines()
+    return [line.split(":")[0][2:] for line in lines if line.startswith("> ")]
+
+
+def test_first_run_builds_everything(tmp_path, toy_registry, capsys):
+    assert run(tmp_path) == 0
+    assert ran(capsys) == ["make-items", "square[v0]", "square[v1]", "square[v2]", "total"]
+    assert (tmp_path / "total" / "total.txt").read_text() == "14"
+    assert json.loads((tmp_path / "metrics.json").read_text())["total.sum"] == 14.0
+
+
+def test_up_to_date_stages_are_skipped(tmp_path, toy_registry, capsys):
+    run(tmp_path)
+    capsys.readouterr()
+    assert run(tmp_path) == 0
+    assert ran(capsys) == []
+
+
+def test_param_change_reruns_that_stage_and_downstream(tmp_path, toy_registry, capsys):
+    run(tmp_path)
+    capsys.readouterr()
+    assert run(tmp_path, "--set", "total.scale=2") == 0
+    assert ran(capsys) == ["total"]
+    assert (tmp_path / "total" / "total.txt").read_text() == "28"
+
+
+def test_input_byte_change_reruns_only_that_video(tmp_path, toy_registry, capsys):
+    run(tmp_path)
+    capsys.readouterr()
+    (tmp_path / "numbers" / "v1" / "value.txt").write_text("5")
+    assert run(tmp_path) == 0
+    assert ran(capsys) == ["square[v1]", "total"]
+    assert (tmp_path / "total" / "total.txt").read_text() == "35"
+
+
+def test_code_change_reruns_the_stage(tmp_path, monkeypatch, capsys):
+    module_dir = tmp_path / "mod"
+    module_dir.mkdir()
+    source = ROOT / "tests" / "pipeline" / "toy_stages.py"
+    shutil.copy(source, module_dir / "toy_copy.py")
+    monkeypatch.syspath_prepend(str(module_dir))
+    monkeypatch.setenv("DLPOSE_REGISTRY", "toy_copy")
+    work = tmp_path / "work"
+    run(work)
+    capsys.readouterr()
+    with open(module_dir / "toy_copy.py", "a") as fh:
+        fh.write("\n# a change to the stages' code\n")
+    assert run(work) == 0
+    assert ran(capsys) == ["make-items", "square[v0]", "square[v1]", "square[v2]", "total"]
+
+
+def test_force_reruns_up_to_date_stage(tmp_path, toy_registry, capsys):
+    run(tmp_path)
+    capsys.readouterr()
+    assert run(tmp_path, "total", "--force") == 0
+    assert ran(capsys) == ["total"]
+
+
+def test_until_stops_after_the_stage(tmp_path, toy_registry, capsys):
+    assert run(tmp_path, "--until", "square") == 0
+    assert ran(capsys)[-1] == "square[v2]"
+    assert not (tmp_path / "total").exists()
+
+
+def test_jobs_2_gives_the_same_outputs_as_jobs_1(tmp_path, toy_registry):
+    assert run(tmp_path / "one", "--jobs", "1") == 0
+    assert run(tmp_path / "two", "--jobs", "2") == 0
+    assert tree(tmp_path / "one") == tree(tmp_path / "two")
+
+
+def test_failing_video_keeps_the_others_and_names_the_failure(tmp_path, toy_registry, capsys):
+    assert run(tmp_path, "make-items") == 0
+    value = tmp_path / "numbers" / "v1" / "value.txt"
+    value.write_text("two")
+    assert run(tmp_path, "--jobs", "2") == 1
+    out = capsys.readouterr().out
+    assert f"x square[v1]: failed: {value}: expected a number, got 'two'" in out
+    assert "Traceback" not in out
+    assert "skipped, upstream square failed" in out
+    assert (tmp_path / "squares" / "v0" / "value.txt").read_text() == "1"
+    assert (tmp_path / "squares" / "v2" / "value.txt").read_text() == "9"
+    assert not (tmp_path / "squares" / "v1").exists()
+    # Fixed, only the failed video and the downstream stage run.
+    value.write_text("2")
+    assert run(tmp_path) == 0
+    assert ran(capsys) == ["square[v1]", "total"]
+
+
+def test_kill_9_mid_stage_resumes_with_identical_outputs(tmp_path):
+    env = {
+        **os.environ,
+        "DLPOSE_REGISTRY": "tests.pipeline.toy_stages",
+        "PYTHONPATH": str(ROOT),
+        "TOY_MARKER": str(tmp_path / "marker"),
+    }
+    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--workdir", str(tmp_path / "work"), "-q"]
+    proc = subprocess.Popen(
+        [*cmd, "--set", "square.sleep_s=60"],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.time() + 60
+    while not (tmp_path / "marker").exists():
+        assert proc.poll() is None and time.time() < deadline, "the stage never started"
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    squares = tmp_path / "work" / "squares"
+    # The interrupted video left only a temporary folder, never a result folder.
+    assert not (squares / "v0").exists()
+    assert list(squares.glob(".tmp-*"))
+    subprocess.run(cmd, env=env, cwd=ROOT, check=True, capture_output=True)
+    assert not list((tmp_path / "work").rglob(".tmp-*"))
+    clean = tmp_path / "clean"
+    subprocess.run(
+        [*cmd[:-3], "--workdir", str(clean), "-q"],
+        env=env,
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+    )
+    assert tree(tmp_path / "work") == tree(clean)
+
+
+def test_status_explains_each_stage(tmp_path, toy_registry, capsys):
+    main(["status", "--workdir", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert "make-items         never run" in out
+    assert "square             waits: after make-items" in out
+    run(tmp_path)
+    capsys.readouterr()
+    main(["status", "--workdir", str(tmp_path), "--set", "square.sleep_s=0.5"])
+    out = capsys.readouterr().out
+    assert "make-items         up to date" in out
+    assert "square             stale" in out and "params changed: sleep_s" in out
+    assert "total              waits: after square" in out
+
+
+def test_dag_text_and_dot(tmp_path, toy_registry, capsys):
+    dot = tmp_path / "dag.dot"
+    assert main(["dag", "--dot", str(dot)]) == 0
+    out = capsys.readouterr().out
+    assert "square (per video): numbers -> squares" in out
+    assert '"make-items" -> "square" [label="numbers"];' in dot.read_text()
+
+
+def test_config_show_prints_resolved_values(toy_registry, capsys):
+    assert main(["config", "show", "--set", "total.scale=3", "--seed", "7"]) == 0
+    out = capsys.readouterr().out
+    assert "scale: 3.0" in out and "seed: 7" in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["run", "--set", "total.nope=1"], "unknown config key total.nope (from --set)"),
+        (
+            ["run", "--set", "make-items.count=abc"],
+            "make-items.count = 'abc' (from --set): expected an integer",
+        ),
+        (["run", "--set", "make-items.count=0"], "count must be >= 1, got 0"),
+        (["run", "nosuchstage"], "unknown stage 'nosuchstage'"),
+        (["run", "--jobs", "0"], "argument --jobs: must be at least 1, got 0"),
+        (["run", "--set", "total.scale"], "--set 'total.scale': expected section.key=value"),
+        (["run", "--preset", "nope"], "unknown preset 'nope'"),
+        (["run", "--device", "tpu"], "device must be auto, cpu, cuda or cuda:N"),
+    ],
+)
+def test_bad_input_is_one_line_without_traceback(tmp_path, toy_registry, capsys, argv, message):
+    with pytest.raises(SystemExit) if "--jobs" in argv else _no_raise():
+        code = main([*argv, "--workdir", str(tmp_path)])
+        assert code == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_unknown_key_in_config_file_names_the_file(tmp_path, toy_registry, capsys):
+    config = tmp_path / "my.yaml"
+    config.write_text("total:\n  scael: 2\n")
+    assert main(["run", "--config", str(config), "--workdir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert f"unknown config key total.scael (from {config})" in err
+    assert "known keys of total: scale" in err
+
+
+def test_cycle_in_declarations_is_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("DLPOSE_REGISTRY", "tests.pipeline.cyclic_stages")
+    assert main(["run", "--workdir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "the stages form a cycle: a -> b -> a" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_unusable_work_folder_is_one_line(tmp_path, toy_registry, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert main(["run", "--workdir", str(blocker / "work")]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot use work folder {blocker / 'work'}" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_read_only_work_folder_is_one_line(tmp_path, toy_registry, capsys):
+    work = tmp_path / "ro"
+    work.mkdir()
+    work.chmod(0o500)
+    try:
+        if os.access(work, os.W_OK):
+            pytest.skip("running as root: permission bits do not stop writes")
+        assert main(["run", "--workdir", str(work)]) == 2
+        assert "cannot use work folder" in capsys.readouterr().err
+    finally:
+        work.chmod(0o700)
+
+
+class _no_raise:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False

@@ -1,0 +1,90 @@
+"""Test-only stages for the engine's tests: a tiny DAG with once and per-video stages.
+
+make-items (once) -> numbers/<item>/value.txt ; square (per video) -> squares/<item>/value.txt ;
+total (once) -> total/total.txt. A value file that holds no number makes its video fail;
+`sleep_s` makes square slow.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from pipeline.errors import InputError
+from pipeline.stage import Context, Stage
+
+MARKER_ENV = "TOY_MARKER"
+
+
+@dataclass(frozen=True)
+class MakeParams:
+    count: int = 3
+    start: int = 1
+
+    def __post_init__(self):
+        if self.count < 1:
+            raise ValueError(f"count must be >= 1, got {self.count}")
+
+
+@dataclass(frozen=True)
+class SquareParams:
+    sleep_s: float = 0.0  # per item, after writing part of the output
+
+
+@dataclass(frozen=True)
+class TotalParams:
+    scale: float = 1.0
+
+
+def make_items(ctx: Context) -> None:
+    items = [f"v{i}" for i in range(ctx.params.count)]
+    for offset, item in enumerate(items):
+        (ctx.out / item).mkdir()
+        (ctx.out / item / "value.txt").write_text(str(ctx.params.start + offset))
+    ctx.set_items(items)
+
+
+def square(ctx: Context) -> None:
+    source = ctx.inputs["numbers"] / "value.txt"
+    text = source.read_text()
+    if not text.isdigit():
+        raise InputError(source, f"expected a number, got {text!r}")
+    value = int(text)
+    (ctx.out / "partial.txt").write_text("started")
+    if ctx.params.sleep_s:
+        import os
+
+        marker = os.environ.get(MARKER_ENV)
+        if marker:
+            Path(marker).write_text(ctx.item or "")
+        time.sleep(ctx.params.sleep_s)
+    (ctx.out / "value.txt").write_text(str(value * value))
+    ctx.metric(f"square.{ctx.item}", value * value)
+
+
+def total(ctx: Context) -> None:
+    root = ctx.inputs["squares"]
+    values = [
+        int((root / item / "value.txt").read_text())
+        for item in sorted(
+            p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")
+        )
+    ]
+    result = sum(values) * ctx.params.scale
+    (ctx.out / "total.txt").write_text(f"{result:g}")
+    ctx.metric("total.sum", result)
+
+
+STAGES = [
+    Stage("make-items", make_items, outputs=("numbers",), params=MakeParams, doc="items"),
+    Stage(
+        "square",
+        square,
+        inputs=("numbers",),
+        outputs=("squares",),
+        params=SquareParams,
+        scope="per_video",
+    ),
+    Stage("total", total, inputs=("squares",), outputs=("total",), params=TotalParams),
+]
