@@ -258,3 +258,13 @@ class _no_raise:
 
     def __exit__(self, *exc):
         return False
+
+
+def test_cuda_without_a_gpu_is_one_line(tmp_path, toy_registry, capsys):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    assert main(["run", "--device", "cuda:0", "--workdir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--device cuda:0: CUDA is not available" in err and "Traceback" not in err
