@@ -268,3 +268,24 @@ def test_cuda_without_a_gpu_is_one_line(tmp_path, toy_registry, capsys):
     assert main(["run", "--device", "cuda:0", "--workdir", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "--device cuda:0: CUDA is not available" in err and "Traceback" not in err
+
+
+def test_bound_input_replaces_its_producer(tmp_path, toy_registry, capsys):
+    external = tmp_path / "lab_numbers"
+    for item, value in (("a", "3"), ("b", "4")):
+        (external / item).mkdir(parents=True)
+        (external / item / "value.txt").write_text(value)
+    work = tmp_path / "work"
+    assert run(work, "--set", f"inputs.numbers={external}") == 0
+    assert ran(capsys) == ["square[a]", "square[b]", "total"]
+    assert (work / "total" / "total.txt").read_text() == "25"
+    assert not (work / "numbers").exists()
+    main(["dag", "--set", f"inputs.numbers={external}"])
+    assert "make-items: - -> numbers\n    unavailable: off: its output numbers is bound" in (
+        capsys.readouterr().out
+    )
+    # A new file in the lab's folder is a change of input: only the new video runs.
+    (external / "c").mkdir()
+    (external / "c" / "value.txt").write_text("5")
+    assert run(work, "--set", f"inputs.numbers={external}") == 0
+    assert ran(capsys) == ["square[c]", "total"]
