@@ -6,8 +6,15 @@ anyway); COMMANDS the extra `dlpose` subcommands; BENCHMARKS what `make bench` r
 
 from pathlib import Path
 
+from stages import score_smooth, smooth, truth_poses, windows
+
 PRESETS_DIR = Path(__file__).parent / "presets"
 
-STAGES = []
-COMMANDS = []
-BENCHMARKS = []
+STAGES = [
+    truth_poses.STAGE,
+    smooth.STAGE,
+    score_smooth.STAGE,
+    windows.STAGE,
+]
+COMMANDS = [windows.COMMAND]
+BENCHMARKS = [score_smooth.benchmark]
