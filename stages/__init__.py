@@ -6,15 +6,28 @@ anyway); COMMANDS the extra `dlpose` subcommands; BENCHMARKS what `make bench` r
 
 from pathlib import Path
 
-from stages import score_smooth, smooth, truth_poses, windows
+from stages import (
+    clips,
+    downsample,
+    ingest,
+    score_clips,
+    score_smooth,
+    smooth,
+    truth_poses,
+    windows,
+)
 
 PRESETS_DIR = Path(__file__).parent / "presets"
 
 STAGES = [
+    ingest.STAGE,
+    downsample.STAGE,
+    clips.STAGE,
+    score_clips.STAGE,
     truth_poses.STAGE,
     smooth.STAGE,
     score_smooth.STAGE,
     windows.STAGE,
 ]
 COMMANDS = [windows.COMMAND]
-BENCHMARKS = [score_smooth.benchmark]
+BENCHMARKS = [downsample.benchmark, score_smooth.benchmark]

@@ -1,0 +1,240 @@
+"""Stage `ingest`: find the videos in a folder, probe and validate them, record them as `sources`.
+
+A source is a container video (AVI/MP4/MKV/MOV), a multi-page TIFF stack, or a subfolder of
+numbered images; its video id is the file (or folder) name without extension. Every entry of
+the folder gets a row in sources.csv; the usable ones (status "ok") become the items that
+per-video stages iterate over. A problem with one source (not a video, zero frames, no FPS and no
+override, mixed frame sizes, a duplicate id) is a warning naming the file and its status; only
+when no usable source remains is it an InputError.
+
+Layout of `sources/`:
+- sources.csv: video, path, fps, n_frames, width, height, codec, duration_s, fingerprint, status,
+  plus kind, fps_exact ("30000/1001"), fps_from ("metadata" | "override"), can_skip, problem;
+- items.json: the usable video ids;
+- <video_id>/source.json: the same fields for one usable video.
+
+Fingerprint (`fingerprint="quick"`, the default): sha256 over the file size and its first and
+last MiB. Microscope videos are tens of GB, and hashing them whole would make every ingest read
+all of them; any re-encode, trim or append changes the head, the tail or the size, which is what
+the fingerprint must catch (downsample refuses a file whose fingerprint changed). For a folder
+of images: every file's name and size, plus the first and last image in full. `"full"` hashes
+every byte.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from fractions import Fraction
+from pathlib import Path
+from typing import Literal
+
+import pandas as pd
+
+from pipeline.errors import InputError
+from pipeline.stage import Context, Stage
+from stages.video_io import (
+    CONTAINER_EXTENSIONS,
+    TIFF_EXTENSIONS,
+    VideoInfo,
+    VideoProblem,
+    numbered_images,
+    probe,
+)
+
+COLUMNS = [
+    "video",
+    "path",
+    "fps",
+    "n_frames",
+    "width",
+    "height",
+    "codec",
+    "duration_s",
+    "fingerprint",
+    "status",
+    "kind",
+    "fps_exact",
+    "fps_from",
+    "can_skip",
+    "problem",
+]
+_CHUNK = 1 << 20  # bytes hashed at each end of a file by the quick fingerprint
+
+
+@dataclass(frozen=True)
+class Params:
+    # Overrides the frame rate of every source (wrong container metadata; image folders and
+    # TIFFs without ImageJ metadata have none). None: use the metadata.
+    fps_override: float | None = None
+    extensions: tuple[str, ...] = CONTAINER_EXTENSIONS + TIFF_EXTENSIONS
+    fingerprint: Literal["quick", "full"] = "quick"
+
+    def __post_init__(self):
+        if self.fps_override is not None and not self.fps_override > 0:
+            raise ValueError(f"ingest.fps_override must be > 0 or None, got {self.fps_override}")
+        for extension in self.extensions:
+            if not extension.startswith("."):
+                raise ValueError(f"ingest.extensions must start with '.', got {extension!r}")
+
+
+@dataclass(frozen=True)
+class SourceRecord:
+    video: str
+    path: str
+    fps: float | None
+    n_frames: int | None
+    width: int | None
+    height: int | None
+    codec: str | None
+    duration_s: float | None
+    fingerprint: str | None
+    status: str  # "ok" or the problem's code (not_a_video, no_frames, no_fps, mixed_sizes, ...)
+    kind: str | None
+    fps_exact: str | None
+    fps_from: str | None
+    can_skip: bool | None
+    problem: str | None
+
+
+def fingerprint(path: Path, mode: Literal["quick", "full"] = "quick") -> str:
+    """sha256 content fingerprint of a file or an image folder (see the module docstring)."""
+    path = Path(path)
+    digest = hashlib.sha256()
+    if path.is_dir():
+        files = numbered_images(path)
+        for file in files:
+            digest.update(f"{file.name}\0{file.stat().st_size}\n".encode())
+        for file in files if mode == "full" else files[:1] + files[-1:]:
+            _hash_file(digest, file, whole=True)
+    else:
+        _hash_file(digest, path, whole=mode == "full")
+    return f"sha256-{mode}:{digest.hexdigest()}"
+
+
+def _hash_file(digest, path: Path, whole: bool) -> None:
+    size = path.stat().st_size
+    digest.update(str(size).encode())
+    with path.open("rb") as file:
+        if whole or size <= 2 * _CHUNK:
+            while block := file.read(16 * _CHUNK):
+                digest.update(block)
+        else:
+            digest.update(file.read(_CHUNK))
+            file.seek(size - _CHUNK)
+            digest.update(file.read(_CHUNK))
+
+
+def examine(path: Path, params: Params) -> SourceRecord:
+    """Probe and validate one folder entry; never raises for a bad source (status says why)."""
+    video = path.name if path.is_dir() else path.stem
+    blank = dict.fromkeys(
+        ["fps", "n_frames", "width", "height", "codec", "duration_s", "fingerprint", "kind"]
+    ) | {"fps_exact": None, "fps_from": None, "can_skip": None}
+
+    def bad(code: str, problem: str) -> SourceRecord:
+        return SourceRecord(video, str(path), **blank, status=code, problem=problem)
+
+    if path.is_file() and path.suffix.lower() not in params.extensions:
+        return bad(
+            "not_a_video", f"not a video (extension {path.suffix!r} is not in ingest.extensions)"
+        )
+    try:
+        info = probe(path)
+    except VideoProblem as problem:
+        return bad(problem.code, str(problem))
+    if params.fps_override is not None:
+        fps, fps_from = Fraction(str(params.fps_override)), "override"
+    elif info.fps:
+        fps, fps_from = info.fps, "metadata"
+    else:
+        return bad("no_fps", "no frame rate in the metadata; set ingest.fps_override")
+    return SourceRecord(
+        video=video,
+        path=str(path.resolve()),
+        fps=float(fps),
+        n_frames=info.n_frames,
+        width=info.width,
+        height=info.height,
+        codec=info.codec,
+        duration_s=float(info.n_frames / fps),
+        fingerprint=fingerprint(path, params.fingerprint),
+        status="ok",
+        kind=info.kind,
+        fps_exact=str(fps),
+        fps_from=fps_from,
+        can_skip=info.can_skip,
+        problem=None,
+    )
+
+
+def info_from_record(record: dict) -> VideoInfo:
+    """The VideoInfo a source.json describes (with the FPS ingest settled on)."""
+    return VideoInfo(
+        path=Path(record["path"]),
+        kind=record["kind"],
+        n_frames=int(record["n_frames"]),
+        width=int(record["width"]),
+        height=int(record["height"]),
+        codec=record["codec"],
+        fps=Fraction(record["fps_exact"]),
+        can_skip=bool(record["can_skip"]),
+    )
+
+
+def ingest_folder(folder: Path, params: Params) -> list[SourceRecord]:
+    """A record per entry of the folder (dot-files ignored), sorted by name; duplicates flagged."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(folder, "the videos folder does not exist")
+    entries = sorted(entry for entry in folder.iterdir() if not entry.name.startswith("."))
+    if not entries:
+        raise InputError(folder, "the videos folder is empty")
+    records = []
+    seen: dict[str, str] = {}
+    for entry in entries:
+        record = examine(entry, params)
+        if record.status == "ok" and record.video in seen:
+            record = SourceRecord(
+                **asdict(record)
+                | {"status": "duplicate_id", "problem": f"same video id as {seen[record.video]}"}
+            )
+        elif record.status == "ok":
+            seen[record.video] = entry.name
+        records.append(record)
+    return records
+
+
+def run(ctx: Context) -> None:
+    params: Params = ctx.params
+    folder = ctx.inputs["videos"]
+    records = ingest_folder(folder, params)
+    for record in records:
+        if record.status != "ok":
+            ctx.warn(f"{record.path}: skipped ({record.status}): {record.problem}")
+    usable = [record for record in records if record.status == "ok"]
+    if not usable:
+        problems = "; ".join(f"{Path(r.path).name}: {r.problem}" for r in records)
+        raise InputError(folder, f"no usable video ({problems})")
+    out = ctx.out
+    table = pd.DataFrame([asdict(record) for record in records], columns=COLUMNS)
+    table.to_csv(out / "sources.csv", index=False)
+    for record in usable:
+        (out / record.video).mkdir()
+        (out / record.video / "source.json").write_text(json.dumps(asdict(record), indent=1))
+    ctx.set_items([record.video for record in usable])
+    ctx.metric("ingest.videos", len(usable))
+    ctx.metric("ingest.skipped", len(records) - len(usable))
+
+
+STAGE = Stage(
+    name="ingest",
+    run=run,
+    inputs=("videos",),
+    outputs=("sources",),
+    params=Params,
+    scope="once",
+    code=("stages.video_io",),
+    doc="find, probe and validate the videos; record them (metadata, FPS, fingerprint)",
+)
