@@ -309,9 +309,7 @@ class Runner:
             reason = "forced" if force else why[job.item]
             self.echo(f"> {job.label}: running ({reason})")
         results = self._execute_all(todo)
-        for result in results:
-            for warning in result.warnings:
-                self.echo(f"! {result.label}: {warning}")
+        for result in results:  # (warnings were logged as they happened, and are in the manifest)
             if result.ok:
                 self.echo(f"+ {result.label}: done in {result.seconds:.1f} s")
             else:
