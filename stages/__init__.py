@@ -12,6 +12,7 @@ from stages import (
     ingest,
     score_clips,
     score_smooth,
+    simulate,
     smooth,
     truth_poses,
     windows,
@@ -20,6 +21,7 @@ from stages import (
 PRESETS_DIR = Path(__file__).parent / "presets"
 
 STAGES = [
+    simulate.STAGE,
     ingest.STAGE,
     downsample.STAGE,
     clips.STAGE,
@@ -29,5 +31,5 @@ STAGES = [
     score_smooth.STAGE,
     windows.STAGE,
 ]
-COMMANDS = [windows.COMMAND]
-BENCHMARKS = [downsample.benchmark, score_smooth.benchmark]
+COMMANDS = [simulate.COMMAND, windows.COMMAND]
+BENCHMARKS = [simulate.benchmark, downsample.benchmark, score_smooth.benchmark]

@@ -295,5 +295,5 @@ STAGE = Stage(
     outputs=("smoothed",),
     params=Params,
     scope="per_video",
-    doc="per-clip temporal smoothing of the poses (Savitzky-Golay), short gaps interpolated",
+    doc="per-frame shape projection, then per-clip temporal smoothing; short gaps interpolated",
 )

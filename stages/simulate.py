@@ -1,0 +1,493 @@
+"""Stage `simulate`: synthetic GCaMP larva videos with exact ground truth (the demo's data).
+
+One larva per video, as in the paper's recordings. Each video is driven either procedurally
+(stages/simulation/behaviour.py: peristaltic strides, casts, turns, backward bouts, pauses, inside
+the dish wall) or by playing back a real larva track from the larvaworld wheel
+(stages/simulation/playback.py), rendered at 100 FPS (stages/simulation/render.py).
+
+Artifacts:
+- `videos/<video_id>.avi` (MJPG, or raw 8-bit gray frames with codec="raw"), or
+  `videos/<video_id>.tif` (a TIFF stack, codec="tiff"): only what a lab's camera gives.
+- `truth/<video_id>/truth.npz` (np.savez, no pickle), one row per video frame:
+  keypoints (T,22,2) float32 px; frame (T,) int64; time_s (T,) float64; state (T,) int8 and
+  state_names (S,) str; box (T,4) float32 x0,y0,x1,y1 of the body outline; shortening (T,11)
+  float32 (relative shortening of each segment, tail to head); calcium (T,11) float32 (the GCaMP
+  signal in [0, 1] that brightened each segment); scalars fps, width, height, px_per_mm,
+  body_length_px (rest length), seed; strings video_file, drive, track (the larvaworld track
+  played back, "" for procedural). The body mask is not stored: it is exactly
+  body_mask(keypoints, height, width), the outline the renderer filled.
+  `truth/items.json` lists the video ids. During "pause" no keypoint moves, and only then.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, replace
+from fractions import Fraction
+from pathlib import Path
+from typing import Literal
+
+import av
+import cv2
+import numpy as np
+import tifffile
+
+from pipeline.command import Command
+from pipeline.errors import ConfigError, DlposeError, InputError
+from pipeline.stage import Context, Stage
+from stages.simulation.behaviour import STATE_NAMES, Arena, Motion, ProceduralLarva
+from stages.simulation.body import make_body_plan, outline
+from stages.simulation.render import Look, Renderer, body_texture, calcium_trace
+from stages.skeleton import contour_from_centerline
+
+DRIVES = ("procedural", "larvaworld")
+CODECS = ("mjpg", "raw", "tiff")
+FIELD_MM = 4.0  # the paper's camera field: a 2000 px frame at ~500 px/mm (the real crop's scale)
+PAPER_PX_PER_MM = 500.0  # the scale the renderer's look (blur, edge, glow) is tuned at
+TRUTH_FILE = "truth.npz"
+
+
+@dataclass(frozen=True)
+class Params:
+    """Simulation settings; defaults are paper-like (2000 x 2000 px, 100 FPS, L1 larvae)."""
+
+    larvae: int = 4  # videos, one larva each
+    seconds: float = 120.0  # per video
+    fps: float = 100.0  # the paper's camera rate
+    size: tuple[int, int] = (2000, 2000)  # width, height in px
+    px_per_mm: float | None = None  # None: min(size) / 4 mm, the paper's field of view
+    dish_mm: float = 5.0  # dish diameter; its wall bounds the motion (and so does the view)
+    body_length_mm: float = 1.0  # L1: 0.8-1.2 mm (the paper); each larva varies by +-10%
+    width_ratio: float = 0.27  # widest point / body length (0.3 on the real crop, at rest)
+    drive: Literal["procedural", "larvaworld"] = "procedural"
+    codec: Literal["mjpg", "raw", "tiff"] = "mjpg"
+    jpeg_quality: int = 85  # MJPG quality: 6 kB a 384 px frame, 150 kB at 2000 px
+    signal: float = 175.0  # resting gray level of the body's bright sides
+    background: float = 2.0  # background gray level (a few percent of the signal)
+    read_noise: float = 1.0  # camera read noise, gray levels
+    gain: float = 0.5  # gray levels per photo-electron: sets the Poisson (shot) noise
+    blur_um: float = 4.0  # Gaussian blur sigma in micrometres (2 px at 500 px/mm)
+    bleach_tau_s: float = 1200.0  # photobleaching time constant (guess: 5-60 min)
+
+    def __post_init__(self):
+        def bad(name, why):
+            raise ValueError(f"simulate.{name} = {getattr(self, name)!r}: {why}")
+
+        if self.larvae < 1:
+            bad("larvae", "need at least one larva")
+        for name in (
+            "seconds",
+            "fps",
+            "dish_mm",
+            "body_length_mm",
+            "width_ratio",
+            "signal",
+            "gain",
+            "bleach_tau_s",
+        ):
+            if not getattr(self, name) > 0:
+                bad(name, "must be positive")
+        for name in ("background", "read_noise", "blur_um"):
+            if not getattr(self, name) >= 0:
+                bad(name, "must not be negative")
+        if len(self.size) != 2 or min(self.size) < 32:
+            bad("size", "must be (width, height), each at least 32 px")
+        if self.px_per_mm is not None and not self.px_per_mm > 0:
+            bad("px_per_mm", "must be positive (or null for size / 4 mm)")
+        if self.drive not in DRIVES:
+            bad("drive", f"unknown drive mode; expected one of {DRIVES}")
+        if self.codec not in CODECS:
+            bad("codec", f"unknown codec; expected one of {CODECS}")
+        if not 1 <= self.jpeg_quality <= 100:
+            bad("jpeg_quality", "must be 1..100")
+        if self.n_frames < 2:
+            bad("seconds", f"gives {self.n_frames} frame(s) at {self.fps} FPS; need 2 or more")
+        view_mm = min(self.size) / self.scale
+        if view_mm < 2.5 * self.body_length_mm * 1.1:
+            bad(
+                "size",
+                f"shows {view_mm:.2f} mm at {self.scale:.1f} px/mm: too small for a "
+                f"{self.body_length_mm} mm larva to move (need 2.75 body lengths)",
+            )
+
+    @property
+    def scale(self) -> float:
+        """Pixels per millimetre."""
+        return self.px_per_mm if self.px_per_mm is not None else min(self.size) / FIELD_MM
+
+    @property
+    def n_frames(self) -> int:
+        return round(self.seconds * self.fps)
+
+    @property
+    def look(self) -> Look:
+        base = Look(
+            signal=self.signal,
+            background=self.background,
+            read_noise=self.read_noise,
+            gain=self.gain,
+            blur_sigma=self.blur_um * PAPER_PX_PER_MM / 1000.0,
+        )
+        return base.scaled(self.scale / PAPER_PX_PER_MM)
+
+
+def demo_params() -> Params:
+    """The simulate section of the demo preset (stages/presets/demo.yaml), where it is set."""
+    from pipeline import registry
+    from pipeline.config import load_config
+
+    stages = registry.load("stages")
+    return load_config(stages.param_types(), stages.preset("demo")).sections["simulate"]
+
+
+# --- ground truth ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Truth:
+    """The ground truth of one video (see the module docstring for the fields)."""
+
+    video_id: str
+    keypoints: np.ndarray
+    frame: np.ndarray
+    time_s: np.ndarray
+    state: np.ndarray
+    state_names: tuple[str, ...]
+    box: np.ndarray
+    shortening: np.ndarray
+    calcium: np.ndarray
+    fps: float
+    width: int
+    height: int
+    px_per_mm: float
+    body_length_px: float
+    video_file: str
+    drive: str
+    track: str
+
+    def state_mask(self, name: str) -> np.ndarray:
+        return self.state == self.state_names.index(name)
+
+
+def load_truth(folder: str | Path) -> Truth:
+    """Read truth/<video_id>/truth.npz (pass the folder or the file)."""
+    path = Path(folder)
+    if path.is_dir():
+        path = path / TRUTH_FILE
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise InputError(path, f"not a readable truth file: {exc}") from None
+    try:
+        return Truth(
+            video_id=path.parent.name,
+            keypoints=data["keypoints"],
+            frame=data["frame"],
+            time_s=data["time_s"],
+            state=data["state"],
+            state_names=tuple(str(s) for s in data["state_names"]),
+            box=data["box"],
+            shortening=data["shortening"],
+            calcium=data["calcium"],
+            fps=float(data["fps"]),
+            width=int(data["width"]),
+            height=int(data["height"]),
+            px_per_mm=float(data["px_per_mm"]),
+            body_length_px=float(data["body_length_px"]),
+            video_file=str(data["video_file"]),
+            drive=str(data["drive"]),
+            track=str(data["track"]),
+        )
+    except KeyError as exc:
+        raise InputError(path, f"truth file lacks {exc}") from None
+
+
+def body_polygon(keypoints: np.ndarray) -> np.ndarray:
+    """The body outline (..., P, 2) the renderer fills: a smooth curve through the 22 keypoints,
+    rounded at the tail, pointed at the head (stages/simulation/body.py)."""
+    return outline(keypoints)
+
+
+def body_mask(keypoints: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Boolean mask (height, width) of one pose's body outline (pixel centres inside)."""
+    mask = np.zeros((height, width), np.uint8)
+    shift = 4
+    poly = np.round(body_polygon(np.asarray(keypoints, np.float64)) * (1 << shift))
+    cv2.fillPoly(mask, [poly.astype(np.int32)], 1, lineType=cv2.LINE_8, shift=shift)
+    return mask.astype(bool)
+
+
+# --- video files ----------------------------------------------------------------------------
+class VideoSink:
+    """Writes 8-bit grayscale frames as an MJPG AVI, a raw AVI or a TIFF stack."""
+
+    def __init__(self, path: Path, codec: str, fps: float, size: tuple[int, int], quality: int):
+        self.codec, self.path = codec, path
+        width, height = size
+        self.quality, self.index = quality, 0
+        if codec in ("mjpg", "raw"):
+            self.container = av.open(str(path), "w", format="avi")
+            rate = Fraction(fps).limit_denominator(1000)
+            self.time_base = 1 / rate
+        if codec == "mjpg":
+            # Each frame is a grayscale JPEG from libjpeg (cv2.imencode), muxed as is into the
+            # AVI by FFmpeg (PyAV): deterministic bytes, and a third of the size of OpenCV's own
+            # MJPG writer (which only writes 3-channel 4:4:4 JPEGs reliably).
+            self.stream = self.container.add_stream("mjpeg", rate=rate)
+            self.stream.width, self.stream.height, self.stream.pix_fmt = width, height, "yuvj420p"
+        elif codec == "raw":
+            self.stream = self.container.add_stream("rawvideo", rate=rate)
+            self.stream.width, self.stream.height, self.stream.pix_fmt = width, height, "gray"
+        else:
+            self.writer = tifffile.TiffWriter(str(path), bigtiff=True)
+
+    def write(self, frame: np.ndarray) -> None:
+        if self.codec == "mjpg":
+            ok, jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
+            if not ok:
+                raise DlposeError(f"OpenCV could not JPEG-encode frame {self.index} of {self.path}")
+            packet = av.Packet(jpeg.tobytes())
+            packet.stream, packet.time_base = self.stream, self.time_base
+            packet.pts = packet.dts = self.index
+            packet.is_keyframe = True
+            self.container.mux(packet)
+            self.index += 1
+        elif self.codec == "raw":
+            for packet in self.stream.encode(av.VideoFrame.from_ndarray(frame, format="gray")):
+                self.container.mux(packet)
+        else:
+            self.writer.write(frame, contiguous=True, photometric="minisblack")
+
+    def close(self) -> None:
+        if self.codec == "mjpg":
+            self.container.close()
+        elif self.codec == "raw":
+            for packet in self.stream.encode():
+                self.container.mux(packet)
+            self.container.close()
+        else:
+            self.writer.close()
+
+
+def video_suffix(codec: str) -> str:
+    return ".tif" if codec == "tiff" else ".avi"
+
+
+# --- simulation -----------------------------------------------------------------------------
+def video_ids(n: int) -> list[str]:
+    return [f"larva_{i:02d}" for i in range(n)]
+
+
+def larva_motion(params: Params, index: int, seed: int) -> tuple[Motion, float, str]:
+    """The motion of larva `index`: (Motion, rest body length px, larvaworld track name)."""
+    motion_seed = np.random.SeedSequence([seed, index, 0])
+    rng = np.random.default_rng(motion_seed)
+    length = params.body_length_mm * params.scale * rng.uniform(0.9, 1.1)
+    plan = make_body_plan(length, params.width_ratio)
+    width, height = params.size
+    view_radius = min(params.dish_mm * params.scale, width, height) / 2
+    # Keep the trail inside the wall by what a cast and the half width can add on top of it.
+    arena = Arena(center=(width / 2, height / 2), radius=view_radius - 0.45 * length)
+    if params.drive == "procedural":
+        larva = ProceduralLarva(plan, arena, params.fps, rng)
+        return larva.simulate(params.n_frames), length, ""
+    from stages.simulation.playback import playback_motion
+
+    motion, track = playback_motion(plan, arena, params.fps, params.n_frames, index, rng)
+    return motion, length, track
+
+
+def simulate_video(
+    params: Params,
+    index: int,
+    seed: int,
+    videos_dir: Path,
+    truth_dir: Path,
+    progress: Callable[[Iterable, int, str], Iterator] | None = None,
+) -> str:
+    """Render one video and write its truth; returns the video id."""
+    video_id = video_ids(params.larvae)[index]
+    motion, length, track = larva_motion(params, index, seed)
+    keypoints = contour_from_centerline(motion.nodes, motion.half_widths).astype(np.float32)
+    calcium = calcium_trace(motion.shortening, params.fps)
+    look_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 1]))
+    look = replace(params.look, signal=params.look.signal * look_rng.uniform(0.85, 1.15))
+    noise_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 2]))
+    width, height = params.size
+    renderer = Renderer(width, height, look, body_texture(look_rng), noise_rng)
+    n = params.n_frames
+    time_s = np.arange(n) / params.fps
+    bleach = np.exp(-time_s / params.bleach_tau_s)
+    video_file = video_id + video_suffix(params.codec)
+    sink = VideoSink(
+        videos_dir / video_file, params.codec, params.fps, params.size, params.jpeg_quality
+    )
+    frames = range(n) if progress is None else progress(range(n), n, video_id)
+    try:
+        for t in frames:
+            # Render from the float32 keypoints the truth stores: the truth is the drawn pose.
+            sink.write(renderer.render(keypoints[t].astype(np.float64), calcium[t], bleach[t]))
+    finally:
+        sink.close()
+    poly = body_polygon(keypoints)
+    box = np.concatenate([poly.min(axis=1), poly.max(axis=1)], axis=1).astype(np.float32)
+    out = truth_dir / video_id
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez(
+        out / TRUTH_FILE,
+        keypoints=keypoints,
+        frame=np.arange(n, dtype=np.int64),
+        time_s=time_s,
+        state=motion.state.astype(np.int8),
+        state_names=np.array(STATE_NAMES),
+        box=box,
+        shortening=motion.shortening.astype(np.float32),
+        calcium=calcium,
+        fps=np.float64(params.fps),
+        width=np.int64(width),
+        height=np.int64(height),
+        px_per_mm=np.float64(params.scale),
+        body_length_px=np.float64(length),
+        seed=np.int64(seed),
+        video_file=np.array(video_file),
+        drive=np.array(params.drive),
+        track=np.array(track),
+    )
+    return video_id
+
+
+def simulate(
+    params: Params, seed: int, videos_dir: Path, truth_dir: Path, progress=None, log=None
+) -> list[str]:
+    """Simulate all videos into videos_dir and truth_dir (the stage and the command share this)."""
+    videos_dir.mkdir(parents=True, exist_ok=True)
+    truth_dir.mkdir(parents=True, exist_ok=True)
+    ids = []
+    for index in range(params.larvae):
+        start = time.perf_counter()
+        ids.append(simulate_video(params, index, seed, videos_dir, truth_dir, progress))
+        if log is not None:
+            rate = params.n_frames / (time.perf_counter() - start)
+            log.info("simulated %s: %d frames, %.0f frames/s", ids[-1], params.n_frames, rate)
+    return ids
+
+
+def run(ctx: Context) -> None:
+    params: Params = ctx.params
+    start = time.perf_counter()
+    ids = simulate(
+        params,
+        ctx.seed,
+        ctx.outputs["videos"],
+        ctx.outputs["truth"],
+        progress=lambda it, total, desc: ctx.progress(it, total=total, desc=desc),
+        log=ctx.log,
+    )
+    ctx.set_items(ids, artifact="truth")
+    ctx.metric("simulate.fps", params.larvae * params.n_frames / (time.perf_counter() - start))
+
+
+STAGE = Stage(
+    name="simulate",
+    run=run,
+    inputs=(),
+    outputs=("videos", "truth"),
+    params=Params,
+    scope="once",
+    code=(
+        "stages.simulation.body",
+        "stages.simulation.behaviour",
+        "stages.simulation.render",
+        "stages.simulation.playback",
+    ),
+    doc="synthetic GCaMP larva videos (100 FPS) with exact ground truth",
+)
+
+
+# --- command --------------------------------------------------------------------------------
+def _configure(parser: argparse.ArgumentParser) -> None:
+    d = Params()
+    parser.add_argument("--out", type=Path, required=True, help="writes OUT/videos and OUT/truth")
+    parser.add_argument("--larvae", type=int, default=d.larvae)
+    parser.add_argument("--seconds", type=float, default=d.seconds)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fps", type=float, default=d.fps)
+    parser.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), default=d.size)
+    parser.add_argument("--px-per-mm", type=float, default=None, help="default: min(size) / 4 mm")
+    parser.add_argument("--drive", default=d.drive, help=f"one of {', '.join(DRIVES)}")
+    parser.add_argument("--codec", default=d.codec, help=f"one of {', '.join(CODECS)}")
+    parser.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also write the figure (synthetic beside real frames) and the "
+        "kinematics table (Markdown + CSV) to DIR",
+    )
+    parser.add_argument(
+        "--reference",
+        type=Path,
+        default=Path("../shared/reference/dlpose_real_crop.gif"),
+        help="real reference frames for the figure (a GIF)",
+    )
+
+
+def _command(args: argparse.Namespace) -> int:
+    try:
+        params = Params(
+            larvae=args.larvae,
+            seconds=args.seconds,
+            fps=args.fps,
+            size=tuple(args.size),
+            px_per_mm=args.px_per_mm,
+            drive=args.drive,
+            codec=args.codec,
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    log = logging.getLogger("dlpose")
+    truth_dir = args.out / "truth"
+    ids = simulate(params, args.seed, args.out / "videos", truth_dir, log=log)
+    (truth_dir / "items.json").write_text(json.dumps(ids, indent=1))
+    print(f"wrote {len(ids)} videos to {args.out / 'videos'} and their truth to {truth_dir}")
+    if args.report is not None:
+        from stages.simulation.kinematics import write_report
+
+        for path in write_report(args.out, args.report, args.reference):
+            print(f"wrote {path}")
+    return 0
+
+
+COMMAND = Command(
+    name="simulate",
+    help="render synthetic GCaMP larva videos with ground truth (and optionally a report)",
+    configure=_configure,
+    run=_command,
+)
+
+
+# --- benchmark ------------------------------------------------------------------------------
+def render_fps(params: Params, n_frames: int = 100) -> float:
+    """Frames per second of the renderer alone, for a procedural larva at params' size."""
+    motion, _, _ = larva_motion(replace(params, seconds=n_frames / params.fps, larvae=1), 0, 0)
+    keypoints = contour_from_centerline(motion.nodes, motion.half_widths)
+    calcium = calcium_trace(motion.shortening, params.fps)
+    width, height = params.size
+    renderer = Renderer(
+        width, height, params.look, body_texture(np.random.default_rng(0)), np.random.default_rng(1)
+    )
+    renderer.render(keypoints[0], calcium[0], 1.0)  # warm-up
+    start = time.perf_counter()
+    for t in range(n_frames):
+        renderer.render(keypoints[t], calcium[t], 1.0)
+    return n_frames / (time.perf_counter() - start)
+
+
+def benchmark() -> dict[str, float]:
+    return {
+        "simulate.fps_demo": render_fps(demo_params(), 400),
+        "simulate.fps_2000": render_fps(Params(size=(2000, 2000)), 40),
+    }

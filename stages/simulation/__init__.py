@@ -1,0 +1,1 @@
+"""Helpers of the `simulate` stage: body model, drives, renderer, annotator, report."""

@@ -1,0 +1,99 @@
+"""labelme JSON of the 22 keypoints, and the simulated annotator that writes it."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from labelme import LabelFile
+
+from pipeline.errors import InputError
+from stages.labelme_format import read_annotation, write_annotation
+from stages.simulation.annotator import AnnotatorSettings, annotate
+from stages.skeleton import KEYPOINT_NAMES, PAIRS, body_length
+from tests.stages.peristalsis import crawl
+
+
+@pytest.fixture
+def image(tmp_path):
+    path = tmp_path / "frames" / "f0000.png"
+    path.parent.mkdir()
+    cv2.imwrite(str(path), np.zeros((120, 160), np.uint8))
+    return path
+
+
+def test_round_trip_and_labelme_opens_it(tmp_path, image):
+    kp = np.random.default_rng(0).uniform(10, 100, (22, 2)).astype(np.float32)
+    kp[5] = np.nan  # not clicked
+    json_path = write_annotation(tmp_path / "frames" / "f0000.json", "f0000.png", kp, 160, 120)
+    back = read_annotation(json_path)
+    np.testing.assert_array_equal(back.keypoints, kp)
+    assert (back.width, back.height, back.simulated) == (160, 120, False)
+    opened = LabelFile(str(json_path))  # labelme itself loads it, image and all
+    labels = [s["label"] for s in opened.shapes]
+    assert labels == [n for i, n in enumerate(KEYPOINT_NAMES) if i != 5]
+    assert all(s["shape_type"] == "point" for s in opened.shapes)
+
+
+def test_absolute_image_path_is_stored_relative(tmp_path, image):
+    json_path = write_annotation(tmp_path / "frames" / "a.json", image, np.zeros((22, 2)), 160, 120)
+    assert json.loads(json_path.read_text())["imagePath"] == "f0000.png"
+
+
+@pytest.mark.parametrize(
+    ("shape", "message"),
+    [
+        ({"label": "nose", "points": [[1, 2]], "shape_type": "point"}, "unknown label"),
+        ({"label": "head", "points": [[1, 2], [3, 4]], "shape_type": "line"}, "single point"),
+    ],
+)
+def test_bad_files_name_the_problem(tmp_path, shape, message):
+    path = tmp_path / "bad.json"
+    path.write_text(
+        json.dumps({"shapes": [shape], "imagePath": "x.png", "imageWidth": 9, "imageHeight": 9})
+    )
+    with pytest.raises(InputError, match=message):
+        read_annotation(path)
+    path.write_text("{not json")
+    with pytest.raises(InputError, match="not a readable labelme JSON"):
+        read_annotation(path)
+
+
+def test_annotator_click_noise_and_marking(tmp_path, image):
+    truth = crawl(60, body_length=100.0)
+    jsons = [tmp_path / "frames" / f"f{i:04d}.json" for i in range(60)]
+    slips = annotate(
+        jsons,
+        ["f0000.png"] * 60,
+        truth,
+        (1000, 1000),
+        np.random.default_rng(0),
+        AnnotatorSettings(swap_rate=0.0, misplace_rate=0.0),
+    )
+    assert slips == []
+    read = [read_annotation(p) for p in jsons]
+    assert all(a.simulated and "simulated" in a.description for a in read)
+    error = np.stack([a.keypoints for a in read]) - truth
+    noise_sd = error.std() / body_length(truth).mean()
+    assert noise_sd == pytest.approx(0.01, rel=0.15)
+
+
+def test_annotator_reports_its_slips(tmp_path, image):
+    truth = crawl(40, body_length=100.0)
+    jsons = [tmp_path / "frames" / f"f{i:04d}.json" for i in range(40)]
+    settings = AnnotatorSettings(click_noise=0.0, swap_rate=0.25, misplace_rate=0.02)
+    slips = annotate(
+        jsons, ["f0000.png"] * 40, truth, (1000, 1000), np.random.default_rng(1), settings
+    )
+    swapped = {s.json_path for s in slips if s.kind == "swap_sides"}
+    misplaced = {(s.json_path, k) for s in slips if s.kind == "misplaced" for k in s.keypoints}
+    assert swapped and misplaced
+    for path, true in zip(jsons, truth, strict=True):
+        got = read_annotation(path).keypoints
+        expected = true.copy()
+        if path in swapped:
+            expected[PAIRS[:, 0]], expected[PAIRS[:, 1]] = true[PAIRS[:, 1]], true[PAIRS[:, 0]]
+        wrong = np.linalg.norm(got - expected, axis=1) > 1.0
+        assert {k for k in np.nonzero(wrong)[0]} == {k for p, k in misplaced if p == path}
