@@ -50,6 +50,7 @@ class Job:
     device: str
     seed: int
     threads: int
+    jobs: int
     show_progress: bool
 
     @property
@@ -94,6 +95,7 @@ def execute(job: Job) -> Result:
             device=job.device,
             seed=job.seed,
             item=job.item,
+            jobs=job.jobs,
             show_progress=job.show_progress,
         )
         job.stage.run(ctx)
@@ -338,6 +340,7 @@ class Runner:
             device=self.device,
             seed=self.config.run.seed,
             threads=threads,
+            jobs=self.jobs if item is None else 1,
             show_progress=self.show_progress,
         )
 

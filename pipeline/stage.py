@@ -73,6 +73,7 @@ class Context:
     device: str
     seed: int
     item: str | None = None
+    jobs: int = 1  # worker processes a once-scoped stage may use for a fan-out of its own
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("dlpose"))
     show_progress: bool = True
     metrics: dict[str, float] = field(default_factory=dict)

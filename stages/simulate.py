@@ -24,10 +24,13 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import multiprocessing
 import time
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from fractions import Fraction
+from functools import partial
 from pathlib import Path
 from typing import Literal
 
@@ -360,18 +363,37 @@ def simulate_video(
 
 
 def simulate(
-    params: Params, seed: int, videos_dir: Path, truth_dir: Path, progress=None, log=None
+    params: Params,
+    seed: int,
+    videos_dir: Path,
+    truth_dir: Path,
+    progress=None,
+    log=None,
+    jobs: int = 1,
 ) -> list[str]:
-    """Simulate all videos into videos_dir and truth_dir (the stage and the command share this)."""
+    """Simulate all videos into videos_dir and truth_dir (the stage and the command share this).
+
+    With jobs > 1 the larvae render in that many processes; each larva has its own random
+    streams (seeded by (seed, index)), so the files are the same whatever the number of jobs.
+    """
     videos_dir.mkdir(parents=True, exist_ok=True)
     truth_dir.mkdir(parents=True, exist_ok=True)
-    ids = []
-    for index in range(params.larvae):
-        start = time.perf_counter()
-        ids.append(simulate_video(params, index, seed, videos_dir, truth_dir, progress))
-        if log is not None:
-            rate = params.n_frames / (time.perf_counter() - start)
-            log.info("simulated %s: %d frames, %.0f frames/s", ids[-1], params.n_frames, rate)
+    start = time.perf_counter()
+    if jobs > 1 and params.larvae > 1:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(jobs, params.larvae), mp_context=context) as pool:
+            render = partial(
+                simulate_video, params, seed=seed, videos_dir=videos_dir, truth_dir=truth_dir
+            )
+            ids = list(pool.map(render, range(params.larvae)))
+    else:
+        ids = [
+            simulate_video(params, index, seed, videos_dir, truth_dir, progress)
+            for index in range(params.larvae)
+        ]
+    if log is not None:
+        rate = params.larvae * params.n_frames / (time.perf_counter() - start)
+        log.info("simulated %d videos of %d frames: %.0f frames/s", len(ids), params.n_frames, rate)
     return ids
 
 
@@ -385,6 +407,7 @@ def run(ctx: Context) -> None:
         ctx.outputs["truth"],
         progress=lambda it, total, desc: ctx.progress(it, total=total, desc=desc),
         log=ctx.log,
+        jobs=ctx.jobs,
     )
     ctx.set_items(ids, artifact="truth")
     ctx.metric("simulate.fps", params.larvae * params.n_frames / (time.perf_counter() - start))
@@ -414,6 +437,7 @@ def _configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--larvae", type=int, default=d.larvae)
     parser.add_argument("--seconds", type=float, default=d.seconds)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--jobs", type=int, default=1, help="render larvae in N processes")
     parser.add_argument("--fps", type=float, default=d.fps)
     parser.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), default=d.size)
     parser.add_argument("--px-per-mm", type=float, default=None, help="default: min(size) / 4 mm")
@@ -450,7 +474,9 @@ def _command(args: argparse.Namespace) -> int:
         raise ConfigError(str(exc)) from None
     log = logging.getLogger("dlpose")
     truth_dir = args.out / "truth"
-    ids = simulate(params, args.seed, args.out / "videos", truth_dir, log=log)
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
+    ids = simulate(params, args.seed, args.out / "videos", truth_dir, log=log, jobs=args.jobs)
     (truth_dir / "items.json").write_text(json.dumps(ids, indent=1))
     print(f"wrote {len(ids)} videos to {args.out / 'videos'} and their truth to {truth_dir}")
     if args.report is not None:

@@ -122,10 +122,11 @@ def test_calcium_rises_fast_and_decays_slowly():
     assert 0.2 < ca[60 + 35, 0] < 0.5  # one decay constant (0.35 s) later: about 1/e
 
 
-def test_same_seed_gives_identical_files(tmp_path):
+def test_same_seed_gives_identical_files_whatever_the_jobs(tmp_path):
     for name in ("a", "b", "c"):
         seed = 1 if name == "c" else 0
-        sim.simulate(TINY, seed, tmp_path / name / "videos", tmp_path / name / "truth")
+        jobs = 2 if name == "b" else 1
+        sim.simulate(TINY, seed, tmp_path / name / "videos", tmp_path / name / "truth", jobs=jobs)
     for rel in ("videos/larva_00.avi", "videos/larva_01.avi", "truth/larva_00/truth.npz"):
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes()
         assert (tmp_path / "a" / rel).read_bytes() != (tmp_path / "c" / rel).read_bytes()
