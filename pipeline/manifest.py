@@ -7,6 +7,7 @@ warnings) is for people and for metrics.json.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import inspect
@@ -14,6 +15,7 @@ import json
 import platform
 import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 from pipeline.stage import Stage
@@ -32,16 +34,40 @@ def write(folder: Path, data: dict[str, Any]) -> None:
     write_json_atomic(folder / MANIFEST, data)
 
 
-def code_hash(stage: Stage) -> str:
-    """sha256 of the source of the stage's module and of the extra modules it names."""
-    digest = hashlib.sha256()
-    modules = [stage.run.__module__, *stage.code]
-    for name in modules:
+def code_modules(stage: Stage) -> list[str]:
+    """The stage's module, the modules it names in `code`, and every module of the same package
+    they use at module level (found through their globals, transitively), so that an edit of a
+    helper module such as stages.skeleton reruns the stages built on it. The package's own
+    __init__ (the registry) is left out: listing a new stage must not rerun the others."""
+    root = stage.run.__module__.split(".")[0]
+    todo = [stage.run.__module__, *stage.code]
+    seen: set[str] = set()
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
         module = sys.modules.get(name) or importlib.import_module(name)
-        try:
-            digest.update(Path(inspect.getsourcefile(module)).read_bytes())
-        except (TypeError, OSError):
-            digest.update(name.encode())
+        if name == root and hasattr(module, "__path__"):
+            continue  # the package's __init__: the registry
+        seen.add(name)
+        for value in vars(module).values():
+            used = (
+                value.__name__
+                if isinstance(value, ModuleType)
+                else getattr(value, "__module__", None)
+            )
+            if isinstance(used, str) and used.split(".")[0] == root:
+                todo.append(used)
+    return sorted(seen)
+
+
+def code_hash(stage: Stage) -> str:
+    """sha256 of the source of every module in code_modules(stage)."""
+    digest = hashlib.sha256()
+    for name in code_modules(stage):
+        digest.update(name.encode() + b"\0")
+        with contextlib.suppress(TypeError, OSError):  # no source (compiled): the name stands in
+            digest.update(Path(inspect.getsourcefile(sys.modules[name])).read_bytes())
     return digest.hexdigest()[:16]
 
 

@@ -10,6 +10,7 @@ from stages import (
     clips,
     downsample,
     ingest,
+    path2pose,
     score_clips,
     score_smooth,
     simulate,
@@ -30,6 +31,18 @@ STAGES = [
     smooth.STAGE,
     score_smooth.STAGE,
     windows.STAGE,
+    path2pose.train.STAGE,
+    path2pose.synthesize.STAGE,
 ]
-COMMANDS = [simulate.COMMAND, windows.COMMAND]
-BENCHMARKS = [simulate.benchmark, downsample.benchmark, score_smooth.benchmark]
+COMMANDS = [
+    simulate.COMMAND,
+    windows.COMMAND,
+    path2pose.train.COMMAND,
+    path2pose.synthesize.COMMAND,
+]
+BENCHMARKS = [
+    simulate.benchmark,
+    downsample.benchmark,
+    score_smooth.benchmark,
+    path2pose.bench.benchmark,
+]

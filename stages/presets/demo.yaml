@@ -11,3 +11,31 @@ simulate:
 
 windows:
   step: 5            # twice the paper's overlap: more windows from the demo's 10 minutes of video
+
+# A 147k-parameter Path2Pose (the paper's: 2.0 M) that trains in minutes on 2 CPU cores.
+# Learning rates are raised from the paper's 1e-4 / 5e-4: at those, 10 epochs learn almost nothing.
+train-path2pose:
+  batch_size: 64
+  epochs: 10
+  lr_g: 1.0e-3
+  lr_d: 1.0e-3
+  pose_hidden: 32
+  pose_out: 32
+  mix_hidden: 64
+  mix_out: 32
+  enc_d_model: 64
+  enc_d_k: 16
+  enc_d_v: 16
+  enc_d_inner: 128
+  enc_heads: 4
+  enc_layers: 2
+  dec_embed: 64
+  dec_widths: [32, 16]
+  dec_d_model: 32
+  dec_d_k: 16
+  dec_d_v: 16
+  dec_d_inner: 64
+  dec_heads: 2
+  dec_t_hidden: 32
+  head_hidden: 32
+  disc_channels: [32, 64, 64, 64, 128]

@@ -1,0 +1,347 @@
+"""Path2Pose: the generator (initial poses + guiding head path -> poses) and its 3D-CNN critic.
+
+Architecture facts from shared/spec/path2pose.md (Chen et al. 2023 and their public code);
+the code is ours. At the paper's sizes (the defaults of `Path2PoseConfig`) the generator has
+1,998,290 parameters and the discriminator 1,709,953, as in the public implementation.
+
+Layout: every per-(frame, keypoint) tensor is kept as (batch, frames, keypoints, channels), so
+that the per-keypoint Linear and BatchNorm layers are single matmuls / channel reductions over
+a flattened (rows, channels) view and the temporal convolutions run on a channels-last view
+(a permute, no copy). Speed-ups that keep the spec's math exactly:
+- the decoder's first Linear(302 -> 256) acts on [encoder output (200), c_pose (100)] repeated
+  for each of the 22 keypoints joined with that keypoint's last initial coordinates (2); it is
+  evaluated as (per-frame part) + (per-keypoint part), broadcast-added, instead of on the
+  repeated 302-wide tensor (22x fewer multiply-adds for the largest layer, same parameters);
+- query, key and value projections are one fused Linear (same parameter count as three);
+- attention itself is torch's fused scaled_dot_product_attention.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.nn.utils.parametrizations import spectral_norm
+
+from stages.skeleton import GRID_INDEX, HEAD, N_KEYPOINTS
+
+
+@dataclass(frozen=True)
+class Path2PoseConfig:
+    """Sizes of both networks; defaults are the paper's / public code's."""
+
+    n_init: int = 5  # K initial poses
+    n_synth: int = 35  # N synthesized poses per piece
+    n_keypoints: int = N_KEYPOINTS
+    # 1. pose encoder (Linear, LSTM, LSTM -> c_pose)
+    pose_hidden: int = 100
+    pose_out: int = 100
+    # 2. noise: 2 Gaussian values per synthesized frame, times 0.1
+    noise_dim: int = 2
+    noise_scale: float = 0.1
+    # 3. ResNet "Mix" block
+    mix_hidden: int = 256
+    mix_out: int = 100
+    # 4. path encoder: post-norm transformer over time
+    enc_d_model: int = 200
+    enc_d_k: int = 64
+    enc_d_v: int = 64
+    enc_d_inner: int = 512
+    enc_heads: int = 8
+    enc_layers: int = 2
+    enc_dropout: float = 0.1
+    # 6. AttnCnNet decoder: embedding width, then one block per output width
+    dec_embed: int = 256
+    dec_widths: tuple[int, ...] = (64, 32)
+    dec_d_model: int = 100
+    dec_d_k: int = 64
+    dec_d_v: int = 64
+    dec_d_inner: int = 128
+    dec_heads: int = 4
+    dec_t_hidden: int = 64
+    dec_t_kernel: int = 5
+    dec_dropout: float = 0.0
+    # Dropout on the attention probabilities: the path encoder's 0.1; the decoder's follows
+    # dec_dropout (the spec gives the decoder no dropout; the public code's attention class
+    # hard-wires 0.1 there). Zero lets the decoder use torch's fused CPU attention kernel,
+    # which has no dropout, for its 35 x 22 x batch tiny attention problems.
+    # 7. output head per keypoint
+    head_hidden: int = 64
+    # Discriminator: widths of its five hidden Conv3d layers.
+    disc_channels: tuple[int, int, int, int, int] = (128, 256, 256, 256, 512)
+
+    def __post_init__(self):
+        for name in ("n_init", "n_synth", "pose_hidden", "pose_out", "mix_hidden", "mix_out",
+                     "enc_d_model", "enc_d_k", "enc_d_v", "enc_d_inner", "enc_heads",
+                     "enc_layers", "dec_embed", "dec_d_model", "dec_d_k", "dec_d_v",
+                     "dec_d_inner", "dec_heads", "dec_t_hidden", "head_hidden"):  # fmt: skip
+            if getattr(self, name) < 1:
+                raise ValueError(f"Path2PoseConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.dec_t_kernel < 1 or self.dec_t_kernel % 2 == 0:
+            raise ValueError(f"Path2PoseConfig.dec_t_kernel must be odd, got {self.dec_t_kernel}")
+        if not self.dec_widths or min(self.dec_widths) < 1:
+            raise ValueError(f"Path2PoseConfig.dec_widths must be positive, got {self.dec_widths}")
+        if len(self.disc_channels) != 5 or min(self.disc_channels) < 1:
+            raise ValueError(
+                f"Path2PoseConfig.disc_channels must be 5 positive widths, got {self.disc_channels}"
+            )
+        if self.n_init + self.n_synth != 40:
+            # The discriminator's kernel/stride stack reduces exactly 40 frames to one score.
+            raise ValueError(
+                f"Path2PoseConfig: n_init + n_synth must be 40 (the discriminator's window), got "
+                f"{self.n_init} + {self.n_synth}"
+            )
+
+    @property
+    def n_frames(self) -> int:
+        return self.n_init + self.n_synth
+
+
+def sinusoid_table(length: int, d_model: int) -> torch.Tensor:
+    """The transformer's sinusoidal positional encoding, (length, d_model)."""
+    position = torch.arange(length, dtype=torch.float32)[:, None]
+    rate = torch.exp(torch.arange(0, d_model, 2, dtype=torch.float32) * (-math.log(1e4) / d_model))
+    table = torch.zeros(length, d_model)
+    table[:, 0::2] = torch.sin(position * rate)
+    table[:, 1::2] = torch.cos(position * rate[: d_model // 2])
+    return table
+
+
+def batch_norm_rows(norm: nn.BatchNorm1d, x: torch.Tensor) -> torch.Tensor:
+    """BatchNorm over every leading axis of x (..., C): the same statistics as BatchNorm1d on
+    (batch, C, time) or BatchNorm2d on (batch, C, time, keypoint), without the transposes."""
+    return norm(x.reshape(-1, x.shape[-1])).view(x.shape)
+
+
+class EncoderLayer(nn.Module):
+    """Post-norm transformer layer with explicit per-head widths d_k / d_v.
+
+    nn.TransformerEncoderLayer ties the head width to d_model / heads (200 / 8 = 25), but the
+    paper's layers project to 8 x 64 (and 4 x 64 from d_model 100), so the projections are ours
+    and the attention is torch's scaled_dot_product_attention.
+    """
+
+    def __init__(self, d_model, d_k, d_v, d_inner, heads, dropout, attn_dropout):
+        super().__init__()
+        self.heads, self.d_k, self.d_v = heads, d_k, d_v
+        self.qkv = nn.Linear(d_model, heads * (2 * d_k + d_v))
+        self.proj = nn.Linear(heads * d_v, d_model)
+        self.norm1 = nn.LayerNorm(d_model)
+        self.ff1 = nn.Linear(d_model, d_inner)
+        self.ff2 = nn.Linear(d_inner, d_model)
+        self.norm2 = nn.LayerNorm(d_model)
+        # p = 0 skips the module: nn.Dropout(0) would still cost a pass over the tensor.
+        self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
+        self.attn_dropout = attn_dropout
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (sequences, length, d_model)
+        n, length, _ = x.shape
+        h, dk, dv = self.heads, self.d_k, self.d_v
+        # One fused parameter, three matmuls: the backward then needs no scatter of the three
+        # gradients into one (rows, 3 x h x d) buffer, a full pass over the largest tensor.
+        weights = self.qkv.weight.split([h * dk, h * dk, h * dv])
+        biases = self.qkv.bias.split([h * dk, h * dk, h * dv])
+        q, k, v = (
+            F.linear(x, w, bias).view(n, length, h, -1).transpose(1, 2)
+            for w, bias in zip(weights, biases, strict=True)
+        )
+        p = self.attn_dropout if self.training else 0.0
+        att = F.scaled_dot_product_attention(q, k, v, dropout_p=p)
+        att = att.transpose(1, 2).reshape(n, length, h * dv)
+        x = self.norm1(x + self.dropout(self.proj(att)))
+        return self.norm2(x + self.dropout(self.ff2(F.relu(self.ff1(x)))))
+
+
+class Encoder(nn.Module):
+    """Linear embedding + sinusoidal positions + `layers` post-norm transformer layers."""
+
+    def __init__(self, length, d_in, d_model, d_k, d_v, d_inner, heads, layers, dropout,
+                 attn_dropout):  # fmt: skip
+        super().__init__()
+        self.embed = nn.Linear(d_in, d_model)
+        self.layers = nn.ModuleList(
+            EncoderLayer(d_model, d_k, d_v, d_inner, heads, dropout, attn_dropout)
+            for _ in range(layers)
+        )
+        self.register_buffer("positions", sinusoid_table(length, d_model), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (sequences, length, d_in)
+        x = self.embed(x) + self.positions
+        for layer in self.layers:
+            x = layer(x)
+        return x
+
+
+class PoseEncoder(nn.Module):
+    """Initial poses (B, K, 44) -> c_pose (B, pose_out)."""
+
+    def __init__(self, cfg: Path2PoseConfig):
+        super().__init__()
+        d_pose, hidden = 2 * cfg.n_keypoints, cfg.pose_hidden
+        self.embed = nn.Linear(d_pose, hidden)
+        self.norm1 = nn.BatchNorm1d(hidden)
+        self.lstm1 = nn.LSTM(hidden, hidden, batch_first=True)
+        self.norm2 = nn.BatchNorm1d(hidden)
+        self.lstm2 = nn.LSTM(hidden, hidden, batch_first=True)
+        self.norm3 = nn.BatchNorm1d(hidden)
+        self.out = nn.Linear(hidden, cfg.pose_out)
+
+    def forward(self, init: torch.Tensor) -> torch.Tensor:
+        x = F.leaky_relu(batch_norm_rows(self.norm1, self.embed(init)))
+        x, state = self.lstm1(x)
+        x, _ = self.lstm2(batch_norm_rows(self.norm2, x), state)  # started from lstm1's (h, c)
+        return self.out(batch_norm_rows(self.norm3, x)[:, -1])
+
+
+class Mix(nn.Module):
+    """ResNet block on [path, c_pose, noise] per frame."""
+
+    def __init__(self, d_in: int, hidden: int, d_out: int):
+        super().__init__()
+        self.fc1 = nn.Linear(d_in, hidden)
+        self.norm1 = nn.BatchNorm1d(hidden)
+        self.fc2 = nn.Linear(hidden, d_out)
+        self.shortcut = nn.Linear(d_in, d_out) if d_in != d_out else nn.Identity()
+        self.norm2 = nn.BatchNorm1d(d_out)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.fc2(F.leaky_relu(batch_norm_rows(self.norm1, self.fc1(x))))
+        return F.leaky_relu(batch_norm_rows(self.norm2, self.shortcut(x) + h))
+
+
+class TemporalConv(nn.Conv2d):
+    """Conv2d with a (kernel, 1) kernel over time and reflect padding, on (B, T, V, C) input.
+
+    The reflect padding is one gather along time in the (B, T, V, C) layout; its result,
+    permuted to (B, C, T, V), is a channels-last tensor that oneDNN convolves without a layout
+    copy, and the output permutes back the same way (F.pad would make two copies instead).
+    """
+
+    def __init__(self, d_in: int, d_out: int, kernel: int):
+        super().__init__(d_in, d_out, (kernel, 1))
+        self.pad = (kernel - 1) // 2
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        t, pad = x.shape[1], self.pad
+        inner = torch.arange(t, device=x.device)
+        reflect = torch.cat([inner[1 : pad + 1].flip(0), inner, inner[t - pad - 1 : t - 1].flip(0)])
+        padded = x.index_select(1, reflect).permute(0, 3, 1, 2)
+        return super().forward(padded).permute(0, 2, 3, 1)
+
+
+class AttnCnBlock(nn.Module):
+    """STGCN-style block with the spatial graph conv replaced by self-attention over keypoints."""
+
+    def __init__(self, cfg: Path2PoseConfig, d_in: int, d_out: int):
+        super().__init__()
+        self.spatial = Encoder(cfg.n_keypoints, d_in, cfg.dec_d_model, cfg.dec_d_k,
+                               cfg.dec_d_v, cfg.dec_d_inner, cfg.dec_heads, 1,
+                               cfg.dec_dropout, cfg.dec_dropout)  # fmt: skip
+        self.temporal1 = TemporalConv(cfg.dec_d_model, cfg.dec_t_hidden, cfg.dec_t_kernel)
+        self.norm1 = nn.BatchNorm1d(cfg.dec_t_hidden)
+        self.temporal2 = TemporalConv(cfg.dec_t_hidden, cfg.dec_t_hidden, cfg.dec_t_kernel)
+        self.norm2 = nn.BatchNorm1d(cfg.dec_t_hidden)
+        self.dense = nn.Linear(cfg.dec_t_hidden, d_out)  # the 1x1 conv
+        self.residual = nn.Linear(d_in, d_out) if d_in != d_out else nn.Identity()
+        self.norm3 = nn.BatchNorm1d(d_out)
+        self.dropout = nn.Dropout(cfg.dec_dropout) if cfg.dec_dropout > 0 else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, T, V, d_in)
+        b, t, v, c = x.shape
+        h = self.spatial(x.reshape(b * t, v, c)).view(b, t, v, -1)
+        h = F.leaky_relu(batch_norm_rows(self.norm1, self.temporal1(h)))
+        h = F.leaky_relu(batch_norm_rows(self.norm2, self.temporal2(h)))
+        h = self.dense(h) + self.residual(x)
+        return self.dropout(F.leaky_relu(batch_norm_rows(self.norm3, h)))
+
+
+class Generator(nn.Module):
+    """G(path (B, 35, 2), init (B, 5, 22, 2)) -> poses (B, 35, 22, 2) in the window's frame."""
+
+    def __init__(self, cfg: Path2PoseConfig | None = None):
+        super().__init__()
+        self.cfg = cfg = cfg or Path2PoseConfig()
+        self.pose_encoder = PoseEncoder(cfg)
+        self.mix = Mix(2 + cfg.pose_out + cfg.noise_dim, cfg.mix_hidden, cfg.mix_out)
+        self.path_encoder = Encoder(cfg.n_synth, cfg.mix_out, cfg.enc_d_model, cfg.enc_d_k,
+                                    cfg.enc_d_v, cfg.enc_d_inner, cfg.enc_heads, cfg.enc_layers,
+                                    cfg.enc_dropout, cfg.enc_dropout)  # fmt: skip
+        # Skip connection + decoder embedding: Linear over [encoder out, c_pose, last pose xy].
+        self.embed = nn.Linear(cfg.enc_d_model + cfg.pose_out + 2, cfg.dec_embed)
+        self.embed_norm = nn.BatchNorm1d(cfg.dec_embed)
+        widths = (cfg.dec_embed, *cfg.dec_widths)
+        self.blocks = nn.ModuleList(AttnCnBlock(cfg, a, b) for a, b in itertools.pairwise(widths))
+        self.head = nn.Sequential(
+            nn.Linear(widths[-1], cfg.head_hidden), nn.Tanh(), nn.Linear(cfg.head_hidden, 2)
+        )
+
+    def forward(self, path: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
+        check_shape("path", path, (cfg.n_synth, 2))
+        check_shape("init", init, (cfg.n_init, cfg.n_keypoints, 2))
+        b, t = path.shape[:2]
+        c_pose = self.pose_encoder(init.reshape(b, cfg.n_init, -1))  # (B, 100)
+        noise = torch.randn(b, t, cfg.noise_dim, device=path.device, dtype=path.dtype)
+        mixed = torch.cat([path, c_pose[:, None].expand(b, t, -1), noise * cfg.noise_scale], -1)
+        encoded = self.path_encoder(self.mix(mixed))  # (B, T, 200)
+        # The 302-feature Linear split by input block: per frame + per keypoint, broadcast.
+        w_enc, w_pose, w_xy = self.embed.weight.split([cfg.enc_d_model, cfg.pose_out, 2], dim=1)
+        per_frame = F.linear(encoded, w_enc, self.embed.bias) + F.linear(c_pose, w_pose)[:, None]
+        per_keypoint = F.linear(init[:, -1], w_xy)  # (B, V, 256)
+        x = per_frame[:, :, None, :] + per_keypoint[:, None, :, :]  # (B, T, V, 256)
+        x = F.leaky_relu(batch_norm_rows(self.embed_norm, x))
+        for block in self.blocks:
+            x = block(x)
+        return self.head(x)
+
+
+class Discriminator(nn.Module):
+    """D(poses (B, 40, 22, 2), path (B, 40, 2)) -> one LSGAN score per sequence (B,)."""
+
+    def __init__(self, cfg: Path2PoseConfig | None = None):
+        super().__init__()
+        self.cfg = cfg = cfg or Path2PoseConfig()
+        c1, c2, c3, c4, c5 = cfg.disc_channels
+        # Input (B, 4, 40 frames, 11 columns, 2 rows); the kernels reduce it to (1, 1, 1).
+        layers = [
+            nn.Conv3d(4, c1, 2), nn.LeakyReLU(),
+            nn.Conv3d(c1, c2, (3, 2, 1), stride=2), nn.LeakyReLU(),
+            nn.Conv3d(c2, c3, (3, 3, 1), stride=2), nn.LeakyReLU(),
+            nn.Conv3d(c3, c4, (3, 2, 1), stride=2), nn.LeakyReLU(),
+            nn.Conv3d(c4, c5, (4, 1, 1)), nn.Tanh(),
+            nn.Conv3d(c5, 1, 1),
+        ]  # fmt: skip
+        self.net = nn.Sequential(
+            *(spectral_norm(m) if isinstance(m, nn.Conv3d) else m for m in layers)
+        )
+        # (column, row) -> keypoint: transposed GRID_INDEX, so the grid axes are (11, 2).
+        self.register_buffer("grid", torch.as_tensor(GRID_INDEX.T.copy()), persistent=False)
+
+    def forward(self, poses: torch.Tensor, path: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
+        check_shape("poses", poses, (cfg.n_frames, cfg.n_keypoints, 2))
+        check_shape("path", path, (cfg.n_frames, 2))
+        grid = poses[:, :, self.grid]  # (B, 40, 11, 2, xy)
+        x = torch.cat([grid, path[:, :, None, None, :].expand_as(grid)], dim=-1)
+        x = x.permute(0, 4, 1, 2, 3)  # (B, 4, 40, 11, 2), channels-last 3D view
+        return self.net(x.contiguous(memory_format=torch.channels_last_3d)).reshape(-1)
+
+
+def check_shape(name: str, x: torch.Tensor, tail: tuple[int, ...]) -> None:
+    """Raise ValueError naming the tensor and both shapes unless x is (B, *tail)."""
+    if x.ndim != len(tail) + 1 or tuple(x.shape[1:]) != tail:
+        expected = ", ".join(("B", *map(str, tail)))
+        raise ValueError(f"{name} must have shape ({expected}), got {tuple(x.shape)}")
+
+
+def head_path(poses: torch.Tensor) -> torch.Tensor:
+    """The head keypoint over time: (..., T, 22, 2) -> (..., T, 2)."""
+    return poses[..., HEAD, :]
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

@@ -1,0 +1,546 @@
+"""train-path2pose: the Path2Pose GAN trained on the DLPose windows (paper 2.2, public code).
+
+LSGAN. The discriminator regresses 0.9 for real and 0.1 for synthesized sequences, as in the
+public code (the paper writes targets 1 and 0; the softened targets are what produced the
+published model, so they are the defaults). The generator's loss is MSE(D(fake), 0.9) plus
+alpha = 0.1 times the MSE between its synthesized head path and the guiding path. Adam with
+betas (0.5, 0.999) (the code; the paper says 0.99), lr 1e-4 (G) and 5e-4 (D), both scaled per
+epoch by exp(-0.0005 epoch) * 0.5 + 0.5. Incomplete last batches are skipped, as in the code.
+
+Output artifact `path2pose`: `checkpoint.pt` (both networks, both optimizers, both schedulers,
+the AMP scalers, the epoch, model config, params, RNG states, history, and the data facts that
+synthesis needs: scale, typical body length, real head speeds, real initial poses) and
+`history.csv` (one row per epoch: train losses, validation path error, learning rates).
+`resume` (a checkpoint path; `dlpose path2pose-train --resume`) continues a run exactly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable
+from contextlib import nullcontext
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+import torch.nn.functional as F
+
+from pipeline.command import Command
+from pipeline.errors import InputError
+from pipeline.stage import Context, Stage
+from stages.path2pose.metrics import path_cc, path_nmpjpe
+from stages.path2pose.model import Discriminator, Generator, Path2PoseConfig
+from stages.skeleton import HEAD, N_KEYPOINTS, body_length
+
+CHECKPOINT = "checkpoint.pt"
+HISTORY = "history.csv"
+CHECKPOINT_FORMAT = "dlpose.path2pose/1"
+#: Real head-speed series and initial pose sequences kept in the checkpoint for synthesis.
+N_SPEED_SERIES = 2048
+N_INIT_POSES = 64
+
+
+@dataclass(frozen=True)
+class Params:
+    batch_size: int = 256  # paper (the public code's default is 128)
+    epochs: int = 20000  # paper: up to 20,000 epochs on a V100
+    lr_g: float = 1e-4
+    lr_d: float = 5e-4
+    adam_betas: tuple[float, float] = (0.5, 0.999)  # public code; the paper writes (0.5, 0.99)
+    lr_decay: float = 0.0005  # per-epoch factor exp(-lr_decay * epoch) * (1 - lr_floor) + lr_floor
+    lr_floor: float = 0.5
+    path_weight: float = 0.1  # alpha, the weight of the path reconstruction loss
+    real_target: float = 0.9  # LSGAN targets of the public code (paper: 1 and 0)
+    fake_target: float = 0.1
+    checkpoint_every: int = 100  # epochs between checkpoint writes (and always the last)
+    val_windows: int = 1000  # test windows scored after every epoch (all: 0)
+    amp: bool = True  # mixed precision; used on CUDA only
+    resume: str | None = None  # a checkpoint.pt to continue from (same model config)
+    # Model sizes: the fields of Path2PoseConfig, same names, the paper's values.
+    pose_hidden: int = 100
+    pose_out: int = 100
+    noise_dim: int = 2
+    noise_scale: float = 0.1
+    mix_hidden: int = 256
+    mix_out: int = 100
+    enc_d_model: int = 200
+    enc_d_k: int = 64
+    enc_d_v: int = 64
+    enc_d_inner: int = 512
+    enc_heads: int = 8
+    enc_layers: int = 2
+    enc_dropout: float = 0.1
+    dec_embed: int = 256
+    dec_widths: tuple[int, ...] = (64, 32)
+    dec_d_model: int = 100
+    dec_d_k: int = 64
+    dec_d_v: int = 64
+    dec_d_inner: int = 128
+    dec_heads: int = 4
+    dec_t_hidden: int = 64
+    dec_t_kernel: int = 5
+    dec_dropout: float = 0.0
+    head_hidden: int = 64
+    disc_channels: tuple[int, int, int, int, int] = (128, 256, 256, 256, 512)
+
+    def __post_init__(self):
+        for name in ("batch_size", "epochs", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("lr_g", "lr_d"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if len(self.adam_betas) != 2 or not all(0 <= b < 1 for b in self.adam_betas):
+            raise ValueError(f"adam_betas must be two values in [0, 1), got {self.adam_betas}")
+        if not 0 <= self.lr_floor <= 1:
+            raise ValueError(f"lr_floor must be in [0, 1], got {self.lr_floor}")
+        if self.path_weight < 0:
+            raise ValueError(f"path_weight must be >= 0, got {self.path_weight}")
+        if self.val_windows < 0:
+            raise ValueError(f"val_windows must be >= 0, got {self.val_windows}")
+        self.model_config()  # validates the model sizes (ValueError naming the field)
+
+    def model_config(self) -> Path2PoseConfig:
+        """The Path2PoseConfig named by these params (its n_init/n_synth: the paper's 5 + 35)."""
+        return Path2PoseConfig(**model_fields(self))
+
+
+def model_fields(params: Params) -> dict:
+    names = {f.name for f in fields(Path2PoseConfig)}
+    return {f.name: getattr(params, f.name) for f in fields(params) if f.name in names}
+
+
+# ----------------------------------------------------------------------------------- data
+
+
+def load_windows(folder: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    """train (n, 40, 22, 2), test (m, 40, 22, 2) float32 and the dataset facts (scale, fps)."""
+    folder = Path(folder)
+    arrays = []
+    for name in ("train.npy", "test.npy"):
+        path = folder / name
+        if not path.is_file():
+            raise InputError(path, "missing (the `dataset` artifact holds train.npy and test.npy)")
+        try:
+            array = np.load(path, allow_pickle=False)
+        except ValueError as exc:
+            raise InputError(path, f"not a plain .npy array: {exc}") from None
+        if array.ndim != 4 or array.shape[1:] != (40, N_KEYPOINTS, 2):
+            raise InputError(path, f"expected windows (n, 40, 22, 2), got shape {array.shape}")
+        if len(array) == 0:
+            raise InputError(path, "holds no windows")
+        if not np.isfinite(array).all():
+            raise InputError(path, "holds NaN or infinite values (windows must be complete)")
+        arrays.append(array.astype(np.float32, copy=False))
+    facts = {"scale": 1.0, "units": "px", "fps": None}
+    scale_file = folder / "scale.json"
+    if scale_file.is_file():
+        facts.update(json.loads(scale_file.read_text()))
+    card = folder / "card.json"
+    if card.is_file():
+        facts["fps"] = json.loads(card.read_text()).get("fps")
+    return arrays[0], arrays[1], facts
+
+
+def data_summary(train: np.ndarray, facts: dict, rng: np.random.Generator) -> dict:
+    """What synthesis needs from the data, stored in the checkpoint so that it stands alone."""
+    heads = train[:, :, HEAD]
+    speeds = np.linalg.norm(np.diff(heads, axis=1), axis=-1)  # (n, 39) per-frame head speed
+    pick = rng.choice(len(train), size=min(N_SPEED_SERIES, len(train)), replace=False)
+    init_pick = rng.choice(len(train), size=min(N_INIT_POSES, len(train)), replace=False)
+    return {
+        "scale": float(facts["scale"]),
+        "units": str(facts.get("units", "px")),
+        "fps": None if facts.get("fps") is None else float(facts["fps"]),
+        "body_length": float(np.median(body_length(train[:, ::8]))),
+        "head_speeds": torch.from_numpy(speeds[np.sort(pick)].astype(np.float32)),
+        "init_poses": torch.from_numpy(train[np.sort(init_pick), :5].copy()),
+    }
+
+
+# ------------------------------------------------------------------------------- training
+
+
+def keep_freed_memory() -> None:
+    """Keep freed tensor memory in the process (glibc) instead of returning it to the OS.
+
+    glibc serves every large allocation with a fresh mmap and unmaps it on free, so each
+    training step page-faults and zero-fills gigabytes of activations anew; on this 2-core
+    machine that doubled the generator's step time. Serving them from the heap and never
+    trimming it makes the memory reusable. A no-op where glibc is not the C library.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return
+    m_trim_threshold, m_mmap_max = -1, -4  # from glibc's malloc.h
+    libc.mallopt(m_mmap_max, 0)
+    libc.mallopt(m_trim_threshold, 1 << 34)
+
+
+def lr_factor(epoch: int, decay: float, floor: float) -> float:
+    """The public code's per-epoch learning-rate factor (epoch counted from 0)."""
+    return math.exp(-decay * epoch) * (1 - floor) + floor
+
+
+class Trainer:
+    """Both networks, their optimizers, schedulers and AMP scalers, and one training step."""
+
+    def __init__(self, params: Params, device: str):
+        self.params, self.device = params, torch.device(device)
+        self.cfg = params.model_config()
+        self.G = Generator(self.cfg).to(self.device)
+        self.D = Discriminator(self.cfg).to(self.device)
+        betas = tuple(params.adam_betas)
+        self.opt_g = torch.optim.Adam(self.G.parameters(), lr=params.lr_g, betas=betas)
+        self.opt_d = torch.optim.Adam(self.D.parameters(), lr=params.lr_d, betas=betas)
+
+        def factor(epoch: int) -> float:
+            return lr_factor(epoch, params.lr_decay, params.lr_floor)
+
+        self.sched_g = torch.optim.lr_scheduler.LambdaLR(self.opt_g, factor)
+        self.sched_d = torch.optim.lr_scheduler.LambdaLR(self.opt_d, factor)
+        cuda = self.device.type == "cuda"
+        self.amp_dtype = None
+        if cuda and params.amp:
+            bf16 = torch.cuda.is_bf16_supported()
+            self.amp_dtype = torch.bfloat16 if bf16 else torch.float16
+        # Loss scaling is needed for float16 only; bfloat16 has float32's range.
+        scaling = self.amp_dtype == torch.float16
+        self.scaler_g = torch.amp.GradScaler("cuda", enabled=scaling)
+        self.scaler_d = torch.amp.GradScaler("cuda", enabled=scaling)
+
+    def autocast(self):
+        if self.amp_dtype is None:
+            return nullcontext()
+        return torch.autocast(device_type="cuda", dtype=self.amp_dtype)
+
+    def step(self, real: torch.Tensor) -> tuple[float, float, float]:
+        """One D update then one G update on a batch of real windows (B, 40, 22, 2)."""
+        p, k = self.params, self.cfg.n_init
+        init, path = real[:, :k], real[:, :, HEAD]
+        with self.autocast():
+            fake = self.G(path[:, k:], init)
+            fake_full = torch.cat([init, fake.to(real.dtype)], dim=1)
+            score_real = self.D(real, path)
+            score_fake = self.D(fake_full.detach(), path)
+            loss_d = 0.5 * (
+                F.mse_loss(score_real.float(), torch.full_like(score_real.float(), p.real_target))
+                + F.mse_loss(score_fake.float(), torch.full_like(score_fake.float(), p.fake_target))
+            )
+        self.opt_d.zero_grad(set_to_none=True)
+        self.scaler_d.scale(loss_d).backward()
+        self.scaler_d.step(self.opt_d)
+        self.scaler_d.update()
+
+        # D's weights get no gradient from G's loss (it would be discarded anyway): skipping
+        # it saves a third of the discriminator's backward pass.
+        self.D.requires_grad_(False)
+        with self.autocast():
+            score = self.D(fake_full, path).float()
+            loss_adv = F.mse_loss(score, torch.full_like(score, p.real_target))
+            loss_path = F.mse_loss(fake[:, :, HEAD].float(), path[:, k:])
+            loss_g = loss_adv + p.path_weight * loss_path
+        self.opt_g.zero_grad(set_to_none=True)
+        self.scaler_g.scale(loss_g).backward()
+        self.scaler_g.step(self.opt_g)
+        self.scaler_g.update()
+        self.D.requires_grad_(True)
+        return loss_d.item(), loss_adv.item(), loss_path.item()
+
+    @torch.inference_mode()
+    def synthesize(self, windows: np.ndarray, batch_size: int) -> np.ndarray:
+        """Poses (m, 35, 22, 2) from the real first 5 frames and real head path of windows."""
+        self.G.eval()
+        out = []
+        for start in range(0, len(windows), batch_size):
+            real = torch.from_numpy(windows[start : start + batch_size]).to(self.device)
+            k = self.cfg.n_init
+            with self.autocast():
+                out.append(self.G(real[:, k:, HEAD], real[:, :k]).float().cpu().numpy())
+        self.G.train()
+        return np.concatenate(out)
+
+    def state(self) -> dict:
+        return {
+            "generator": self.G.state_dict(),
+            "discriminator": self.D.state_dict(),
+            "opt_g": self.opt_g.state_dict(),
+            "opt_d": self.opt_d.state_dict(),
+            "sched_g": self.sched_g.state_dict(),
+            "sched_d": self.sched_d.state_dict(),
+            "scaler_g": self.scaler_g.state_dict(),
+            "scaler_d": self.scaler_d.state_dict(),
+        }
+
+    def load_state(self, state: dict) -> None:
+        self.G.load_state_dict(state["generator"])
+        self.D.load_state_dict(state["discriminator"])
+        self.opt_g.load_state_dict(state["opt_g"])
+        self.opt_d.load_state_dict(state["opt_d"])
+        self.sched_g.load_state_dict(state["sched_g"])
+        self.sched_d.load_state_dict(state["sched_d"])
+        self.scaler_g.load_state_dict(state["scaler_g"])
+        self.scaler_d.load_state_dict(state["scaler_d"])
+
+
+def evaluate_windows(trainer: Trainer, windows: np.ndarray, batch_size: int) -> dict[str, float]:
+    """Path MSE, path NMPJPE and path CC of the synthesized 35 frames of each window."""
+    k = trainer.cfg.n_init
+    synth = trainer.synthesize(windows, batch_size)[..., HEAD, :]
+    guide = windows[:, k:, HEAD]
+    nmpjpe = path_nmpjpe(synth, windows[:, k:])
+    cc = path_cc(guide, synth)
+    return {
+        "path_mse": float(((synth - guide) ** 2).mean()),
+        "path_nmpjpe": float(nmpjpe.mean()),
+        "path_nmpjpe_std": float(nmpjpe.std()),
+        "path_cc": float(np.nanmean(cc)),
+        "path_cc_std": float(np.nanstd(cc)),
+    }
+
+
+# ---------------------------------------------------------------------------- checkpoints
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """A checkpoint dict, read without pickle; InputError when it is not ours."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "checkpoint file not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a corrupt or foreign file
+        raise InputError(path, f"not a readable checkpoint: {exc}") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise InputError(path, f"not a dlpose Path2Pose checkpoint (format {CHECKPOINT_FORMAT})")
+    return ckpt
+
+
+def check_config(ckpt: dict, cfg: Path2PoseConfig, path: str | Path) -> None:
+    """InputError naming every model field in which the checkpoint differs from cfg."""
+    stored = ckpt["config"]
+    wanted = asdict(cfg)
+    diffs = []
+    for name in sorted(set(stored) | set(wanted)):
+        a, b = stored.get(name), wanted.get(name)
+        if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+            a, b = tuple(a), tuple(b)
+        if a != b:
+            diffs.append(f"{name} (checkpoint {a!r}, requested {b!r})")
+    if diffs:
+        raise InputError(path, "model config does not match the checkpoint: " + "; ".join(diffs))
+
+
+def config_of(ckpt: dict) -> Path2PoseConfig:
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["config"].items()}
+    return Path2PoseConfig(**values)
+
+
+def save_checkpoint(path: Path, ckpt: dict) -> None:
+    """Write atomically: an interrupted write never leaves a truncated checkpoint behind."""
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(ckpt, tmp)
+    os.replace(tmp, path)
+
+
+def _rng_state(device: torch.device, shuffle: torch.Generator) -> dict:
+    state = {"torch": torch.get_rng_state(), "shuffle": shuffle.get_state()}
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def _set_rng_state(state: dict, device: torch.device, shuffle: torch.Generator) -> None:
+    torch.set_rng_state(state["torch"])
+    shuffle.set_state(state["shuffle"])
+    if device.type == "cuda" and "cuda" in state:
+        torch.cuda.set_rng_state(state["cuda"], device)
+
+
+# ------------------------------------------------------------------------------ the loop
+
+
+def train(
+    train_windows: np.ndarray,
+    test_windows: np.ndarray,
+    params: Params,
+    out: Path,
+    *,
+    device: str = "cpu",
+    seed: int = 0,
+    data: dict | None = None,
+    progress: Callable[[Iterable, int, str], Iterable] | None = None,
+    warn: Callable[[str], None] = lambda message: None,
+) -> tuple[Trainer, list[dict]]:
+    """Train (or resume) to params.epochs; write out/checkpoint.pt and out/history.csv.
+
+    All randomness (weights, noise, dropout, batch order) comes from `seed` through torch
+    generators whose states are checkpointed, so a resumed run continues bit-identically on
+    the CPU. The caller's global torch RNG state is left as it was.
+    """
+    out = Path(out)
+    dev = torch.device(device)
+    cfg = params.model_config()
+    batch = params.batch_size
+    if len(train_windows) < batch:
+        warn(f"only {len(train_windows)} train windows: batch size {batch} -> {len(train_windows)}")
+        batch = len(train_windows)
+    val = test_windows[: params.val_windows or None]
+    ckpt = None
+    if params.resume:
+        ckpt = load_checkpoint(params.resume)
+        check_config(ckpt, cfg, params.resume)
+    forked = [dev] if dev.type == "cuda" else []
+    with torch.random.fork_rng(devices=forked):
+        torch.manual_seed(seed)
+        shuffle = torch.Generator().manual_seed(seed)
+        trainer = Trainer(params, device)
+        history: list[dict] = []
+        first_epoch = 1
+        if ckpt is not None:
+            trainer.load_state(ckpt)
+            _set_rng_state(ckpt["rng"], dev, shuffle)
+            history = list(ckpt["history"])
+            first_epoch = ckpt["epoch"] + 1
+            data = ckpt["data"]
+        data = data if data is not None else {}
+        epochs = range(first_epoch, params.epochs + 1)
+        steps_per_epoch = len(train_windows) // batch
+        iterator = progress(epochs, len(epochs), "epochs") if progress else epochs
+        train_tensor = torch.from_numpy(train_windows)
+        for epoch in iterator:
+            started = time.perf_counter()
+            order = torch.randperm(len(train_windows), generator=shuffle)
+            losses = []
+            for i in range(steps_per_epoch):
+                real = train_tensor[order[i * batch : (i + 1) * batch]].to(dev)
+                losses.append(trainer.step(real))
+            lr_g, lr_d = trainer.opt_g.param_groups[0]["lr"], trainer.opt_d.param_groups[0]["lr"]
+            trainer.sched_g.step()
+            trainer.sched_d.step()
+            d_loss, g_adv, g_path = np.mean(losses, axis=0)
+            scores = evaluate_windows(trainer, val, batch)
+            history.append({
+                "epoch": epoch, "d_loss": float(d_loss), "g_loss_adv": float(g_adv),
+                "g_loss_path": float(g_path),
+                "val_path_mse": scores["path_mse"], "val_path_nmpjpe": scores["path_nmpjpe"],
+                "val_path_cc": scores["path_cc"], "lr_g": lr_g, "lr_d": lr_d,
+                "seconds": time.perf_counter() - started,
+            })  # fmt: skip
+            pd.DataFrame(history).to_csv(out / HISTORY, index=False)
+            if epoch % params.checkpoint_every == 0 or epoch == params.epochs:
+                ckpt = {
+                    "format": CHECKPOINT_FORMAT,
+                    "epoch": epoch,
+                    "config": asdict(cfg),
+                    "params": asdict(params),
+                    **trainer.state(),
+                    "rng": _rng_state(dev, shuffle),
+                    "history": history,
+                    "data": data,
+                }
+                save_checkpoint(out / CHECKPOINT, ckpt)
+        if not history:
+            raise InputError(params.resume or out, f"nothing to train: epochs = {params.epochs}")
+    return trainer, history
+
+
+def run(ctx: Context) -> None:
+    params: Params = ctx.params
+    keep_freed_memory()
+    torch.set_num_threads(min(torch.get_num_threads(), os.cpu_count() or 1))
+    train_windows, test_windows, facts = load_windows(ctx.inputs["dataset"])
+    data = data_summary(train_windows, facts, ctx.rng)
+    ctx.log.info("train-path2pose: %d train / %d test windows on %s",
+                 len(train_windows), len(test_windows), ctx.device)  # fmt: skip
+    trainer, history = train(
+        train_windows, test_windows, params, ctx.out, device=ctx.device, seed=ctx.seed,
+        data=data, progress=lambda it, n, desc: ctx.progress(it, total=n, desc=desc),
+        warn=ctx.warn,
+    )  # fmt: skip
+    # The paper's path figures, on all test windows: real first 5 frames + real head path.
+    scores = evaluate_windows(trainer, test_windows, params.batch_size)
+    ctx.metric("path2pose.path_nmpjpe", scores["path_nmpjpe"])
+    ctx.metric("path2pose.path_cc", scores["path_cc"])
+    ctx.metric("path2pose.epochs", history[-1]["epoch"])
+
+
+STAGE = Stage(
+    name="train-path2pose",
+    run=run,
+    inputs=("dataset",),
+    outputs=("path2pose",),
+    params=Params,
+    scope="once",
+    code=("stages.path2pose.model", "stages.path2pose.metrics"),
+    doc="train the Path2Pose GAN (LSGAN + path loss) on the dataset's windows",
+)
+
+
+# ------------------------------------------------------------------ command (with --resume)
+
+
+def _configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--dataset", type=Path, required=True, help="a `dataset` artifact folder")
+    parser.add_argument("--out", type=Path, required=True, help="folder for checkpoint.pt")
+    parser.add_argument("--resume", type=Path, default=None, help="checkpoint.pt to continue")
+    parser.add_argument("--epochs", type=int, default=None, help="train up to this epoch")
+    parser.add_argument("--batch-size", type=int, default=None)
+    parser.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="any other Params field (e.g. dec_widths=16,8)")  # fmt: skip
+
+
+def _parse_override(text: str) -> tuple[str, object]:
+    name, _, value = text.partition("=")
+    kinds = {f.name: f.type for f in fields(Params)}
+    if name not in kinds:
+        raise InputError("--set", f"unknown field {name!r}")
+    default = getattr(Params(), name)
+    if isinstance(default, tuple):
+        item = type(default[0])
+        return name, tuple(item(v) for v in value.split(",") if v)
+    if isinstance(default, bool):
+        return name, value.lower() in ("1", "true", "yes")
+    return name, type(default)(value) if default is not None else value
+
+
+def _run_command(args: argparse.Namespace) -> int:
+    overrides = dict(_parse_override(text) for text in args.set)
+    if args.epochs is not None:
+        overrides["epochs"] = args.epochs
+    if args.batch_size is not None:
+        overrides["batch_size"] = args.batch_size
+    if args.resume is not None:
+        overrides["resume"] = str(args.resume)
+        # The resumed run is the stored run's params with the command's changes on top.
+        stored = load_checkpoint(args.resume)["params"]
+        base = {k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()}
+        params = Params(**{**base, **overrides})
+    else:
+        params = Params(**overrides)
+    keep_freed_memory()
+    args.out.mkdir(parents=True, exist_ok=True)
+    train_windows, test_windows, facts = load_windows(args.dataset)
+    data = data_summary(train_windows, facts, np.random.default_rng(args.seed))
+    train(train_windows, test_windows, params, args.out, device=args.device, seed=args.seed,
+          data=data, warn=print)  # fmt: skip
+    print(f"wrote {args.out / CHECKPOINT}")
+    return 0
+
+
+COMMAND = Command(
+    name="path2pose-train",
+    help="train Path2Pose on a dataset folder outside the pipeline (with --resume)",
+    configure=_configure,
+    run=_run_command,
+)

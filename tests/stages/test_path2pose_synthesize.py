@@ -1,0 +1,199 @@
+"""synthesize: the recursion, stitched real sequences, hand-drawn paths, the stage, the command."""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from PIL import Image
+
+from pipeline.errors import InputError
+from pipeline.stage import Context
+from stages.path2pose import synthesize as sy
+from stages.path2pose import train as tr
+from stages.path2pose.model import Generator
+from stages.skeleton import HEAD
+from tests.stages.path2pose_fixtures import TINY, TINY_CONFIG, crawl, make_dataset, windows_of
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> tuple[Path, Path]:
+    """(dataset folder, path2pose folder) after 1 epoch of a tiny model; test clips 200 frames."""
+    root = tmp_path_factory.mktemp("synth")
+    dataset = make_dataset(root / "dataset", n_test_clips=2, frames_per_clip=200)
+    train, test, facts = tr.load_windows(dataset)
+    params = tr.Params(batch_size=16, epochs=1, val_windows=4, **TINY)
+    data = tr.data_summary(train, facts, np.random.default_rng(0))
+    (root / "path2pose").mkdir()
+    tr.train(train[:32], test, params, root / "path2pose", data=data)
+    return dataset, root / "path2pose"
+
+
+class Spy(torch.nn.Module):
+    """A generator that records what it is given (and answers with a real tiny generator)."""
+
+    def __init__(self):
+        super().__init__()
+        torch.manual_seed(0)
+        self.inner = Generator(TINY_CONFIG)
+        self.cfg = self.inner.cfg
+        self.calls = []
+
+    def forward(self, path, init):
+        out = self.inner(path, init)
+        self.calls.append((path.clone(), init.clone(), out.clone()))
+        return out
+
+
+def test_recursion_is_continuous_and_recentred():
+    G = Spy()
+    init = torch.randn(2, 5, 22, 2) + torch.tensor([3.0, -2.0])
+    path = torch.cumsum(torch.full((2, 150, 2), 0.05), dim=1) + init[:, -1:, HEAD]
+    poses = sy.synthesize_long(G, init, path)
+    assert poses.shape == (2, 5 + 4 * 35, 22, 2)  # 150 frames: 4 whole pieces, 10 unused
+    assert torch.equal(poses[:, :5], init)
+    assert len(G.calls) == 4
+    for k, (piece_path, piece_init, local_out) in enumerate(G.calls):
+        # Each piece is generated in the frame of its first initial head...
+        assert torch.equal(piece_init[:, 0, HEAD], torch.zeros(2, 2))
+        previous = poses[:, 5 + 35 * k - 5 : 5 + 35 * k]  # the last 5 frames so far (global)
+        offset = previous[:, 0, HEAD]
+        # ...and its initial poses are exactly the last 5 frames of the previous piece.
+        assert torch.equal(piece_init, previous - offset[:, None, None])
+        assert torch.equal(piece_path, path[:, 35 * k : 35 * (k + 1)] - offset[:, None])
+        assert torch.equal(poses[:, 5 + 35 * k : 5 + 35 * (k + 1)],
+                           local_out + offset[:, None, None])  # fmt: skip
+
+
+def test_a_path_shorter_than_one_piece_is_a_clear_error():
+    G = Generator(TINY_CONFIG)
+    with pytest.raises(ValueError, match="path has 34 frames; one piece needs 35"):
+        sy.synthesize_long(G, torch.zeros(1, 5, 22, 2), torch.zeros(1, 34, 2))
+    with pytest.raises(
+        ValueError, match=r"init must have shape \(B, 5, 22, 2\), got \(1, 4, 22, 2\)"
+    ):
+        sy.synthesize_long(G, torch.zeros(1, 4, 22, 2), torch.zeros(1, 35, 2))
+
+
+def test_stitching_consecutive_windows_restores_the_sequence():
+    sequence = crawl(100, np.random.default_rng(1))
+    windows = windows_of(sequence)  # head-origin windows every 10 frames
+    stitched = sy.stitch(windows.astype(np.float32), step=10)
+    assert stitched.shape == (40 + 10 * (len(windows) - 1), 22, 2)
+    expected = sequence[: len(stitched)] - sequence[0, HEAD]
+    np.testing.assert_allclose(stitched, expected, atol=1e-4)
+
+
+def test_long_test_sequences_come_from_one_clip_and_do_not_overlap():
+    rng = np.random.default_rng(2)
+    windows = np.concatenate([windows_of(crawl(160, rng)), windows_of(crawl(160, rng))])
+    per_clip = len(windows) // 2
+    table = pd.DataFrame({"video": "v", "clip": np.repeat(["c0", "c1"], per_clip),
+                          "first_frame": np.tile(np.arange(per_clip) * 10, 2)})  # fmt: skip
+    sequences, rows = sy.long_test_sequences(windows.astype(np.float32), table, 75)
+    # 160 frames per clip hold two non-overlapping 75-frame sequences each, the second
+    # starting at the first window after frame 74.
+    assert sequences.shape == (4, 75, 22, 2)
+    assert list(rows["clip"]) == ["c0", "c0", "c1", "c1"]
+    assert list(rows["first_frame"]) == [0, 80, 0, 80]
+
+
+def test_read_polyline_csv_json_and_bad_files(tmp_path):
+    (tmp_path / "a.csv").write_text("x,y\n0,0\n3,4\n3,4\n6,8\n")
+    np.testing.assert_array_equal(sy.read_polyline(tmp_path / "a.csv"), [[0, 0], [3, 4], [6, 8]])
+    (tmp_path / "b.csv").write_text("0,0\n1,1\n")
+    np.testing.assert_array_equal(sy.read_polyline(tmp_path / "b.csv"), [[0, 0], [1, 1]])
+    (tmp_path / "c.json").write_text(json.dumps({"points": [[0, 0], [2, 0]]}))
+    np.testing.assert_array_equal(sy.read_polyline(tmp_path / "c.json"), [[0, 0], [2, 0]])
+    (tmp_path / "d.json").write_text(json.dumps([[1, 1]]))
+    with pytest.raises(InputError, match="at least 2 points"):
+        sy.read_polyline(tmp_path / "d.json")
+    with pytest.raises(InputError, match="not found"):
+        sy.read_polyline(tmp_path / "none.csv")
+
+
+def test_walked_polyline_follows_it_at_the_real_speeds():
+    points = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0]])
+    speeds = np.full((3, 39), 0.25)
+    walked = sy.walk_polyline(points, speeds, np.random.default_rng(0), smoothing=0)
+    assert len(walked) == 60  # 15 units at 0.25 per frame
+    steps = np.linalg.norm(np.diff(np.r_[points[:1], walked], axis=0), axis=1)
+    np.testing.assert_allclose(steps, 0.25, atol=1e-9)
+    np.testing.assert_allclose(walked[-1], [10, 5])
+    smooth = sy.walk_polyline(points, speeds, np.random.default_rng(0), smoothing=1.5)
+    assert np.abs(smooth - walked).max() < 0.3  # only the corner is rounded
+
+
+def test_initial_pose_is_turned_to_face_the_path():
+    init = np.stack([crawl(5, np.random.default_rng(3))]).astype(np.float32)[0]
+    faced = sy.face_path(init, np.array([5.0, 5.0]), np.array([0.0, 1.0]))
+    np.testing.assert_allclose(faced[-1, HEAD], [5, 5], atol=1e-5)
+    axis = faced[-1, HEAD] - sy.centerline(faced[-1])[6]
+    np.testing.assert_allclose(axis / np.linalg.norm(axis), [0, 1], atol=1e-5)
+
+
+def test_stage_run_writes_sequences_scores_and_animations(trained, tmp_path):
+    dataset, path2pose = trained
+    (tmp_path / "drawn.csv").write_text("x,y\n0,0\n3,0\n3,2\n")
+    out = tmp_path / "synthesis"
+    out.mkdir()
+    params = sy.Params(n_pieces=4, n_sequences=2, n_animations=1,
+                       path_file=str(tmp_path / "drawn.csv"))  # fmt: skip
+    ctx = Context(stage="synthesize", params=params,
+                  inputs={"path2pose": path2pose, "dataset": dataset}, outputs={"synthesis": out},
+                  device="cpu", seed=0, show_progress=False)  # fmt: skip
+    sy.run(ctx)
+    synth, real = np.load(out / "dataset_synth.npy"), np.load(out / "dataset_real.npy")
+    # 200-frame test clips: 145 frames hold 4 pieces; one sequence per clip.
+    assert synth.shape == real.shape == (2, 145, 22, 2)
+    np.testing.assert_array_equal(synth[:, :5], real[:, :5])
+    assert np.load(out / "dataset_guide.npy").shape == (2, 140, 2)
+    pieces = pd.read_csv(out / "pieces.csv")
+    assert sorted(pieces["piece"].unique()) == [1, 2, 3, 4]
+    assert "synthesize.piece4_path_nmpjpe" in ctx.metrics
+    with Image.open(out / "dataset_000.gif") as gif:
+        assert gif.n_frames == 145
+    drawn = np.load(out / "drawn_synth.npy")
+    assert drawn.shape[0] == 1 and (drawn.shape[1] - 5) % 35 == 0
+    assert (out / "drawn.gif").is_file()
+
+
+def test_a_drawn_path_too_short_for_one_piece_is_an_input_error(trained, tmp_path):
+    _, path2pose = trained
+    (tmp_path / "short.json").write_text(json.dumps([[0, 0], [0.1, 0]]))
+    parser = argparse.ArgumentParser()
+    sy.COMMAND.configure(parser)
+    args = parser.parse_args(["--checkpoint", str(path2pose / tr.CHECKPOINT), "--path",
+                              str(tmp_path / "short.json"), "--out", str(tmp_path)])  # fmt: skip
+    with pytest.raises(InputError, match="one piece needs 35: draw a longer path"):
+        sy.COMMAND.run(args)
+
+
+def test_command_synthesizes_a_drawn_path_in_pixels(trained, tmp_path):
+    _, path2pose = trained
+    scale = tr.load_checkpoint(path2pose / tr.CHECKPOINT)["data"]["scale"]
+    (tmp_path / "p.csv").write_text(f"x,y\n100,100\n{100 + 6 * scale},100\n")
+    parser = argparse.ArgumentParser()
+    sy.COMMAND.configure(parser)
+    args = parser.parse_args(["--checkpoint", str(path2pose / tr.CHECKPOINT), "--path",
+                              str(tmp_path / "p.csv"), "--units", "px", "--out",
+                              str(tmp_path / "out")])  # fmt: skip
+    assert sy.COMMAND.run(args) == 0
+    poses, guide = np.load(tmp_path / "out" / "poses.npy"), np.load(tmp_path / "out" / "guide.npy")
+    assert poses.shape[1:] == (22, 2) and len(poses) == 5 + len(guide)
+    # The guide starts near the polyline's first point and runs along y = 100 (pixels).
+    np.testing.assert_allclose(guide[:, 1], 100, atol=1e-3)
+    assert 100 < guide[0, 0] < 100 + scale
+    np.testing.assert_allclose(poses[4, HEAD], [100, 100], atol=1e-3)
+    assert (tmp_path / "out" / "animation.gif").is_file()

@@ -1,0 +1,162 @@
+"""train-path2pose: the training loop, checkpoints, exact resume, the stage, bad input."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from pipeline.errors import InputError
+from pipeline.stage import Context
+from stages.path2pose import train as tr
+from stages.path2pose.train import CHECKPOINT, HISTORY, Params, load_checkpoint, load_windows
+from tests.stages.path2pose_fixtures import TINY, make_dataset
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny networks gain nothing from threads; one keeps the tests steady on a shared CPU."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    return make_dataset(tmp_path_factory.mktemp("dataset"), frames_per_clip=120)
+
+
+def tiny(**changes) -> Params:
+    return Params(**{"batch_size": 8, "epochs": 2, "val_windows": 8, **TINY, **changes})
+
+
+def test_tiny_overfit_run_the_path_loss_falls(dataset, tmp_path):
+    train, test, _ = load_windows(dataset)
+    _, history = tr.train(train[:8], test, tiny(epochs=25, lr_g=2e-3), tmp_path, seed=0)
+    path_loss = [row["g_loss_path"] for row in history]
+    assert np.mean(path_loss[-3:]) < 0.5 * np.mean(path_loss[:3])
+    table = pd.read_csv(tmp_path / HISTORY)
+    assert list(table["epoch"]) == list(range(1, 26))
+    assert {"d_loss", "g_loss_adv", "val_path_mse", "val_path_nmpjpe", "lr_g"} <= set(table)
+
+
+def test_learning_rate_follows_the_public_schedule(dataset, tmp_path):
+    train, test, _ = load_windows(dataset)
+    p = tiny(epochs=3, lr_decay=0.5)  # a fast decay, to see it in 3 epochs
+    _, history = tr.train(train[:8], test, p, tmp_path, seed=0)
+    for row in history:
+        factor = np.exp(-0.5 * (row["epoch"] - 1)) * 0.5 + 0.5
+        assert row["lr_g"] == pytest.approx(1e-4 * factor)
+        assert row["lr_d"] == pytest.approx(5e-4 * factor)
+
+
+def test_checkpoint_holds_everything_and_loads_without_pickle(dataset, tmp_path):
+    train, test, facts = load_windows(dataset)
+    data = tr.data_summary(train, facts, np.random.default_rng(0))
+    tr.train(train[:16], test, tiny(epochs=1), tmp_path, seed=0, data=data)
+    ckpt = load_checkpoint(tmp_path / CHECKPOINT)  # weights_only=True inside
+    assert ckpt["epoch"] == 1
+    for key in ("generator", "discriminator", "opt_g", "opt_d", "sched_g", "sched_d", "rng",
+                "config", "params", "history", "data"):  # fmt: skip
+        assert key in ckpt
+    assert ckpt["params"]["batch_size"] == 8
+    assert ckpt["data"]["scale"] == pytest.approx(facts["scale"])
+    assert ckpt["data"]["init_poses"].shape[1:] == (5, 22, 2)
+
+
+def test_two_epochs_equal_one_plus_resume_bit_identically(dataset, tmp_path):
+    train, test, _ = load_windows(dataset)
+    train = train[:24]
+    straight, first, resumed = tmp_path / "straight", tmp_path / "first", tmp_path / "resumed"
+    for folder in (straight, first, resumed):
+        folder.mkdir()
+    tr.train(train, test, tiny(epochs=2), straight, seed=3)
+    tr.train(train, test, tiny(epochs=1), first, seed=3)
+    tr.train(train, test, tiny(epochs=2, resume=str(first / CHECKPOINT)), resumed, seed=3)
+    a, b = load_checkpoint(straight / CHECKPOINT), load_checkpoint(resumed / CHECKPOINT)
+    for net in ("generator", "discriminator"):
+        assert a[net].keys() == b[net].keys()
+        for name in a[net]:
+            assert torch.equal(a[net][name], b[net][name]), f"{net}.{name}"
+    assert torch.equal(a["rng"]["torch"], b["rng"]["torch"])
+    assert a["opt_g"]["state"][0]["exp_avg"].equal(b["opt_g"]["state"][0]["exp_avg"])
+    assert (
+        pd.read_csv(straight / HISTORY)
+        .drop(columns="seconds")
+        .equals(pd.read_csv(resumed / HISTORY).drop(columns="seconds"))
+    )
+
+
+def test_resume_with_another_model_config_names_the_fields(dataset, tmp_path):
+    train, test, _ = load_windows(dataset)
+    tr.train(train[:8], test, tiny(epochs=1), tmp_path, seed=0)
+    other = tiny(epochs=2, dec_widths=(8, 4), head_hidden=8, resume=str(tmp_path / CHECKPOINT))
+    with pytest.raises(InputError, match=r"dec_widths \(checkpoint \(16, 8\), requested \(8, 4\)\)"
+                       r"; head_hidden \(checkpoint 16, requested 8\)"):  # fmt: skip
+        tr.train(train[:8], test, other, tmp_path / "again", seed=0)
+
+
+def test_resume_from_a_foreign_file_is_an_input_error(tmp_path):
+    torch.save({"weights": torch.zeros(1)}, tmp_path / "other.pt")
+    with pytest.raises(InputError, match="not a dlpose Path2Pose checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+    with pytest.raises(InputError, match="not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_bad_dataset_arrays_are_input_errors(tmp_path):
+    np.save(tmp_path / "train.npy", np.zeros((4, 40, 21, 2), np.float32))
+    np.save(tmp_path / "test.npy", np.zeros((4, 40, 22, 2), np.float32))
+    with pytest.raises(InputError, match=r"train.npy: expected windows \(n, 40, 22, 2\), got"):
+        load_windows(tmp_path)
+    bad = np.zeros((4, 40, 22, 2), np.float32)
+    bad[0, 3, 4, 1] = np.nan
+    np.save(tmp_path / "train.npy", bad)
+    with pytest.raises(InputError, match="NaN"):
+        load_windows(tmp_path)
+    np.save(tmp_path / "train.npy", np.zeros((4, 40, 22, 2), np.float32))
+    (tmp_path / "test.npy").unlink()
+    with pytest.raises(InputError, match=r"test\.npy: missing"):
+        load_windows(tmp_path)
+
+
+def test_params_validation_names_the_field():
+    with pytest.raises(ValueError, match="batch_size"):
+        Params(batch_size=0)
+    with pytest.raises(ValueError, match="adam_betas"):
+        Params(adam_betas=(0.5, 1.5))
+    with pytest.raises(ValueError, match="dec_t_kernel"):
+        Params(dec_t_kernel=2)
+
+
+def test_stage_run_writes_the_artifact_and_the_path_metrics(dataset, tmp_path):
+    out = tmp_path / "path2pose"
+    out.mkdir()
+    ctx = Context(stage="train-path2pose", params=tiny(epochs=2, batch_size=16),
+                  inputs={"dataset": dataset}, outputs={"path2pose": out}, device="cpu",
+                  seed=0, show_progress=False)  # fmt: skip
+    tr.run(ctx)
+    assert {p.name for p in out.iterdir()} == {CHECKPOINT, HISTORY}
+    assert 0 < ctx.metrics["path2pose.path_nmpjpe"] < 10
+    assert -1 <= ctx.metrics["path2pose.path_cc"] <= 1
+    assert ctx.metrics["path2pose.epochs"] == 2
+    assert tr.STAGE.inputs == ("dataset",) and tr.STAGE.outputs == ("path2pose",)
+
+
+def test_command_trains_and_resumes(dataset, tmp_path):
+    parser = __import__("argparse").ArgumentParser()
+    tr.COMMAND.configure(parser)
+    sets = [f"--set={k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"
+            for k, v in TINY.items()]  # fmt: skip
+    args = parser.parse_args(["--dataset", str(dataset), "--out", str(tmp_path / "a"),
+                              "--epochs", "1", "--batch-size", "16", *sets])  # fmt: skip
+    assert tr.COMMAND.run(args) == 0
+    resume = str(tmp_path / "a" / CHECKPOINT)
+    args = parser.parse_args(["--dataset", str(dataset), "--out", str(tmp_path / "b"),
+                              "--epochs", "2", "--resume", resume])  # fmt: skip
+    assert tr.COMMAND.run(args) == 0
+    assert load_checkpoint(tmp_path / "b" / CHECKPOINT)["epoch"] == 2
+    assert json.loads((dataset / "scale.json").read_text())["units"] == "px"
