@@ -1,0 +1,86 @@
+"""The whole demo DAG on a tiny preset: simulate -> ... -> synthesize, through the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.cli import main
+
+TINY_CONFIG = """
+run: {seed: 3}
+simulate: {larvae: 2, seconds: 50, size: [256, 256]}
+windows: {step: 10}
+train-path2pose:
+  batch_size: 16
+  epochs: 1
+  pose_hidden: 16
+  pose_out: 16
+  mix_hidden: 32
+  mix_out: 16
+  enc_d_model: 32
+  enc_d_k: 8
+  enc_d_v: 8
+  enc_d_inner: 32
+  enc_heads: 2
+  enc_layers: 1
+  dec_embed: 32
+  dec_widths: [16, 8]
+  dec_d_model: 16
+  dec_d_k: 8
+  dec_d_v: 8
+  dec_d_inner: 16
+  dec_heads: 2
+  dec_t_hidden: 16
+  head_hidden: 16
+  disc_channels: [8, 16, 16, 16, 32]
+synthesize: {n_pieces: 1, n_sequences: 2, n_animations: 1}
+"""
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    config = root / "tiny.yaml"
+    config.write_text(TINY_CONFIG)
+    work = root / "work"
+    code = main(["run", "--config", str(config), "--workdir", str(work), "--jobs", "2", "-q"])
+    return code, config, work
+
+
+def test_every_stage_runs_and_records_its_figures(demo_run):
+    code, _, work = demo_run
+    assert code == 0
+    metrics = json.loads((work / "metrics.json").read_text())
+    for key in (
+        "clips.boundary_error_frames",
+        "smooth.nmpjpe_before",
+        "smooth.nmpjpe_after",
+        "smooth.jitter_before",
+        "smooth.jitter_after",
+        "smooth.wave_amplitude_ratio",
+        "dataset.windows_train",
+        "dataset.windows_test",
+        "path2pose.path_nmpjpe",
+        "path2pose.path_cc",
+    ):
+        assert np.isfinite(metrics[key]), key
+    # what the truth lets us check already on a 50 s video
+    assert metrics["clips.boundary_error_frames"] <= 1
+    assert metrics["smooth.nmpjpe_after"] < metrics["smooth.nmpjpe_before"]
+    train = np.load(work / "dataset" / "train.npy", allow_pickle=False)
+    assert train.shape[1:] == (40, 22, 2) and len(train) == metrics["dataset.windows_train"]
+    assert np.abs(train).max() <= 1.0
+
+
+def test_second_run_is_a_no_op(demo_run, capsys):
+    code, config, work = demo_run
+    assert code == 0
+    capsys.readouterr()
+    assert main(["run", "--config", str(config), "--workdir", str(work)]) == 0
+    out = capsys.readouterr().out
+    assert "> " not in out and "= synthesize: up to date" in out
+    main(["status", "--config", str(config), "--workdir", str(work)])
+    assert "stale" not in capsys.readouterr().out
