@@ -4,6 +4,9 @@ path2pose.train_step_b256_s: one G + D training step (a D update, then a G updat
 batch 256; the public implementation takes 17.5 s here. path2pose.piece_latency_ms: one
 35-frame piece at batch 1 in eval mode under inference_mode (public: 12.8 ms).
 path2pose.long145_latency_ms: a 145-frame sequence (4 pieces, recursive).
+These three keys are for the default precisions (train: Params.cpu_precision; synthesis:
+synthesize.Params.precision); the `_fp32` and `_bf16` keys give both precisions, and
+`path2pose.piece_latency_ms_eager` the plain Generator.eval() (no InferenceGenerator).
 Each is the median of repeated runs after a warm-up run.
 """
 
@@ -14,7 +17,9 @@ import time
 
 import torch
 
-from stages.path2pose.synthesize import synthesize_long
+from stages.path2pose import synthesize
+from stages.path2pose.inference import InferenceGenerator
+from stages.path2pose.synthesize import DTYPES, synthesize_long
 from stages.path2pose.train import Params, Trainer, keep_freed_memory
 from stages.skeleton import HEAD
 
@@ -29,34 +34,52 @@ def _median_seconds(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def _train_step_seconds(precision: str, real: torch.Tensor, repeats: int):
+    """Median seconds of Trainer.step at this precision, and the trainer's generator."""
+    trainer = Trainer(Params(cpu_precision=precision), "cpu")
+    return _median_seconds(lambda: trainer.step(real), repeats), trainer.G.eval()
+
+
+def _latencies_ms(G: torch.nn.Module, real: torch.Tensor) -> tuple[float, float]:
+    """Median ms of one 35-frame piece and of a 145-frame sequence (4 pieces), batch 1."""
+    init, path = real[:1, :5], real[:1, 5:, HEAD]
+    long_path = torch.cumsum(torch.full((1, 140, 2), 0.01), dim=1)
+
+    def piece():
+        with torch.inference_mode():
+            G(path, init)
+
+    piece_s = _median_seconds(piece, 50)
+    long_s = _median_seconds(lambda: synthesize_long(G, init, long_path), 20)
+    return piece_s * 1e3, long_s * 1e3
+
+
 def benchmark(train_repeats: int = 3) -> dict[str, float]:
     keep_freed_memory()
     threads = torch.get_num_threads()
     torch.set_num_threads(2)
+    results = {}
     try:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(0)
-            trainer = Trainer(Params(), "cpu")
             # Larva-like magnitudes; the values do not change the work done.
             real = torch.cumsum(torch.randn(256, 40, 22, 2) * 0.01, dim=1)
-            step_s = _median_seconds(lambda: trainer.step(real), train_repeats)
-
-            G = trainer.G.eval()
-            init, path = real[:1, :5], real[:1, 5:, HEAD]
-
-            def piece():
-                with torch.inference_mode():
-                    G(path, init)
-
-            piece_s = _median_seconds(piece, 50)
-            long_path = torch.cumsum(torch.full((1, 140, 2), 0.01), dim=1)
-            long_s = _median_seconds(lambda: synthesize_long(G, init, long_path), 20)
+            for precision in ("fp32", "bf16"):
+                step_s, G = _train_step_seconds(precision, real, train_repeats)
+                results[f"path2pose.train_step_b256_s_{precision}"] = step_s
+            generators = {"eager": G, **{p: InferenceGenerator(G, d) for p, d in DTYPES.items()}}
+            for name, generator in generators.items():
+                piece_ms, long_ms = _latencies_ms(generator, real)
+                results[f"path2pose.piece_latency_ms_{name}"] = piece_ms
+                results[f"path2pose.long145_latency_ms_{name}"] = long_ms
     finally:
         torch.set_num_threads(threads)
+    train_default, synth_default = Params().cpu_precision, synthesize.Params().precision
     return {
-        "path2pose.train_step_b256_s": step_s,
-        "path2pose.piece_latency_ms": piece_s * 1e3,
-        "path2pose.long145_latency_ms": long_s * 1e3,
+        "path2pose.train_step_b256_s": results[f"path2pose.train_step_b256_s_{train_default}"],
+        "path2pose.piece_latency_ms": results[f"path2pose.piece_latency_ms_{synth_default}"],
+        "path2pose.long145_latency_ms": results[f"path2pose.long145_latency_ms_{synth_default}"],
+        **results,
     }
 
 

@@ -327,8 +327,24 @@ class Discriminator(nn.Module):
         check_shape("path", path, (cfg.n_frames, 2))
         grid = poses[:, :, self.grid]  # (B, 40, 11, 2, xy)
         x = torch.cat([grid, path[:, :, None, None, :].expand_as(grid)], dim=-1)
-        x = x.permute(0, 4, 1, 2, 3)  # (B, 4, 40, 11, 2), channels-last 3D view
-        return self.net(x.contiguous(memory_format=torch.channels_last_3d)).reshape(-1)
+        # (B, 4, 40, 11, 2) in the default layout: oneDNN's channels-last 3D kernels were
+        # slower here, forward and backward.
+        x = x.permute(0, 4, 1, 2, 3).contiguous()
+        # The first conv merges the grid's 2 rows into 1 and every later kernel is 1 wide on
+        # that axis, so the later Conv3d layers are evaluated as the identical Conv2d over
+        # (time, column), same weights viewed 4-D: 1.6x faster than oneDNN's Conv3d here.
+        x = self.net[0](x).squeeze(-1)
+        for layer in self.net[1:]:
+            x = conv3d_as_2d(layer, x) if isinstance(layer, nn.Conv3d) else layer(x)
+        return x.reshape(-1)
+
+
+def conv3d_as_2d(conv: nn.Conv3d, x: torch.Tensor) -> torch.Tensor:
+    """conv(x[..., None])[..., 0] for a Conv3d with kernel 1 and padding 0 on its last axis, as
+    a Conv2d on the 4-D x (a size-1 axis stays size 1 at any stride; the spectral norm still
+    applies, through conv.weight)."""
+    weight = conv.weight.squeeze(-1)
+    return F.conv2d(x, weight, conv.bias, conv.stride[:2], conv.padding[:2], conv.dilation[:2])
 
 
 def check_shape(name: str, x: torch.Tensor, tail: tuple[int, ...]) -> None:

@@ -38,16 +38,20 @@ import pandas as pd
 import torch
 from PIL import Image, ImageDraw
 from scipy.ndimage import gaussian_filter1d
+from torch import nn
 
 from pipeline.command import Command
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
+from stages.path2pose.inference import InferenceGenerator
 from stages.path2pose.metrics import path_cc, path_nmpjpe
 from stages.path2pose.model import Generator, check_shape
 from stages.path2pose.train import CHECKPOINT, config_of, load_checkpoint, load_windows
 from stages.skeleton import HEAD, centerline
 
 Units = Literal["body_lengths", "px"]
+Precision = Literal["fp32", "bf16"]
+DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,9 @@ class Params:
     path_units: Units = "body_lengths"
     path_smoothing: float = 1.5  # Gaussian sigma (frames) applied to the walked path
     fps: float = 3.0  # GIF frame rate when the dataset card gives none (DLPose: 3 FPS)
+    # "fp32": the trained generator's function (folded into InferenceGenerator); "bf16": its
+    # matmuls in bfloat16, faster on AMX CPUs but ~1e-2 off (see bench.py for both figures).
+    precision: Precision = "fp32"
 
     def __post_init__(self):
         for name in ("n_pieces", "n_sequences"):
@@ -70,15 +77,18 @@ class Params:
             raise ValueError(f"path_smoothing must be >= 0, got {self.path_smoothing}")
         if not self.fps > 0:
             raise ValueError(f"fps must be > 0, got {self.fps}")
+        if self.precision not in DTYPES:
+            raise ValueError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
 
 
 # ------------------------------------------------------------------------ the recursion
 
 
 @torch.inference_mode()
-def synthesize_long(G: Generator, init: torch.Tensor, path: torch.Tensor) -> torch.Tensor:
+def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> torch.Tensor:
     """Poses (B, 5 + 35 k, 22, 2) for initial poses (B, 5, 22, 2) and a path (B, N, 2).
 
+    G is a Generator or an InferenceGenerator (the same function, faster).
     k = N // 35 pieces; trailing path frames that do not fill a piece are not used. Each piece
     is synthesized in the frame of its first initial head; the initial frames of piece k + 1
     are exactly the last 5 output frames of piece k.
@@ -282,16 +292,19 @@ def write_gif(
                    duration=max(int(1000 / fps), 20), loop=0)  # fmt: skip
 
 
-def load_generator(checkpoint: str | Path, device: str = "cpu") -> tuple[Generator, dict]:
-    """The trained generator of a checkpoint (its own config) and the checkpoint's data facts."""
+def load_generator(
+    checkpoint: str | Path, device: str = "cpu", precision: Precision = "fp32"
+) -> tuple[InferenceGenerator, dict]:
+    """The trained generator of a checkpoint (its own config) as an InferenceGenerator in the
+    given precision, and the checkpoint's data facts."""
     ckpt = load_checkpoint(checkpoint)
     G = Generator(config_of(ckpt))
     G.load_state_dict(ckpt["generator"])
-    return G.to(device).eval(), ckpt["data"]
+    return InferenceGenerator(G.to(device).eval(), DTYPES[precision]), ckpt["data"]
 
 
 def synthesize_drawn(
-    G: Generator, data: dict, points: np.ndarray, units: Units, rng: np.random.Generator,
+    G: nn.Module, data: dict, points: np.ndarray, units: Units, rng: np.random.Generator,
     smoothing: float, warn=lambda message: None,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """(poses (5 + 35 k, 22, 2), guide (35 k, 2)) in model units for a hand-drawn polyline."""
@@ -317,7 +330,7 @@ def synthesize_drawn(
 def run(ctx: Context) -> None:
     p: Params = ctx.params
     torch.manual_seed(ctx.seed)
-    G, data = load_generator(Path(ctx.inputs["path2pose"]) / CHECKPOINT, ctx.device)
+    G, data = load_generator(Path(ctx.inputs["path2pose"]) / CHECKPOINT, ctx.device, p.precision)
     cfg, out, scale = G.cfg, ctx.out, data["scale"]
     _, test, facts = load_windows(ctx.inputs["dataset"])
     fps = facts.get("fps") or p.fps
@@ -370,7 +383,12 @@ STAGE = Stage(
     outputs=("synthesis",),
     params=Params,
     scope="once",
-    code=("stages.path2pose.model", "stages.path2pose.metrics", "stages.path2pose.train"),
+    code=(
+        "stages.path2pose.model",
+        "stages.path2pose.inference",
+        "stages.path2pose.metrics",
+        "stages.path2pose.train",
+    ),
     doc="long Path2Pose sequences along real test paths and an optional hand-drawn path",
 )
 
@@ -387,11 +405,12 @@ def _configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fps", type=float, default=None, help="GIF rate (default: the data's)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--precision", choices=sorted(DTYPES), default=Params.precision)
 
 
 def _run_command(args: argparse.Namespace) -> int:
     torch.manual_seed(args.seed)
-    G, data = load_generator(args.checkpoint, args.device)
+    G, data = load_generator(args.checkpoint, args.device, args.precision)
     points = read_polyline(args.path)
     try:
         poses, guide = synthesize_drawn(G, data, points, args.units,

@@ -26,6 +26,7 @@ from collections.abc import Callable, Iterable
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pandas as pd
@@ -35,6 +36,7 @@ import torch.nn.functional as F
 from pipeline.command import Command
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
+from stages.path2pose.inference import InferenceGenerator
 from stages.path2pose.metrics import path_cc, path_nmpjpe
 from stages.path2pose.model import Discriminator, Generator, Path2PoseConfig
 from stages.skeleton import HEAD, N_KEYPOINTS, body_length
@@ -61,7 +63,10 @@ class Params:
     fake_target: float = 0.1
     checkpoint_every: int = 100  # epochs between checkpoint writes (and always the last)
     val_windows: int = 1000  # test windows scored after every epoch (all: 0)
-    amp: bool = True  # mixed precision; used on CUDA only
+    amp: bool = True  # mixed precision (bfloat16, else float16 with loss scaling) on CUDA only
+    # On the CPU: "bf16" runs forward and backward under bfloat16 autocast (AMX / AVX512-BF16
+    # matmuls; master weights, optimizer and losses stay float32); "fp32" is plain float32.
+    cpu_precision: Literal["fp32", "bf16"] = "fp32"
     resume: str | None = None  # a checkpoint.pt to continue from (same model config)
     # Model sizes: the fields of Path2PoseConfig, same names, the paper's values.
     pose_hidden: int = 100
@@ -103,6 +108,8 @@ class Params:
             raise ValueError(f"lr_floor must be in [0, 1], got {self.lr_floor}")
         if self.path_weight < 0:
             raise ValueError(f"path_weight must be >= 0, got {self.path_weight}")
+        if self.cpu_precision not in ("fp32", "bf16"):
+            raise ValueError(f"cpu_precision must be 'fp32' or 'bf16', got {self.cpu_precision!r}")
         if self.val_windows < 0:
             raise ValueError(f"val_windows must be >= 0, got {self.val_windows}")
         self.model_config()  # validates the model sizes (ValueError naming the field)
@@ -212,6 +219,8 @@ class Trainer:
         if cuda and params.amp:
             bf16 = torch.cuda.is_bf16_supported()
             self.amp_dtype = torch.bfloat16 if bf16 else torch.float16
+        elif self.device.type == "cpu" and params.cpu_precision == "bf16":
+            self.amp_dtype = torch.bfloat16
         # Loss scaling is needed for float16 only; bfloat16 has float32's range.
         scaling = self.amp_dtype == torch.float16
         self.scaler_g = torch.amp.GradScaler("cuda", enabled=scaling)
@@ -220,7 +229,7 @@ class Trainer:
     def autocast(self):
         if self.amp_dtype is None:
             return nullcontext()
-        return torch.autocast(device_type="cuda", dtype=self.amp_dtype)
+        return torch.autocast(device_type=self.device.type, dtype=self.amp_dtype)
 
     def step(self, real: torch.Tensor) -> tuple[float, float, float]:
         """One D update then one G update on a batch of real windows (B, 40, 22, 2)."""
@@ -257,15 +266,17 @@ class Trainer:
 
     @torch.inference_mode()
     def synthesize(self, windows: np.ndarray, batch_size: int) -> np.ndarray:
-        """Poses (m, 35, 22, 2) from the real first 5 frames and real head path of windows."""
-        self.G.eval()
+        """Poses (m, 35, 22, 2) from the real first 5 frames and real head path of windows.
+
+        Runs G's eval-mode function through InferenceGenerator (built anew from the current
+        weights), under the training precision."""
+        G = InferenceGenerator(self.G)
         out = []
         for start in range(0, len(windows), batch_size):
             real = torch.from_numpy(windows[start : start + batch_size]).to(self.device)
             k = self.cfg.n_init
             with self.autocast():
-                out.append(self.G(real[:, k:, HEAD], real[:, :k]).float().cpu().numpy())
-        self.G.train()
+                out.append(G(real[:, k:, HEAD], real[:, :k]).float().cpu().numpy())
         return np.concatenate(out)
 
     def state(self) -> dict:
@@ -480,7 +491,7 @@ STAGE = Stage(
     outputs=("path2pose",),
     params=Params,
     scope="once",
-    code=("stages.path2pose.model", "stages.path2pose.metrics"),
+    code=("stages.path2pose.model", "stages.path2pose.inference", "stages.path2pose.metrics"),
     doc="train the Path2Pose GAN (LSGAN + path loss) on the dataset's windows",
 )
 

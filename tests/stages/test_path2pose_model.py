@@ -140,3 +140,16 @@ def test_temporal_conv_is_a_reflect_padded_conv_over_time():
     padded = torch.nn.functional.pad(x.permute(0, 3, 1, 2), (0, 0, 2, 2), mode="reflect")
     expected = torch.nn.functional.conv2d(padded, conv.weight, conv.bias).permute(0, 2, 3, 1)
     torch.testing.assert_close(conv(x), expected)
+
+
+def test_discriminator_2d_evaluation_is_its_3d_conv_stack():
+    """D evaluates its later Conv3d layers as Conv2d: the same as the plain Sequential."""
+    torch.manual_seed(0)
+    D = Discriminator().eval()  # eval: the spectral norm uses its stored estimate, no iteration
+    poses, path = torch.randn(2, 40, 22, 2), torch.randn(2, 40, 2)
+    seen = {}
+    D.net[0].register_forward_pre_hook(lambda m, args: seen.setdefault("x", args[0]))
+    with torch.no_grad():
+        score = D(poses, path)
+        expected = D.net(seen["x"]).reshape(-1)
+    torch.testing.assert_close(score, expected, rtol=1e-5, atol=1e-6)

@@ -43,6 +43,16 @@ def test_tiny_overfit_run_the_path_loss_falls(dataset, tmp_path):
     assert {"d_loss", "g_loss_adv", "val_path_mse", "val_path_nmpjpe", "lr_g"} <= set(table)
 
 
+def test_bf16_cpu_training_still_learns_the_path(dataset, tmp_path):
+    train, test, _ = load_windows(dataset)
+    params = tiny(epochs=25, lr_g=2e-3, cpu_precision="bf16")
+    trainer, history = tr.train(train[:8], test, params, tmp_path, seed=0)
+    assert trainer.amp_dtype == torch.bfloat16
+    path_loss = [row["g_loss_path"] for row in history]
+    assert np.mean(path_loss[-3:]) < 0.5 * np.mean(path_loss[:3])
+    assert all(p.dtype == torch.float32 for p in trainer.G.parameters())  # fp32 master weights
+
+
 def test_learning_rate_follows_the_public_schedule(dataset, tmp_path):
     train, test, _ = load_windows(dataset)
     p = tiny(epochs=3, lr_decay=0.5)  # a fast decay, to see it in 3 epochs
@@ -130,6 +140,25 @@ def test_params_validation_names_the_field():
         Params(adam_betas=(0.5, 1.5))
     with pytest.raises(ValueError, match="dec_t_kernel"):
         Params(dec_t_kernel=2)
+    with pytest.raises(ValueError, match="cpu_precision must be 'fp32' or 'bf16', got 'fp16'"):
+        Params(cpu_precision="fp16")
+
+
+def test_a_checkpoint_from_before_cpu_precision_resumes(dataset, tmp_path):
+    """Checkpoints written before the cpu_precision field resume with its default."""
+    train, test, _ = load_windows(dataset)
+    old = tmp_path / "old" / CHECKPOINT
+    old.parent.mkdir()
+    tr.train(train[:8], test, tiny(epochs=1), old.parent, seed=0)
+    ckpt = load_checkpoint(old)
+    del ckpt["params"]["cpu_precision"]
+    torch.save(ckpt, old)
+    parser = __import__("argparse").ArgumentParser()
+    tr.COMMAND.configure(parser)
+    args = parser.parse_args(["--dataset", str(dataset), "--out", str(tmp_path / "new"),
+                              "--epochs", "2", "--resume", str(old)])  # fmt: skip
+    assert tr.COMMAND.run(args) == 0
+    assert load_checkpoint(tmp_path / "new" / CHECKPOINT)["params"]["cpu_precision"] == "fp32"
 
 
 def test_stage_run_writes_the_artifact_and_the_path_metrics(dataset, tmp_path):

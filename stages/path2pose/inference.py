@@ -1,0 +1,220 @@
+"""A fast inference path for a trained Path2Pose generator: the same function as G.eval().
+
+`InferenceGenerator(G)` computes exactly what `G.eval()(path, init)` computes (equal up to
+float rounding, ~1e-6; the same noise for the same torch seed), with the evaluation-time
+algebra done once, when it is built, instead of on every call:
+- every eval-mode BatchNorm is an affine map of its channels, folded into the weights of the
+  adjacent Linear / Conv / LSTM input (exact in real arithmetic);
+- Linear layers that read the same tensor are one matmul (the Mix block's first layer and its
+  shortcut; a decoder block's spatial embedding and its residual projection);
+- query, key and value are one matmul; positional encodings are added as a precomputed table;
+- each (5, 1) temporal convolution is one matmul over the 5 time-shifted copies of its input
+  (an unfold along time): at batch 1 about 5% faster overall than oneDNN's convolution.
+
+`dtype=torch.bfloat16` runs the matmuls in bfloat16 (AMX on recent Xeons): faster, but no
+longer the fp32 function (errors ~1e-2 of the pose scale); an explicit choice, never a default.
+The parameters of G are copied, so later changes to G do not reach a built InferenceGenerator.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from stages.path2pose.model import AttnCnBlock, Encoder, EncoderLayer, Generator, check_shape
+
+
+def bn_affine(norm: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eval-mode BatchNorm as y = x * scale + shift, from its running statistics."""
+    scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
+    return scale, norm.bias - norm.running_mean * scale
+
+
+def linear(weight: torch.Tensor, bias: torch.Tensor | None, dtype: torch.dtype) -> nn.Linear:
+    """An nn.Linear holding (a copy of) the given weight and bias, in dtype."""
+    # skip_init: no random initialization (it would advance the global RNG for nothing).
+    layer = nn.utils.skip_init(nn.Linear, weight.shape[1], weight.shape[0], bias=bias is not None,
+                               device=weight.device, dtype=dtype)  # fmt: skip
+    layer.weight.data.copy_(weight)
+    if bias is not None:
+        layer.bias.data.copy_(bias)
+    return layer.requires_grad_(False)
+
+
+def dense_weight(module: nn.Module, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(W, b) of a Linear, or of the identity (on like's device) when it is nn.Identity."""
+    if isinstance(module, nn.Linear):
+        return module.weight, module.bias
+    width = like.shape[0]
+    return torch.eye(width, device=like.device), like.new_zeros(width)
+
+
+class FastEncoderLayer(nn.Module):
+    """EncoderLayer in eval mode: one qkv matmul, no dropout."""
+
+    def __init__(self, layer: EncoderLayer, dtype: torch.dtype):
+        super().__init__()
+        self.heads, self.d_k, self.d_v = layer.heads, layer.d_k, layer.d_v
+        self.qkv = linear(layer.qkv.weight, layer.qkv.bias, dtype)
+        self.proj = linear(layer.proj.weight, layer.proj.bias, dtype)
+        self.ff1 = linear(layer.ff1.weight, layer.ff1.bias, dtype)
+        self.ff2 = linear(layer.ff2.weight, layer.ff2.bias, dtype)
+        self.norm1 = copy.deepcopy(layer.norm1).to(dtype)
+        self.norm2 = copy.deepcopy(layer.norm2).to(dtype)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (sequences, length, d_model)
+        n, length, _ = x.shape
+        h, dk, dv = self.heads, self.d_k, self.d_v
+        q, k, v = self.qkv(x).split([h * dk, h * dk, h * dv], dim=-1)
+        q, k, v = (a.view(n, length, h, -1).transpose(1, 2) for a in (q, k, v))
+        att = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(n, length, h * dv)
+        x = self.norm1(x + self.proj(att))
+        return self.norm2(x + self.ff2(F.relu(self.ff1(x))))
+
+
+class FastEncoder(nn.Module):
+    """Encoder: embedding with the positional table as a per-position bias, then the layers."""
+
+    def __init__(self, encoder: Encoder, dtype: torch.dtype):
+        super().__init__()
+        self.embed = linear(encoder.embed.weight, None, dtype)
+        self.register_buffer("bias", (encoder.embed.bias + encoder.positions).to(dtype))
+        self.layers = nn.ModuleList(FastEncoderLayer(layer, dtype) for layer in encoder.layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.embed(x) + self.bias
+        for layer in self.layers:
+            x = layer(x)
+        return x
+
+
+class UnfoldedTemporalConv(nn.Module):
+    """A TemporalConv (reflect padding, kernel (k, 1)) with a following eval BatchNorm folded
+    in, evaluated as one matmul of the k time-shifted copies of its (B, T, V, C) input."""
+
+    def __init__(self, conv: nn.Conv2d, norm: nn.BatchNorm1d, dtype: torch.dtype):
+        super().__init__()
+        scale, shift = bn_affine(norm)
+        kernel = conv.weight.shape[2]
+        # (out, C, k, 1) -> (out, k * C), matching the [shift 0, ..., shift k-1] feature order.
+        weight = conv.weight[..., 0].permute(0, 2, 1).reshape(conv.out_channels, -1)
+        self.matmul = linear(weight * scale[:, None], conv.bias * scale + shift, dtype)
+        self.kernel, self.pad = kernel, conv.pad
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        t, pad = x.shape[1], self.pad
+        padded = torch.cat([x[:, 1 : pad + 1].flip(1), x, x[:, t - pad - 1 : t - 1].flip(1)], 1)
+        shifted = torch.cat([padded[:, i : i + t] for i in range(self.kernel)], dim=-1)
+        return self.matmul(shifted)
+
+
+class FastBlock(nn.Module):
+    """AttnCnBlock in eval mode with its three BatchNorms folded and two input matmuls fused."""
+
+    def __init__(self, block: AttnCnBlock, dtype: torch.dtype):
+        super().__init__()
+        spatial = block.spatial
+        self.d_model = spatial.embed.out_features
+        scale, shift = bn_affine(block.norm3)
+        w_res, b_res = dense_weight(block.residual, block.dense.bias)
+        # [spatial embedding ; residual] read the same input: one matmul.
+        residual_bias = (b_res + block.dense.bias) * scale + shift
+        self.inputs = linear(
+            torch.cat([spatial.embed.weight, w_res * scale[:, None]]),
+            torch.cat([residual_bias.new_zeros(self.d_model), residual_bias]),
+            dtype,
+        )
+        self.register_buffer("positions", (spatial.embed.bias + spatial.positions).to(dtype))
+        self.attention = nn.ModuleList(FastEncoderLayer(layer, dtype) for layer in spatial.layers)
+        self.temporal1 = UnfoldedTemporalConv(block.temporal1, block.norm1, dtype)
+        self.temporal2 = UnfoldedTemporalConv(block.temporal2, block.norm2, dtype)
+        self.dense = linear(block.dense.weight * scale[:, None], None, dtype)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, T, V, d_in)
+        b, t, v, _ = x.shape
+        h, residual = self.inputs(x).split([self.d_model, self.dense.out_features], dim=-1)
+        h = (h + self.positions).reshape(b * t, v, -1)
+        for layer in self.attention:
+            h = layer(h)
+        h = F.leaky_relu(self.temporal1(h.view(b, t, v, -1)))
+        h = F.leaky_relu(self.temporal2(h))
+        return F.leaky_relu(self.dense(h) + residual)
+
+
+class InferenceGenerator(nn.Module):
+    """G.eval() as a fixed function, built once from a (trained) Generator; see the module doc."""
+
+    def __init__(self, G: Generator, dtype: torch.dtype = torch.float32):
+        super().__init__()
+        self.cfg = cfg = G.cfg
+        self.dtype = dtype
+        with torch.no_grad():
+            self._build(G, cfg, dtype)
+        self.eval().requires_grad_(False)
+
+    def _build(self, G: Generator, cfg, dtype: torch.dtype) -> None:
+        pose = G.pose_encoder
+        # 1. pose encoder: BN after the embedding, before lstm2's input and before `out`.
+        scale, shift = bn_affine(pose.norm1)
+        self.pose_embed = linear(pose.embed.weight * scale[:, None],
+                                 pose.embed.bias * scale + shift, dtype)  # fmt: skip
+        self.lstm1 = copy.deepcopy(pose.lstm1).to(dtype)
+        self.lstm2 = copy.deepcopy(pose.lstm2).to(dtype)
+        scale, shift = bn_affine(pose.norm2)
+        w_ih = pose.lstm2.weight_ih_l0
+        self.lstm2.weight_ih_l0.copy_(w_ih * scale)
+        self.lstm2.bias_ih_l0.copy_(pose.lstm2.bias_ih_l0 + w_ih @ shift)
+        self.lstm2.flatten_parameters()
+        scale, shift = bn_affine(pose.norm3)
+        self.pose_out = linear(pose.out.weight * scale, pose.out.bias + pose.out.weight @ shift,
+                               dtype)  # fmt: skip
+        # 3. Mix: fc1 (+ norm1) and the shortcut (+ norm2) read the same input: one matmul.
+        mix = G.mix
+        s1, t1 = bn_affine(mix.norm1)
+        s2, t2 = bn_affine(mix.norm2)
+        w_short, b_short = dense_weight(mix.shortcut, mix.fc2.bias)
+        self.mix_hidden = mix.fc1.out_features
+        self.mix_in = linear(
+            torch.cat([mix.fc1.weight * s1[:, None], w_short * s2[:, None]]),
+            torch.cat([mix.fc1.bias * s1 + t1, (b_short + mix.fc2.bias) * s2 + t2]),
+            dtype,
+        )
+        self.mix_fc2 = linear(mix.fc2.weight * s2[:, None], None, dtype)
+        # 4. path encoder.
+        self.path_encoder = FastEncoder(G.path_encoder, dtype)
+        # 5.-6. skip connection and decoder embedding (+ embed_norm), split by input block.
+        scale, shift = bn_affine(G.embed_norm)
+        weight = G.embed.weight * scale[:, None]
+        w_enc, w_pose, w_xy = weight.split([cfg.enc_d_model, cfg.pose_out, 2], dim=1)
+        self.embed_frame = linear(w_enc, G.embed.bias * scale + shift, dtype)
+        self.embed_pose = linear(w_pose, None, dtype)
+        self.embed_keypoint = linear(w_xy, None, dtype)
+        self.blocks = nn.ModuleList(FastBlock(block, dtype) for block in G.blocks)
+        # 7. output head.
+        self.head = copy.deepcopy(G.head).to(dtype)
+
+    def forward(self, path: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
+        check_shape("path", path, (cfg.n_synth, 2))
+        check_shape("init", init, (cfg.n_init, cfg.n_keypoints, 2))
+        b, t = path.shape[:2]
+        # The same draw as Generator.forward, in the caller's dtype: the same noise per seed.
+        noise = torch.randn(b, t, cfg.noise_dim, device=path.device, dtype=path.dtype)
+        out_dtype, dtype = path.dtype, self.dtype
+        path, init, noise = path.to(dtype), init.to(dtype), noise.to(dtype)
+        x = F.leaky_relu(self.pose_embed(init.reshape(b, cfg.n_init, -1)))
+        x, state = self.lstm1(x)
+        x, _ = self.lstm2(x, state)
+        c_pose = self.pose_out(x[:, -1])  # (B, 100)
+        mixed = torch.cat([path, c_pose[:, None].expand(b, t, -1), noise * cfg.noise_scale], -1)
+        hidden, skip = self.mix_in(mixed).split([self.mix_hidden, self.mix_fc2.out_features], -1)
+        encoded = self.path_encoder(F.leaky_relu(skip + self.mix_fc2(F.leaky_relu(hidden))))
+        per_frame = self.embed_frame(encoded) + self.embed_pose(c_pose)[:, None]  # (B, T, 256)
+        per_keypoint = self.embed_keypoint(init[:, -1])  # (B, V, 256)
+        x = F.leaky_relu(per_frame[:, :, None, :] + per_keypoint[:, None, :, :])
+        for block in self.blocks:
+            x = block(x)
+        return self.head(x).to(out_dtype)
