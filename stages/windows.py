@@ -41,7 +41,7 @@ QUARTER_TURNS = {
 #: Margin on the global scale (paper 2.2.3 and the public code): values stay inside (-1, 1).
 SCALE_MARGIN = 1.02
 #: The public Path2Pose code's data file: an .npz with `full_dict` = {"train", "test"} arrays
-#: (n, 40, 22, 2) and `rate` = the scale; its loader reads it with np.load(allow_pickle=True)
+#: (n, 40, 22, 2) and `rate` = the scale; its loader unpickles it (np.load with pickling allowed)
 #: and `full_dict.item()`. A dict inside an .npz is necessarily pickled, so dlpose writes this
 #: file for people who run the authors' code, and never reads it (it reads train.npy/test.npy).
 PATH2POSE_EXPORT = "path2pose_full_dict.npz"

@@ -34,12 +34,16 @@ import torch
 import torch.nn.functional as F
 
 from pipeline.command import Command
+from pipeline.config import build_params, parse_set
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
 from stages.path2pose.inference import InferenceGenerator
 from stages.path2pose.metrics import path_cc, path_nmpjpe
 from stages.path2pose.model import Discriminator, Generator, Path2PoseConfig
 from stages.skeleton import HEAD, N_KEYPOINTS, body_length
+
+#: The stage name, also its config section (the command validates --set against it).
+SECTION = "train-path2pose"
 
 CHECKPOINT = "checkpoint.pt"
 HISTORY = "history.csv"
@@ -485,7 +489,7 @@ def run(ctx: Context) -> None:
 
 
 STAGE = Stage(
-    name="train-path2pose",
+    name=SECTION,
     run=run,
     inputs=("dataset",),
     outputs=("path2pose",),
@@ -508,37 +512,32 @@ def _configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                        help="any other Params field (e.g. dec_widths=16,8)")  # fmt: skip
+                        help="any Params field, as YAML (dec_widths=[16,8])")  # fmt: skip
 
 
-def _parse_override(text: str) -> tuple[str, object]:
-    name, _, value = text.partition("=")
-    kinds = {f.name: f.type for f in fields(Params)}
-    if name not in kinds:
-        raise InputError("--set", f"unknown field {name!r}")
-    default = getattr(Params(), name)
-    if isinstance(default, tuple):
-        item = type(default[0])
-        return name, tuple(item(v) for v in value.split(",") if v)
-    if isinstance(default, bool):
-        return name, value.lower() in ("1", "true", "yes")
-    return name, type(default)(value) if default is not None else value
+def _command_params(args: argparse.Namespace) -> Params:
+    """The stored run's params (with --resume) or the defaults, then --epochs, --batch-size and
+    each --set field=value, validated the way the engine validates a config section."""
+    values, sources = {}, {}
+    if args.resume is not None:
+        # The resumed run is the stored run's params with the command's changes on top.
+        values = dict(load_checkpoint(args.resume)["params"])
+        sources = {f"{SECTION}.{key}": str(args.resume) for key in values}
+    for text in args.set:
+        _, key, value = parse_set(f"{SECTION}.{text}")
+        values[key] = value
+        sources[f"{SECTION}.{key}"] = "--set"
+    for key, value in (("epochs", args.epochs), ("batch_size", args.batch_size)):
+        if value is not None:
+            values[key] = value
+            sources[f"{SECTION}.{key}"] = f"--{key.replace('_', '-')}"
+    if args.resume is not None:
+        values["resume"] = str(args.resume)
+    return build_params(Params, SECTION, values, sources)
 
 
 def _run_command(args: argparse.Namespace) -> int:
-    overrides = dict(_parse_override(text) for text in args.set)
-    if args.epochs is not None:
-        overrides["epochs"] = args.epochs
-    if args.batch_size is not None:
-        overrides["batch_size"] = args.batch_size
-    if args.resume is not None:
-        overrides["resume"] = str(args.resume)
-        # The resumed run is the stored run's params with the command's changes on top.
-        stored = load_checkpoint(args.resume)["params"]
-        base = {k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()}
-        params = Params(**{**base, **overrides})
-    else:
-        params = Params(**overrides)
+    params = _command_params(args)
     keep_freed_memory()
     args.out.mkdir(parents=True, exist_ok=True)
     train_windows, test_windows, facts = load_windows(args.dataset)

@@ -178,8 +178,7 @@ def test_stage_run_writes_the_artifact_and_the_path_metrics(dataset, tmp_path):
 def test_command_trains_and_resumes(dataset, tmp_path):
     parser = __import__("argparse").ArgumentParser()
     tr.COMMAND.configure(parser)
-    sets = [f"--set={k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"
-            for k, v in TINY.items()]  # fmt: skip
+    sets = [f"--set={k}={list(v) if isinstance(v, tuple) else v}" for k, v in TINY.items()]
     args = parser.parse_args(["--dataset", str(dataset), "--out", str(tmp_path / "a"),
                               "--epochs", "1", "--batch-size", "16", *sets])  # fmt: skip
     assert tr.COMMAND.run(args) == 0
