@@ -1,4 +1,4 @@
-"""Where the engine finds its stages: the `stages` package, or the module $DLPOSE_REGISTRY names.
+"""Where the engine finds its stages: `stages.registry`, or the module $DLPOSE_REGISTRY names.
 
 A registry module exposes STAGES (list of Stage), and may expose COMMANDS (extra subcommands),
 BENCHMARKS (functions returning {key: number}) and PRESETS_DIR (a folder of <name>.yaml).
@@ -17,7 +17,7 @@ from pipeline.command import Command
 from pipeline.errors import ConfigError, DlposeError
 from pipeline.stage import Stage
 
-DEFAULT = "stages"
+DEFAULT = "stages.registry"
 
 
 @dataclass(frozen=True)

@@ -143,7 +143,7 @@ def demo_params() -> Params:
     from pipeline import registry
     from pipeline.config import load_config
 
-    stages = registry.load("stages")
+    stages = registry.load(registry.DEFAULT)
     return load_config(stages.param_types(), stages.preset("demo")).sections["simulate"]
 
 
