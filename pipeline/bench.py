@@ -7,6 +7,7 @@ asserted in tests; they are reported here and in the issues' notes.
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 import traceback
@@ -44,8 +45,11 @@ def table(results: dict[str, float]) -> str:
     return "\n".join(f"{key:<{width}}  {value:>12.4g}" for key, value in results.items())
 
 
-def write(results: dict[str, float], folder: Path) -> Path:
+def write(results: dict[str, float], folder: Path, merge: bool = False) -> Path:
+    """Write bench.json; with `merge` (a partial run, --only) keep the other keys already there."""
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "bench.json"
-    write_json_atomic(path, results)
+    if merge and path.is_file():
+        results = {**json.loads(path.read_text()), **results}
+    write_json_atomic(path, dict(sorted(results.items())))
     return path

@@ -157,7 +157,7 @@ def dispatch(args, reg: registry.Registry) -> int:
     workdir = Workdir(args.workdir)
     if args.command == "bench":
         results = bench.run_benchmarks(reg.benchmarks, tuple(args.only))
-        out = bench.write(results, args.workdir / "bench")
+        out = bench.write(results, args.workdir / "bench", merge=bool(args.only))
         print(bench.table(results))
         print(f"wrote {out}")
         return 0
