@@ -47,7 +47,7 @@ from stages.path2pose.inference import InferenceGenerator
 from stages.path2pose.metrics import path_cc, path_nmpjpe
 from stages.path2pose.model import Generator, check_shape
 from stages.path2pose.train import CHECKPOINT, config_of, load_checkpoint, load_windows
-from stages.skeleton import HEAD, centerline
+from stages.skeleton import HEAD, body_length, centerline
 
 Units = Literal["body_lengths", "px"]
 Precision = Literal["fp32", "bf16"]
@@ -114,16 +114,20 @@ def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> tor
 
 
 def piece_scores(synth: np.ndarray, real: np.ndarray, n_init: int, n_synth: int) -> pd.DataFrame:
-    """Per sequence and piece: path NMPJPE and CC of the synthesized head against the real."""
+    """Per sequence and piece: path NMPJPE and CC of the synthesized head against the real, and
+    the synthesized body length over the real one (a recursion that drifts shrinks the body)."""
     rows = []
     n_pieces = (synth.shape[1] - n_init) // n_synth
     for k in range(n_pieces):
         frames = slice(n_init + k * n_synth, n_init + (k + 1) * n_synth)
         nmpjpe = path_nmpjpe(synth[:, frames, HEAD], real[:, frames])
         cc = path_cc(real[:, frames, HEAD], synth[:, frames, HEAD])
+        length = body_length(synth[:, frames]).mean(axis=1) / body_length(real[:, frames]).mean(
+            axis=1
+        )
         rows += [
-            {"sequence": i, "piece": k + 1, "path_nmpjpe": e, "path_cc": c}
-            for i, (e, c) in enumerate(zip(nmpjpe, cc, strict=True))
+            {"sequence": i, "piece": k + 1, "path_nmpjpe": e, "path_cc": c, "body_length_ratio": r}
+            for i, (e, c, r) in enumerate(zip(nmpjpe, cc, length, strict=True))
         ]
     return pd.DataFrame(rows)
 
@@ -363,6 +367,7 @@ def run(ctx: Context) -> None:
     ctx.metric("synthesize.long_path_cc", scores["path_cc"].mean())
     for piece, group in scores.groupby("piece"):
         ctx.metric(f"synthesize.piece{piece}_path_nmpjpe", group["path_nmpjpe"].mean())
+        ctx.metric(f"synthesize.piece{piece}_body_length_ratio", group["body_length_ratio"].mean())
     # (b) a hand-drawn path.
     if p.path_file:
         points = read_polyline(p.path_file)

@@ -197,3 +197,16 @@ def test_command_synthesizes_a_drawn_path_in_pixels(trained, tmp_path):
     assert 100 < guide[0, 0] < 100 + scale
     np.testing.assert_allclose(poses[4, HEAD], [100, 100], atol=1e-3)
     assert (tmp_path / "out" / "animation.gif").is_file()
+
+
+def test_piece_scores_measure_path_and_body_length():
+    real = crawl(145, np.random.default_rng(0))[None]
+    same = sy.piece_scores(real, real, 5, 35)
+    assert same["piece"].tolist() == [1, 2, 3, 4]
+    np.testing.assert_allclose(same["path_nmpjpe"], 0.0, atol=1e-12)
+    np.testing.assert_allclose(same["body_length_ratio"], 1.0)
+    half = real.copy()
+    half[:, 40:] = real[:, 40:, 11:12] + 0.5 * (real[:, 40:] - real[:, 40:, 11:12])
+    shrunk = sy.piece_scores(half, real, 5, 35)
+    np.testing.assert_allclose(shrunk["body_length_ratio"], [1.0, 0.5, 0.5, 0.5], rtol=1e-6)
+    np.testing.assert_allclose(shrunk["path_nmpjpe"], 0.0, atol=1e-12)  # heads untouched
