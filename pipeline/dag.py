@@ -48,13 +48,6 @@ class Graph:
                 todo.extend(self.upstream(name))
         return [name for name in self.stages if name in wanted]
 
-    def downstream(self, name: str) -> set[str]:
-        out: set[str] = set()
-        for other in self.stages:
-            if other != name and name in self.closure([other]):
-                out.add(other)
-        return out
-
     def check_names(self, names: Iterable[str]) -> None:
         for name in names:
             if name not in self.stages:

@@ -27,7 +27,3 @@ class ConfigError(DlposeError):
 
 class GraphError(DlposeError):
     """The stage declarations do not form a valid DAG (cycle, missing producer, unknown stage)."""
-
-
-class StageFailed(DlposeError):
-    """One or more stages (or videos of a per-video stage) failed; their errors were reported."""
