@@ -184,13 +184,8 @@ def dispatch(args, reg: registry.Registry) -> int:
         for leftover in workdir.remove_leftovers():
             log.info("removed the partial output of an interrupted run: %s", leftover)
         runner.device = resolve_device(config.run.device)
-        force = (
-            set(plan)
-            if args.force and not args.stages
-            else set(args.stages)
-            if args.force
-            else set()
-        )
+        # --force reruns the named stages, or the whole plan when none is named.
+        force = (set(args.stages) or set(plan)) if args.force else set()
         ok = runner.run(plan, force)
     finally:
         workdir.close()
