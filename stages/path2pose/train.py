@@ -54,7 +54,10 @@ N_INIT_POSES = 64
 
 
 @dataclass(frozen=True)
-class Params:
+class Params(Path2PoseConfig):
+    """Training settings on top of the model's sizes (Path2PoseConfig's fields, the paper's
+    values), so the config section sets both: `train-path2pose.dec_widths`, say."""
+
     batch_size: int = 256  # paper (the public code's default is 128)
     epochs: int = 20000  # paper: up to 20,000 epochs on a V100
     lr_g: float = 1e-4
@@ -72,32 +75,6 @@ class Params:
     # matmuls; master weights, optimizer and losses stay float32); "fp32" is plain float32.
     cpu_precision: Literal["fp32", "bf16"] = "fp32"
     resume: str | None = None  # a checkpoint.pt to continue from (same model config)
-    # Model sizes: the fields of Path2PoseConfig, same names, the paper's values.
-    pose_hidden: int = 100
-    pose_out: int = 100
-    noise_dim: int = 2
-    noise_scale: float = 0.1
-    mix_hidden: int = 256
-    mix_out: int = 100
-    enc_d_model: int = 200
-    enc_d_k: int = 64
-    enc_d_v: int = 64
-    enc_d_inner: int = 512
-    enc_heads: int = 8
-    enc_layers: int = 2
-    enc_dropout: float = 0.1
-    dec_embed: int = 256
-    dec_widths: tuple[int, ...] = (64, 32)
-    dec_d_model: int = 100
-    dec_d_k: int = 64
-    dec_d_v: int = 64
-    dec_d_inner: int = 128
-    dec_heads: int = 4
-    dec_t_hidden: int = 64
-    dec_t_kernel: int = 5
-    dec_dropout: float = 0.0
-    head_hidden: int = 64
-    disc_channels: tuple[int, int, int, int, int] = (128, 256, 256, 256, 512)
 
     def __post_init__(self):
         for name in ("batch_size", "epochs", "checkpoint_every"):
@@ -116,16 +93,11 @@ class Params:
             raise ValueError(f"cpu_precision must be 'fp32' or 'bf16', got {self.cpu_precision!r}")
         if self.val_windows < 0:
             raise ValueError(f"val_windows must be >= 0, got {self.val_windows}")
-        self.model_config()  # validates the model sizes (ValueError naming the field)
+        super().__post_init__()  # the model sizes (ValueError naming the field)
 
     def model_config(self) -> Path2PoseConfig:
-        """The Path2PoseConfig named by these params (its n_init/n_synth: the paper's 5 + 35)."""
-        return Path2PoseConfig(**model_fields(self))
-
-
-def model_fields(params: Params) -> dict:
-    names = {f.name for f in fields(Path2PoseConfig)}
-    return {f.name: getattr(params, f.name) for f in fields(params) if f.name in names}
+        """The model's sizes alone, as the networks and checkpoints take them."""
+        return Path2PoseConfig(**{f.name: getattr(self, f.name) for f in fields(Path2PoseConfig)})
 
 
 # ----------------------------------------------------------------------------------- data

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -205,7 +206,8 @@ def test_config_show_prints_resolved_values(toy_registry, capsys):
     ],
 )
 def test_bad_input_is_one_line_without_traceback(tmp_path, toy_registry, capsys, argv, message):
-    with pytest.raises(SystemExit) if "--jobs" in argv else _no_raise():
+    # argparse reports its own usage errors by raising SystemExit(2)
+    with pytest.raises(SystemExit) if "--jobs" in argv else contextlib.nullcontext():
         code = main([*argv, "--workdir", str(tmp_path)])
         assert code == 2
     err = capsys.readouterr().err
@@ -250,14 +252,6 @@ def test_read_only_work_folder_is_one_line(tmp_path, toy_registry, capsys):
         assert "cannot use work folder" in capsys.readouterr().err
     finally:
         work.chmod(0o700)
-
-
-class _no_raise:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
 
 def test_cuda_without_a_gpu_is_one_line(tmp_path, toy_registry, capsys):

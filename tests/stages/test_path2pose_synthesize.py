@@ -19,14 +19,6 @@ from stages.skeleton import HEAD
 from tests.stages.path2pose_fixtures import TINY, TINY_CONFIG, crawl, make_dataset, windows_of
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> tuple[Path, Path]:
     """(dataset folder, path2pose folder) after 1 epoch of a tiny model; test clips 200 frames."""

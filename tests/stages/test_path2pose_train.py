@@ -15,15 +15,6 @@ from stages.path2pose.train import CHECKPOINT, HISTORY, Params, load_checkpoint,
 from tests.stages.path2pose_fixtures import TINY, make_dataset
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny networks gain nothing from threads; one keeps the tests steady on a shared CPU."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     return make_dataset(tmp_path_factory.mktemp("dataset"), frames_per_clip=120)
