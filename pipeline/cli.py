@@ -189,6 +189,8 @@ def dispatch(args, reg: registry.Registry) -> int:
         ok = runner.run(plan, force)
     finally:
         workdir.close()
+    for name, why in runner.waiting.items():
+        print(f"waiting for you: {name}: {why}")
     if skipped and not args.stages and not args.until:
         print(
             "not run (unavailable): " + "; ".join(f"{n} ({graph.unavailable[n]})" for n in skipped)

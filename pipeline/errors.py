@@ -25,5 +25,10 @@ class ConfigError(DlposeError):
     """A config value is unknown, of the wrong type or out of range; names key, value and source."""
 
 
+class Waiting(DlposeError):
+    """The stage cannot run until a person acts (annotates a round, say). Not a failure: the
+    runner reports the message, skips what depends on the stage, and the run still succeeds."""
+
+
 class GraphError(DlposeError):
     """The stage declarations do not form a valid DAG (cycle, missing producer, unknown stage)."""

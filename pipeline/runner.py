@@ -30,7 +30,7 @@ from typing import Any
 from pipeline import manifest
 from pipeline.config import Config, to_plain
 from pipeline.dag import Graph
-from pipeline.errors import DlposeError, GraphError
+from pipeline.errors import DlposeError, GraphError, Waiting
 from pipeline.stage import ITEMS_FILE, Context, Stage
 from pipeline.workdir import Workdir, promote, temp_for, write_json_atomic
 
@@ -63,6 +63,7 @@ class Result:
     label: str
     ok: bool
     seconds: float = 0.0
+    waiting: bool = False  # the stage waits for a person (pipeline.errors.Waiting)
     error: str = ""
     trace: str = ""
     metrics: dict[str, float] = field(default_factory=dict)
@@ -95,6 +96,10 @@ def execute(job: Job) -> Result:
             device=job.device,
             seed=job.seed,
             item=job.item,
+            previous={
+                name: final if manifest.read(final) is not None else None
+                for name, final in job.finals.items()
+            },
             jobs=job.jobs,
             show_progress=job.show_progress,
         )
@@ -126,6 +131,7 @@ def execute(job: Job) -> Result:
             time.time() - started,
             error=str(exc) if expected else f"{type(exc).__name__}: {exc}",
             trace="" if expected else traceback.format_exc(),
+            waiting=isinstance(exc, Waiting),
         )
 
 
@@ -154,6 +160,10 @@ class Runner:
         self.show_progress = show_progress
         self.echo = echo
         self._code: dict[str, str] = {}
+        #: after run(): stage -> why it waits for a person; it and the stages downstream of it
+        #: (self.held) did not run, and that is not a failure
+        self.waiting: dict[str, str] = {}
+        self.held: set[str] = set()
 
     # -- where artifacts are -----------------------------------------------------------
     def artifact(self, name: str) -> Path:
@@ -277,7 +287,8 @@ class Runner:
         return self.graph.active
 
     def run(self, plan: list[str], force: set[str]) -> bool:
-        """Run the plan in order; returns True when every stage ended up to date."""
+        """Run the plan in order; returns True when no stage failed (stages that wait for a
+        person, and what depends on them, are listed in self.waiting instead)."""
         failed: set[str] = set()
         for name in plan:
             stage = self.graph.stages[name]
@@ -286,26 +297,33 @@ class Runner:
                 self.echo(f"- {name}: skipped, upstream {', '.join(broken)} failed")
                 failed.add(name)
                 continue
-            if not self._run_stage(stage, force=name in force):
+            behind = [u for u in self.graph.upstream(name) if u in self.waiting or u in self.held]
+            if behind:
+                self.echo(f"- {name}: waits for {', '.join(behind)}")
+                self.held.add(name)
+                continue
+            outcome = self._run_stage(stage, force=name in force)
+            if outcome == "failed":
                 failed.add(name)
         self.collect_metrics()
         return not failed
 
-    def _run_stage(self, stage: Stage, force: bool) -> bool:
+    def _run_stage(self, stage: Stage, force: bool) -> str:
+        """Bring one stage up to date: "done", "failed" or "waiting"."""
         states = self.stage_states(stage)
         if stage.scope == "per_video" and not states:
             self.echo(f"x {stage.name}: no videos to run over ({stage.inputs[0]} lists none)")
-            return False
+            return "failed"
         todo = []
         for item, (state, key) in states.items():
             if key is None:
                 self.echo(f"x {stage.name}: input missing for {item or 'the stage'}")
-                return False
+                return "failed"
             if state.status != "up to date" or force:
                 todo.append(self._job(stage, item, key))
         if not todo:
             self.echo(f"= {stage.name}: up to date" + _count(states))
-            return True
+            return "done"
         why = {item: s.reason or s.status for item, (s, _) in states.items()}
         for job in todo:
             reason = "forced" if force else why[job.item]
@@ -314,17 +332,23 @@ class Runner:
         for result in results:  # (warnings were logged as they happened, and are in the manifest)
             if result.ok:
                 self.echo(f"+ {result.label}: done in {result.seconds:.1f} s")
+            elif result.waiting:
+                self.echo(f"… {result.label}: waiting: {result.error}")
             else:
                 if result.trace:
                     self.echo(result.trace.rstrip())
                 self.echo(f"x {result.label}: failed: {result.error}")
-        bad = [r.label for r in results if not r.ok]
+        bad = [r.label for r in results if not r.ok and not r.waiting]
         if bad:
             self.echo(f"x {stage.name}: {len(bad)} of {len(states)} failed: {', '.join(bad)}")
-            return False
+            return "failed"
+        waiting = [r for r in results if r.waiting]
+        if waiting:
+            self.waiting[stage.name] = waiting[0].error
+            return "waiting"
         if stage.scope == "per_video":
             self._finish_per_video(stage, list(states))
-        return True
+        return "done"
 
     def _job(self, stage: Stage, item: str | None, key: dict) -> Job:
         # Parallel videos share the cores; a once-scoped stage gets them all.

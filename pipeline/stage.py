@@ -64,6 +64,10 @@ class Context:
         per-video input artifact; the whole folder of once-scoped ones).
     outputs: artifact -> an empty temporary folder to fill; promoted atomically on success.
     item: the video id for a per-video stage, else None.
+    previous: artifact -> the output folder this stage made last time (complete, read-only), or
+        None. The new output replaces it only after run() returns. A stage may reuse costly
+        parts of it that its inputs say are still valid (a training stage's earlier refinement
+        rounds, say); what it writes must never depend on whether that folder exists.
     """
 
     stage: str
@@ -73,6 +77,7 @@ class Context:
     device: str
     seed: int
     item: str | None = None
+    previous: dict[str, Path | None] = field(default_factory=dict)
     jobs: int = 1  # worker processes a once-scoped stage may use for a fan-out of its own
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("dlpose"))
     show_progress: bool = True

@@ -283,3 +283,23 @@ def test_bound_input_replaces_its_producer(tmp_path, toy_registry, capsys):
     (external / "c" / "value.txt").write_text("5")
     assert run(work, "--set", f"inputs.numbers={external}") == 0
     assert ran(capsys) == ["square[c]", "total"]
+
+
+def test_a_waiting_stage_holds_its_downstream_and_the_run_succeeds(tmp_path, toy_registry, capsys):
+    assert run(tmp_path, "--set", "total.wait=true") == 0
+    out = capsys.readouterr().out
+    assert "… total: waiting: annotate round_00 first" in out
+    assert "waiting for you: total: annotate round_00 first" in out
+    assert not (tmp_path / "total").exists()
+    assert (tmp_path / "squares" / "v2" / "value.txt").read_text() == "9"
+    # Once the person has acted (here: the param), the run picks up where it stopped.
+    assert run(tmp_path) == 0
+    assert ran(capsys) == ["total"]
+
+
+def test_a_stage_sees_its_previous_output_until_the_new_one_replaces_it(tmp_path, toy_registry):
+    assert run(tmp_path, "--set", "total.show_previous=true") == 0
+    assert (tmp_path / "total" / "previous.txt").read_text() == "none"
+    assert run(tmp_path, "--set", "total.show_previous=true", "--set", "total.scale=2") == 0
+    assert (tmp_path / "total" / "previous.txt").read_text() == "14"
+    assert (tmp_path / "total" / "total.txt").read_text() == "28"

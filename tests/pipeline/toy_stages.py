@@ -2,7 +2,8 @@
 
 make-items (once) -> numbers/<item>/value.txt ; square (per video) -> squares/<item>/value.txt ;
 total (once) -> total/total.txt. A value file that holds no number makes its video fail;
-`sleep_s` makes square slow.
+`sleep_s` makes square slow; `total.wait` makes total wait for a person; `total.show_previous` makes it say what
+it saw of its own earlier output (ctx.previous).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, Waiting
 from pipeline.stage import Context, Stage
 
 MARKER_ENV = "TOY_MARKER"
@@ -35,6 +36,8 @@ class SquareParams:
 @dataclass(frozen=True)
 class TotalParams:
     scale: float = 1.0
+    wait: bool = False  # raise Waiting, as a stage does that needs a person's annotations
+    show_previous: bool = False  # write previous.txt: the total of the earlier output, or none
 
 
 def make_items(ctx: Context) -> None:
@@ -64,6 +67,12 @@ def square(ctx: Context) -> None:
 
 
 def total(ctx: Context) -> None:
+    if ctx.params.wait:
+        raise Waiting("annotate round_00 first")
+    if ctx.params.show_previous:  # what the stage saw of its own earlier output
+        previous = ctx.previous["total"]
+        seen = (previous / "total.txt").read_text() if previous is not None else "none"
+        (ctx.out / "previous.txt").write_text(seen)
     root = ctx.inputs["squares"]
     values = [
         int((root / item / "value.txt").read_text())
