@@ -2,8 +2,8 @@
 
 make-items (once) -> numbers/<item>/value.txt ; square (per video) -> squares/<item>/value.txt ;
 total (once) -> total/total.txt. A value file that holds no number makes its video fail;
-`sleep_s` makes square slow; `total.wait` makes total wait for a person; `total.show_previous` makes it say what
-it saw of its own earlier output (ctx.previous).
+`sleep_s` makes square slow; `total.wait` makes total wait for a person;
+`total.show_previous` makes it say what it saw of its own earlier output (ctx.previous).
 """
 
 from __future__ import annotations
