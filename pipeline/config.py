@@ -184,11 +184,24 @@ def type_name(tp: Any) -> str:
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
 
 
+def _from_text(value: Any, kind: type) -> Any:
+    """A number written as text read with Python's own parser: YAML 1.1 (PyYAML) reads `1e-3`
+    and `1E-3` (no dot) as strings, and people write learning rates that way. Anything float()
+    (or int()) accepts is accepted; other text is returned unchanged, for the caller to refuse."""
+    if not isinstance(value, str):
+        return value
+    try:
+        return kind(value)
+    except ValueError:
+        return value
+
+
 def coerce(value: Any, tp: Any) -> Any:
     """Check `value` (as read from YAML) against the annotation `tp`; convert lists to tuples.
 
     Raises TypeError with the expected type. Supported: bool, int, float, str, tuple[...],
-    Literal[...], X | None, and unions of these.
+    Literal[...], X | None, and unions of these. A float takes every spelling float() takes
+    (`1e-3`, `1E-3`, `.001`, `inf`), an int every spelling int() takes, never a float.
     """
     origin = typing.get_origin(tp)
     if tp is Any:
@@ -225,10 +238,14 @@ def coerce(value: Any, tp: Any) -> Any:
             raise TypeError(f"expected true or false, got {type(value).__name__}")
         return value
     if tp is int:
+        # A float is refused even when whole (2.0): an int field counts things, and a value
+        # written with a decimal point there is more likely a mix-up of fields than a count.
+        value = _from_text(value, int)
         if isinstance(value, bool) or not isinstance(value, int):
             raise TypeError(f"expected an integer, got {type(value).__name__}")
         return value
     if tp is float:
+        value = _from_text(value, float)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise TypeError(f"expected a number, got {type(value).__name__}")
         return float(value)

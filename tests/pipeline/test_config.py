@@ -4,6 +4,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import pytest
+import yaml
 
 from pipeline.config import load_config, parse_set
 from pipeline.errors import ConfigError
@@ -38,6 +39,9 @@ def test_defaults_then_file_then_set(tmp_path):
     [
         ("demo.method=median", "expected one of 'savgol', 'gaussian'"),
         ("demo.window=2.5", "expected an integer, got float"),
+        ("demo.window=2.0", "expected an integer, got float"),
+        ("demo.window=1e3", "expected an integer, got str"),
+        ("demo.sigma=1e-3x", "expected a number, got str"),
         ("demo.window=true", "expected an integer, got bool"),
         ("demo.on=1", "expected true or false"),
         ("demo.size=[1, 2, 3]", "expected a list of 2 values, got 3"),
@@ -73,3 +77,68 @@ def test_file_that_is_not_a_mapping(tmp_path):
     bad.write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError, match=f"config file {bad}: expected a mapping"):
         load_config(TYPES, files=(bad,))
+
+
+FLOAT_SPELLINGS = ["1e-3", "1E-3", ".001", "0.001", "1.0e-3", "+1e-3", "1_0e-4"]
+
+
+@pytest.mark.parametrize("text", FLOAT_SPELLINGS)
+def test_a_float_takes_every_spelling_float_takes_through_set(text):
+    # YAML 1.1 reads 1e-3 and 1E-3 (no dot) as strings
+    cfg = load_config(TYPES, sets=(f"demo.sigma={text}", f"demo.override={text}"))
+    assert cfg.sections["demo"].sigma == float(text) == pytest.approx(1e-3)
+    assert cfg.sections["demo"].override == float(text)
+    assert isinstance(cfg.sections["demo"].sigma, float)
+
+
+@pytest.mark.parametrize("text", FLOAT_SPELLINGS)
+def test_a_float_takes_every_spelling_float_takes_in_a_file(tmp_path, text):
+    config = tmp_path / "c.yaml"
+    config.write_text(f"demo:\n  sigma: {text}\n  override: {text}\n")
+    params = load_config(TYPES, files=(config,)).sections["demo"]
+    assert params.sigma == params.override == float(text)
+
+
+@pytest.mark.parametrize(("text", "got"), [("1.5", "float"), ("2.0", "float"), ("1e3", "str")])
+def test_an_int_refuses_a_float_in_a_file(tmp_path, text, got):
+    config = tmp_path / "c.yaml"
+    config.write_text(f"demo:\n  window: {text}\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(TYPES, files=(config,))
+    assert str(info.value) == (
+        f"demo.window = {yaml.safe_load(text)!r} (from {config}): expected an integer, got {got}"
+    )
+
+
+def test_an_int_takes_a_quoted_whole_number_and_floats_in_tuples_take_exponents(tmp_path):
+    config = tmp_path / "c.yaml"
+    config.write_text('demo:\n  window: "7"\n')
+    assert load_config(TYPES, files=(config,)).sections["demo"].window == 7
+
+    @dataclass(frozen=True)
+    class Rates:
+        lrs: tuple[float, ...] = ()
+
+    cfg = load_config({"rates": Rates}, sets=("rates.lrs=[1e-3, 2E-4, .5]",))
+    assert cfg.sections["rates"].lrs == (1e-3, 2e-4, 0.5)
+
+
+def test_dlpose_run_set_takes_an_exponent(toy_registry, capsys):
+    from pipeline.cli import main
+
+    assert main(["config", "show", "--set", "total.scale=1e-3"]) == 0
+    assert "scale: 0.001" in capsys.readouterr().out
+
+
+def test_path2pose_train_set_takes_an_exponent(tmp_path):
+    """The issue's case: `dlpose path2pose-train ... --set lr_g=1e-3`."""
+    from pipeline import registry
+    from pipeline.cli import build_parser
+    from stages.path2pose.train import _command_params
+
+    argv = ["path2pose-train", "--dataset", str(tmp_path), "--out", str(tmp_path / "out")]
+    args = build_parser(registry.load()).parse_args([*argv, "--set", "lr_g=1e-3"])
+    assert _command_params(args).lr_g == 1e-3
+    args = build_parser(registry.load()).parse_args([*argv, "--set", "epochs=1.5"])
+    with pytest.raises(ConfigError, match=r"train-path2pose\.epochs = 1\.5 .*expected an integer"):
+        _command_params(args)
