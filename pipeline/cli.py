@@ -94,7 +94,10 @@ def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
         metavar="WORD",
         help="run only the benchmarks of modules named with WORD",
     )
-    sub.add_parser("metrics", parents=[common], help="print the figures in metrics.json")
+    metrics = sub.add_parser(
+        "metrics", parents=[common], help="print the headline figures in metrics.json"
+    )
+    metrics.add_argument("--all", action="store_true", help="every figure, per-video ones too")
 
     for command in reg.commands:
         extra = sub.add_parser(command.name, help=command.help)
@@ -165,7 +168,11 @@ def dispatch(args, reg: registry.Registry) -> int:
         if not workdir.metrics_file.is_file():
             raise DlposeError(f"{workdir.metrics_file} does not exist yet: run the pipeline first")
         figures = json.loads(workdir.metrics_file.read_text())
-        print(bench.table(figures))
+        shown = figures if args.all else reg.headline_figures(figures)
+        print(bench.table(shown) if shown else "(none of the headline figures exists yet)")
+        if len(shown) < len(figures):
+            more = len(figures) - len(shown)
+            print(f"({more} more figure{'s' * (more != 1)}: dlpose metrics --all shows them)")
         return 0
     if args.command == "status":
         if not args.workdir.exists():

@@ -1,12 +1,15 @@
 """Where the engine finds its stages: `stages.registry`, or the module $DLPOSE_REGISTRY names.
 
 A registry module exposes STAGES (list of Stage), and may expose COMMANDS (extra subcommands),
-BENCHMARKS (functions returning {key: number}) and PRESETS_DIR (a folder of <name>.yaml).
+BENCHMARKS (functions returning {key: number}), PRESETS_DIR (a folder of <name>.yaml) and
+HEADLINE (the figures `dlpose metrics` shows first: metric keys or fnmatch patterns such as
+"pose.nmpjpe.round*", in print order; without it every figure is shown).
 Tests point $DLPOSE_REGISTRY at small test-only stages; a lab can point it at its own module.
 """
 
 from __future__ import annotations
 
+import fnmatch
 import importlib
 import os
 from dataclasses import dataclass
@@ -27,12 +30,23 @@ class Registry:
     commands: tuple[Command, ...]
     benchmarks: tuple
     presets_dir: Path | None
+    headline: tuple[str, ...] | None = None  # None: the registry names no headline figures
 
     def preset(self, name: str) -> Path:
         names = sorted(p.stem for p in self.presets_dir.glob("*.yaml")) if self.presets_dir else []
         if name not in names:
             raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(names) or 'none'}")
         return self.presets_dir / f"{name}.yaml"
+
+    def headline_figures(self, figures: dict[str, float]) -> dict[str, float]:
+        """The headline figures that exist, in HEADLINE's order (a pattern's matches sorted)."""
+        if self.headline is None:
+            return dict(figures)
+        chosen: dict[str, float] = {}
+        for pattern in self.headline:
+            for key in sorted(fnmatch.filter(figures, pattern)):
+                chosen.setdefault(key, figures[key])
+        return chosen
 
     def param_types(self) -> dict[str, type | None]:
         return {stage.config_section: stage.params for stage in self.stages}
@@ -45,10 +59,16 @@ def load(name: str | None = None) -> Registry:
     except ImportError as exc:
         raise DlposeError(f"cannot import the stage registry {name!r}: {exc}") from None
     presets = getattr(module, "PRESETS_DIR", None)
+    headline = getattr(module, "HEADLINE", None)
+    if headline is not None and (
+        isinstance(headline, str) or not all(isinstance(h, str) for h in headline)
+    ):
+        raise DlposeError(f"{name}.HEADLINE must be a tuple of metric keys or patterns")
     return Registry(
         module=module,
         stages=tuple(getattr(module, "STAGES", ())),
         commands=tuple(getattr(module, "COMMANDS", ())),
         benchmarks=tuple(getattr(module, "BENCHMARKS", ())),
         presets_dir=Path(presets) if presets else None,
+        headline=tuple(headline) if headline is not None else None,
     )

@@ -1,7 +1,9 @@
 """The registry the engine reads (pipeline/registry.py): every stage of dlpose, in order.
 
 STAGES lists the stage declarations in pipeline order (the engine sorts them topologically
-anyway); COMMANDS the extra `dlpose` subcommands; BENCHMARKS what `make bench` runs.
+anyway); COMMANDS the extra `dlpose` subcommands; BENCHMARKS what `make bench` runs; HEADLINE the
+figures `dlpose metrics` (and so `make demo`) prints first, metric keys or fnmatch patterns in
+print order (`dlpose metrics --all` prints every figure, the per-video ones too).
 """
 
 from pathlib import Path
@@ -46,3 +48,12 @@ BENCHMARKS = [
     score_smooth.benchmark,
     path2pose.bench.benchmark,
 ]
+HEADLINE = (
+    "clips.boundary_error_frames",
+    "smooth.nmpjpe_after",
+    "dataset.windows_train",
+    "dataset.windows_test",
+    "path2pose.path_nmpjpe",
+    "path2pose.path_cc",
+    "synthesize.piece4_body_length_ratio",
+)

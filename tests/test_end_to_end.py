@@ -84,3 +84,23 @@ def test_second_run_is_a_no_op(demo_run, capsys):
     assert "> " not in out and "= synthesize: up to date" in out
     main(["status", "--config", str(config), "--workdir", str(work)])
     assert "stale" not in capsys.readouterr().out
+
+
+def test_metrics_prints_the_headline_figures_then_says_how_many_more(demo_run, capsys):
+    from fnmatch import fnmatch
+
+    from stages.registry import HEADLINE
+
+    code, config, work = demo_run
+    assert code == 0
+    capsys.readouterr()
+    assert main(["metrics", "--config", str(config), "--workdir", str(work)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    keys = [line.split()[0] for line in lines[:-1]]
+    figures = json.loads((work / "metrics.json").read_text())
+    # every headline figure this run made, in HEADLINE's order, and nothing per-video
+    expected = [k for pattern in HEADLINE for k in sorted(figures) if fnmatch(k, pattern)]
+    assert keys == expected and "path2pose.path_cc" in keys
+    assert (
+        lines[-1] == f"({len(figures) - len(keys)} more figures: dlpose metrics --all shows them)"
+    )

@@ -303,3 +303,42 @@ def test_a_stage_sees_its_previous_output_until_the_new_one_replaces_it(tmp_path
     assert run(tmp_path, "--set", "total.show_previous=true", "--set", "total.scale=2") == 0
     assert (tmp_path / "total" / "previous.txt").read_text() == "14"
     assert (tmp_path / "total" / "total.txt").read_text() == "28"
+
+
+def test_metrics_prints_the_headline_figures_first_and_the_rest_with_all(
+    tmp_path, toy_registry, monkeypatch, capsys
+):
+    import tests.pipeline.toy_stages as toy
+
+    assert run(tmp_path) == 0
+    capsys.readouterr()
+    assert main(["metrics", "--workdir", str(tmp_path)]) == 0  # no HEADLINE: every figure
+    assert [line.split()[0] for line in capsys.readouterr().out.splitlines()] == [
+        "square.v0",
+        "square.v1",
+        "square.v2",
+        "total.sum",
+    ]
+    monkeypatch.setattr(toy, "HEADLINE", ("total.sum", "square.v[12]", "absent.*"), raising=False)
+    assert main(["metrics", "--workdir", str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines[:-1]] == ["total.sum", "square.v1", "square.v2"]
+    assert lines[-1] == "(1 more figure: dlpose metrics --all shows them)"
+    assert main(["metrics", "--all", "--workdir", str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines] == [
+        "square.v0",
+        "square.v1",
+        "square.v2",
+        "total.sum",
+    ]
+
+
+def test_a_headline_that_is_not_a_tuple_of_strings_is_one_line(
+    tmp_path, toy_registry, monkeypatch, capsys
+):
+    import tests.pipeline.toy_stages as toy
+
+    monkeypatch.setattr(toy, "HEADLINE", "total.sum", raising=False)
+    assert main(["metrics", "--workdir", str(tmp_path)]) == 2
+    assert "tests.pipeline.toy_stages.HEADLINE must be a tuple" in capsys.readouterr().err
