@@ -4,8 +4,9 @@ A stage (or one video of a per-video stage) is up to date when every output fold
 manifest whose key equals the current key (params, input content hashes, code hash, seed).
 Outputs are written to temporary folders and renamed into place only after the stage returned
 and its manifest was written, so an interrupted run, even by kill -9, leaves no folder that
-looks done but is not. Per-video stages fan out over --jobs worker processes; each worker
-promotes its own video's output, so a failing video loses nobody else's work.
+looks done but is not. Per-video stages fan out over --jobs worker processes (LocalExecutor)
+or over a Dask cluster (pipeline/dask_executor.py); each worker promotes its own video's
+output, so a failing video loses nobody else's work.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from pipeline import manifest
 from pipeline.config import Config, to_plain
@@ -52,6 +53,10 @@ class Job:
     threads: int
     jobs: int
     show_progress: bool
+    progress_lines: bool = False  # progress as log lines even on a terminal (Context)
+    #: (file, token): promote the outputs only while the file holds the token. A Dask run
+    #: removes its file when it is cancelled, so tasks still running then discard their work.
+    guard: tuple[str, str] | None = None
 
     @property
     def label(self) -> str:
@@ -68,6 +73,7 @@ class Result:
     trace: str = ""
     metrics: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    worker: str = ""  # where it ran, when not in this machine's processes (a Dask worker)
 
 
 def item_seed(seed: int, stage: str, item: str | None) -> int:
@@ -102,6 +108,7 @@ def execute(job: Job) -> Result:
             },
             jobs=job.jobs,
             show_progress=job.show_progress,
+            progress_lines=job.progress_lines,
         )
         job.stage.run(ctx)
         seconds = time.time() - started
@@ -118,6 +125,8 @@ def execute(job: Job) -> Result:
         }
         for tmp in temps.values():
             manifest.write(tmp, record)
+        if job.guard is not None and not _guard_holds(*job.guard):
+            raise DlposeError("cancelled: the run that submitted it has ended; output discarded")
         for name, tmp in temps.items():
             promote(tmp, job.finals[name])
         return Result(job.label, True, seconds, metrics=ctx.metrics, warnings=ctx.warnings)
@@ -133,6 +142,60 @@ def execute(job: Job) -> Result:
             trace="" if expected else traceback.format_exc(),
             waiting=isinstance(exc, Waiting),
         )
+
+
+def _guard_holds(path: str, token: str) -> bool:
+    try:
+        return Path(path).read_text() == token
+    except OSError:
+        return False
+
+
+class Executor(Protocol):
+    """Where jobs run. `run` returns one Result per job, in the jobs' order, and hands each to
+    `report` as soon as it is there; it never raises for a failing job."""
+
+    def run(self, jobs: list[Job], report: Callable[[Result], None]) -> list[Result]: ...
+
+
+class LocalExecutor:
+    """This machine: in-process for one job, else a pool of `jobs` worker processes."""
+
+    def __init__(self, jobs: int = 1):
+        self.jobs = jobs
+
+    def run(self, jobs: list[Job], report: Callable[[Result], None]) -> list[Result]:
+        if self.jobs == 1 or len(jobs) == 1:
+            results = []
+            for job in jobs:
+                results.append(execute(job))
+                report(results[-1])
+            return results
+        # spawn, not fork: stages use torch and OpenMP, which do not survive a fork reliably.
+        # Spawned workers start with no logging set up: give them the driver's, so their
+        # progress lines and warnings reach the same stderr.
+        context = multiprocessing.get_context("spawn")
+        level = logging.getLogger("dlpose").getEffectiveLevel()
+        results = []
+        with ProcessPoolExecutor(
+            max_workers=min(self.jobs, len(jobs)),
+            mp_context=context,
+            initializer=_worker_logging,
+            initargs=(level,),
+        ) as pool:
+            futures = {pool.submit(execute, job): job for job in jobs}
+            for future in as_completed(futures):
+                try:
+                    results.append(future.result())
+                except Exception as exc:
+                    results.append(Result(futures[future].label, False, error=repr(exc)))
+                report(results[-1])
+        order = {job.label: i for i, job in enumerate(jobs)}
+        return sorted(results, key=lambda r: order[r.label])
+
+
+def _worker_logging(level: int) -> None:
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
 
 
 @dataclass
@@ -151,6 +214,7 @@ class Runner:
         jobs: int = 1,
         show_progress: bool = True,
         echo: Callable[[str], None] = print,
+        executor: Executor | None = None,
     ):
         self.graph = graph
         self.config = config
@@ -159,6 +223,7 @@ class Runner:
         self.jobs = jobs
         self.show_progress = show_progress
         self.echo = echo
+        self.executor = executor or LocalExecutor(jobs)
         self._code: dict[str, str] = {}
         #: after run(): stage -> why it waits for a person; it and the stages downstream of it
         #: (self.held) did not run, and that is not a failure
@@ -329,15 +394,6 @@ class Runner:
             reason = "forced" if force else why[job.item]
             self.echo(f"> {job.label}: running ({reason})")
         results = self._execute_all(todo)
-        for result in results:  # (warnings were logged as they happened, and are in the manifest)
-            if result.ok:
-                self.echo(f"+ {result.label}: done in {result.seconds:.1f} s")
-            elif result.waiting:
-                self.echo(f"… {result.label}: waiting: {result.error}")
-            else:
-                if result.trace:
-                    self.echo(result.trace.rstrip())
-                self.echo(f"x {result.label}: failed: {result.error}")
         bad = [r.label for r in results if not r.ok and not r.waiting]
         if bad:
             self.echo(f"x {stage.name}: {len(bad)} of {len(states)} failed: {', '.join(bad)}")
@@ -372,20 +428,20 @@ class Runner:
         for job in jobs:
             for final in job.finals.values():
                 final.parent.mkdir(parents=True, exist_ok=True)
-        if self.jobs == 1 or len(jobs) == 1:
-            return [execute(job) for job in jobs]
-        # spawn, not fork: stages use torch and OpenMP, which do not survive a fork reliably.
-        context = multiprocessing.get_context("spawn")
-        results = []
-        with ProcessPoolExecutor(max_workers=min(self.jobs, len(jobs)), mp_context=context) as pool:
-            futures = {pool.submit(execute, job): job for job in jobs}
-            for future in as_completed(futures):
-                try:
-                    results.append(future.result())
-                except Exception as exc:
-                    results.append(Result(futures[future].label, False, error=repr(exc)))
-        order = {job.label: i for i, job in enumerate(jobs)}
-        return sorted(results, key=lambda r: order[r.label])
+        return self.executor.run(jobs, self._report)
+
+    def _report(self, result: Result) -> None:
+        """One line per finished job, as it finishes (its warnings were logged as they
+        happened, and are in the manifest)."""
+        where = f" on {result.worker}" if result.worker else ""
+        if result.ok:
+            self.echo(f"+ {result.label}: done in {result.seconds:.1f} s{where}")
+        elif result.waiting:
+            self.echo(f"… {result.label}: waiting: {result.error}")
+        else:
+            if result.trace:
+                self.echo(result.trace.rstrip())
+            self.echo(f"x {result.label}: failed{where}: {result.error}")
 
     def _finish_per_video(self, stage: Stage, items: list[str]) -> None:
         """List the videos in each output and drop folders of videos no longer listed."""

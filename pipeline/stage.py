@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
+import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +27,10 @@ Scope = Literal["once", "per_video"]
 #: Name of the file in which a once-scoped artifact lists the items (videos) that per-video
 #: stages downstream of it iterate over.
 ITEMS_FILE = "items.json"
+
+#: When stderr is not a terminal (CI, a log file, a cluster job), a long loop logs one line this
+#: often, and one at its end, instead of a progress bar's thousands of carriage-return updates.
+PROGRESS_EVERY_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,9 @@ class Context:
     jobs: int = 1  # worker processes a once-scoped stage may use for a fan-out of its own
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("dlpose"))
     show_progress: bool = True
+    #: progress as log lines even on a terminal (a Dask worker's: its lines go to the driver)
+    progress_lines: bool = False
+    progress_every_s: float = PROGRESS_EVERY_S
     metrics: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
@@ -104,20 +113,19 @@ class Context:
     def progress(
         self, iterable: Iterable[T], total: int | None = None, desc: str = ""
     ) -> Iterator[T]:
-        """tqdm over a long loop, labelled with the stage and item."""
+        """Progress over a long loop, labelled with the stage and item: a tqdm bar on a
+        terminal, else one log line every `progress_every_s` seconds and one at the end."""
+        label = f"{self.stage}[{self.item}]" if self.item else self.stage
+        label = f"{label} {desc}".strip()
+        if not self.show_progress:
+            return iter(iterable)
+        if total is None and hasattr(iterable, "__len__"):
+            total = len(iterable)
+        if self.progress_lines or not sys.stderr.isatty():
+            return _progress_lines(iterable, total, label, self.log, self.progress_every_s)
         from tqdm import tqdm
 
-        label = f"{self.stage}[{self.item}]" if self.item else self.stage
-        return iter(
-            tqdm(
-                iterable,
-                total=total,
-                desc=f"{label} {desc}".strip(),
-                disable=not self.show_progress,
-                leave=False,
-                dynamic_ncols=True,
-            )
-        )
+        return iter(tqdm(iterable, total=total, desc=label, leave=False, dynamic_ncols=True))
 
     def metric(self, name: str, value: float) -> None:
         """Record a named figure ("clips.boundary_error_frames", say) for metrics.json."""
@@ -137,3 +145,30 @@ class Context:
             raise ValueError(f"duplicate item ids: {items}")
         folder = self.outputs[artifact] if artifact else self.out
         (folder / ITEMS_FILE).write_text(json.dumps(items, indent=1))
+
+
+def _progress_lines(
+    iterable: Iterable[T], total: int | None, label: str, log: logging.Logger, every_s: float
+) -> Iterator[T]:
+    """The progress of a loop as a log line every `every_s` seconds and at its end. tqdm has no
+    such mode (on any stream it redraws one line with carriage returns), so the pacing is ours;
+    the line is tqdm's own formatting."""
+    from tqdm import tqdm
+
+    form = "{desc}: {n_fmt}/{total_fmt} ({percentage:.0f}%) [{elapsed}<{remaining}, {rate_fmt}]"
+    if total is None:
+        form = "{desc}: {n_fmt} [{elapsed}, {rate_fmt}]"
+
+    def line(n: int) -> str:
+        return tqdm.format_meter(n, total, time.monotonic() - start, prefix=label, bar_format=form)
+
+    start = last = time.monotonic()
+    n, shown = 0, None
+    for value in iterable:
+        yield value
+        n += 1
+        if time.monotonic() - last >= every_s:
+            log.info(line(n))
+            last, shown = time.monotonic(), n
+    if shown != n:
+        log.info(line(n))

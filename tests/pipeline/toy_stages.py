@@ -54,6 +54,8 @@ def square(ctx: Context) -> None:
     if not text.isdigit():
         raise InputError(source, f"expected a number, got {text!r}")
     value = int(text)
+    for _ in ctx.progress(range(4), desc="steps"):
+        pass
     (ctx.out / "partial.txt").write_text("started")
     if ctx.params.sleep_s:
         import os
