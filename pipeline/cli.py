@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -12,8 +14,9 @@ import yaml
 
 from pipeline import bench, dag, registry
 from pipeline.config import Config, load_config
-from pipeline.errors import DlposeError
-from pipeline.runner import Runner
+from pipeline.dask_executor import GPU, SCHEDULER_ENV, DaskExecutor, local_cluster
+from pipeline.errors import ConfigError, DlposeError
+from pipeline.runner import LocalExecutor, Runner
 from pipeline.workdir import Workdir
 
 log = logging.getLogger("dlpose")
@@ -77,8 +80,35 @@ def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
         type=_positive_int,
         default=1,
         metavar="N",
-        help="worker processes for per-video stages",
+        help="worker processes for per-video stages (local executor)",
     )
+    run.add_argument(
+        "--executor",
+        choices=("local", "dask"),
+        help="where jobs run: this machine's processes, or a Dask cluster (default: run.executor)",
+    )
+    run.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help=f"the Dask scheduler, tcp://HOST:PORT (default: ${SCHEDULER_ENV}, run.scheduler)",
+    )
+    cluster = sub.add_parser("cluster", help="start a Dask cluster for --executor dask")
+    cluster_sub = cluster.add_subparsers(
+        dest="cluster_command", required=True, parser_class=_Parser
+    )
+    local = cluster_sub.add_parser("local", help="a LocalCluster on this machine, until Ctrl-C")
+    local.add_argument("--workers", type=_positive_int, default=2, metavar="N")
+    local.add_argument("--threads-per-worker", type=_positive_int, default=1, metavar="N")
+    local.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
+    local.add_argument("--port", type=int, default=8786, help="scheduler port (8786; 0: any)")
+    local.add_argument(
+        "--resources",
+        action="append",
+        default=[],
+        metavar="NAME=N",
+        help=f"a resource each worker offers, e.g. {GPU}=1 on a GPU machine (repeatable)",
+    )
+    local.set_defaults(handler=_cluster_local)
 
     sub.add_parser("status", parents=[common], help="which stages are up to date, and why not")
     dag_cmd = sub.add_parser("dag", parents=[common], help="print the stage graph")
@@ -106,6 +136,32 @@ def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
     return parser
 
 
+def _cluster_local(args) -> int:
+    resources = {}
+    for text in args.resources:
+        name, _, amount = text.partition("=")
+        try:
+            resources[name] = float(amount)
+        except ValueError:
+            raise DlposeError(f"--resources {text!r}: expected NAME=N, e.g. {GPU}=1") from None
+    return local_cluster(args.workers, args.threads_per_worker, args.host, args.port, resources)
+
+
+def _executor(args, config: Config) -> LocalExecutor | DaskExecutor:
+    kind = args.executor or config.run.executor
+    if kind == "local":
+        if args.scheduler:
+            raise ConfigError("--scheduler ADDRESS needs --executor dask")
+        return LocalExecutor(args.jobs)
+    address = args.scheduler or os.environ.get(SCHEDULER_ENV) or config.run.scheduler
+    if not address:
+        raise ConfigError(
+            f"--executor dask needs the scheduler's address: --scheduler ADDRESS, "
+            f"${SCHEDULER_ENV} or run.scheduler (`dlpose cluster local` starts one)"
+        )
+    return DaskExecutor(address, config.run.scheduler_timeout_s)
+
+
 def resolve_config(args, reg: registry.Registry) -> Config:
     preset = reg.preset(args.preset) if args.preset else None
     sets = list(args.sets)
@@ -114,26 +170,6 @@ def resolve_config(args, reg: registry.Registry) -> Config:
     if args.seed is not None:
         sets.append(f"run.seed={args.seed}")
     return load_config(reg.param_types(), preset, tuple(args.config), tuple(sets))
-
-
-def resolve_device(device: str) -> str:
-    """auto -> cuda if torch sees a GPU, else cpu; an unavailable cuda is an error."""
-    if device == "cpu":
-        return device
-    try:
-        import torch
-    except ImportError:
-        if device == "auto":
-            return "cpu"
-        raise DlposeError(f"--device {device}: torch is not installed") from None
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if not torch.cuda.is_available():
-        raise DlposeError(f"--device {device}: CUDA is not available on this machine")
-    index = int(device.split(":")[1]) if ":" in device else 0
-    if index >= torch.cuda.device_count():
-        raise DlposeError(f"--device {device}: only {torch.cuda.device_count()} GPU(s) here")
-    return device
 
 
 def _setup_logging(args) -> None:
@@ -183,18 +219,26 @@ def dispatch(args, reg: registry.Registry) -> int:
             print(f"{name:<18} {state.status}{reason}")
         return 0
     # run
-    runner = Runner(graph, config, workdir, jobs=args.jobs, show_progress=not args.quiet)
+    executor = _executor(args, config)
+    if isinstance(executor, DaskExecutor):  # workers' current folders are not this one
+        workdir = Workdir(args.workdir.absolute())
+        inputs = {name: path.absolute() for name, path in config.inputs.items()}
+        config = dataclasses.replace(config, inputs=inputs)
+    runner = Runner(
+        graph, config, workdir, jobs=args.jobs, show_progress=not args.quiet, executor=executor
+    )
     plan = runner.plan(args.stages, args.until)
     skipped = [n for n in graph.unavailable if n not in plan]
     workdir.open()
     try:
         for leftover in workdir.remove_leftovers():
             log.info("removed the partial output of an interrupted run: %s", leftover)
-        runner.device = resolve_device(config.run.device)
+        executor.start(runner, plan)  # checks the cluster (if any) and sets the device
         # --force reruns the named stages, or the whole plan when none is named.
         force = (set(args.stages) or set(plan)) if args.force else set()
         ok = runner.run(plan, force)
     finally:
+        executor.close()
         workdir.close()
     for name, why in runner.waiting.items():
         print(f"waiting for you: {name}: {why}")

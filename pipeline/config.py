@@ -5,8 +5,9 @@ preset shipped with the stages package, then each --config file, then each --set
 validated into the stage's frozen Params dataclass: an unknown section or key, a wrong type or
 a bad value is a ConfigError that names the key, the value and where it came from.
 
-Two sections belong to the engine: `run` (seed, device) and `inputs` (artifact name -> external
-folder, e.g. `inputs: {videos: /data/my_videos}`; relative paths are taken from the file's folder).
+Two sections belong to the engine: `run` (seed, device, executor) and `inputs` (artifact name
+-> external folder, e.g. `inputs: {videos: /data/my_videos}`; relative paths are taken from the
+file's folder).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
@@ -31,9 +32,16 @@ class RunSettings:
 
     seed: int = 0  # global seed; each stage and video gets its own stream derived from it
     device: str = "auto"  # auto | cpu | cuda | cuda:N
+    executor: Literal["local", "dask"] = "local"  # where jobs run (pipeline/dask_executor.py)
+    scheduler: str = ""  # the Dask scheduler's address (else $DLPOSE_DASK_SCHEDULER)
+    # how long to wait for the scheduler to answer and for its first worker (a queued batch
+    # cluster takes longer)
+    scheduler_timeout_s: float = 30.0
 
     def __post_init__(self):
         check_device(self.device)
+        if self.scheduler_timeout_s <= 0:
+            raise ValueError(f"scheduler_timeout_s must be > 0, got {self.scheduler_timeout_s}")
 
 
 def check_device(device: str) -> None:

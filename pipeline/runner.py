@@ -31,6 +31,7 @@ from typing import Any, Protocol
 from pipeline import manifest
 from pipeline.config import Config, to_plain
 from pipeline.dag import Graph
+from pipeline.device import resolve_device
 from pipeline.errors import DlposeError, GraphError, Waiting
 from pipeline.stage import ITEMS_FILE, Context, Stage
 from pipeline.workdir import Workdir, promote, temp_for, write_json_atomic
@@ -152,10 +153,15 @@ def _guard_holds(path: str, token: str) -> bool:
 
 
 class Executor(Protocol):
-    """Where jobs run. `run` returns one Result per job, in the jobs' order, and hands each to
-    `report` as soon as it is there; it never raises for a failing job."""
+    """Where jobs run. `start` checks, before any work, that the plan can run there (and sets
+    the runner's device); `run` returns one Result per job, in the jobs' order, and hands each
+    to `report` as soon as it is there, never raising for a failing job; `close` ends it."""
+
+    def start(self, runner: Runner, plan: list[str]) -> None: ...
 
     def run(self, jobs: list[Job], report: Callable[[Result], None]) -> list[Result]: ...
+
+    def close(self) -> None: ...
 
 
 class LocalExecutor:
@@ -163,6 +169,12 @@ class LocalExecutor:
 
     def __init__(self, jobs: int = 1):
         self.jobs = jobs
+
+    def start(self, runner: Runner, plan: list[str]) -> None:
+        runner.device = resolve_device(runner.config.run.device)
+
+    def close(self) -> None:
+        pass
 
     def run(self, jobs: list[Job], report: Callable[[Result], None]) -> list[Result]:
         if self.jobs == 1 or len(jobs) == 1:

@@ -45,6 +45,8 @@ class Stage:
     scope: "once" or "per_video".
     code: extra modules (dotted names) whose source counts as this stage's code; the module of
         `run` always counts. A change in any of them reruns the stage.
+    gpu: the stage computes on ctx.device (it trains or runs a network): on a Dask cluster with
+        a CUDA device its task asks for a worker offering the resource GPU.
     """
 
     name: str
@@ -56,6 +58,7 @@ class Stage:
     scope: Scope = "once"
     code: tuple[str, ...] = ()
     doc: str = ""
+    gpu: bool = False
 
     @property
     def config_section(self) -> str:

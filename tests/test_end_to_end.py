@@ -104,3 +104,46 @@ def test_metrics_prints_the_headline_figures_then_says_how_many_more(demo_run, c
     assert (
         lines[-1] == f"({len(figures) - len(keys)} more figures: dlpose metrics --all shows them)"
     )
+
+
+def comparable(work) -> dict[str, object]:
+    """Every result file of a run, with what must differ between two runs taken out: the work
+    folder's own path (sources.csv names the videos' paths) and the wall-clock timings the
+    stages record (simulate.fps, the training history's seconds)."""
+    import csv
+    import io
+
+    import torch
+
+    out: dict[str, object] = {}
+    for path in sorted(work.rglob("*")):
+        rel = path.relative_to(work)
+        if not path.is_file() or any(p.startswith(".") for p in rel.parts):
+            continue
+        if path.suffix == ".pt":
+            state = torch.load(path, weights_only=True)
+            for row in state.get("history", []):
+                row.pop("seconds", None)
+            out[rel.as_posix()] = repr(state)  # tensors print their values
+            continue
+        data = path.read_bytes().replace(str(work).encode(), b"<work>")
+        if rel.as_posix() == "metrics.json":
+            figures = json.loads(data)
+            figures.pop("simulate.fps")
+            data = figures
+        elif rel.name == "history.csv":
+            rows = list(csv.DictReader(io.StringIO(data.decode())))
+            data = [{k: v for k, v in row.items() if k != "seconds"} for row in rows]
+        out[rel.as_posix()] = data
+    return out
+
+
+def test_the_dask_executor_gives_the_same_outputs(demo_run, dask_scheduler, tmp_path):
+    code, config, work = demo_run
+    assert code == 0
+    dask_work = tmp_path / "work"
+    argv = ["run", "--config", str(config), "--workdir", str(dask_work), "-q"]
+    assert main([*argv, "--executor", "dask", "--scheduler", dask_scheduler]) == 0
+    local, dask = comparable(work), comparable(dask_work)
+    assert local.keys() == dask.keys()
+    assert [name for name in local if local[name] != dask[name]] == []

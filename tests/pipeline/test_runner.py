@@ -128,11 +128,10 @@ def test_kill_9_mid_stage_resumes_with_identical_outputs(tmp_path):
         **os.environ,
         "DLPOSE_REGISTRY": "tests.pipeline.toy_stages",
         "PYTHONPATH": str(ROOT),
-        "TOY_MARKER": str(tmp_path / "marker"),
     }
     cmd = [sys.executable, "-m", "pipeline.cli", "run", "--workdir", str(tmp_path / "work"), "-q"]
     proc = subprocess.Popen(
-        [*cmd, "--set", "square.sleep_s=60"],
+        [*cmd, "--set", "square.sleep_s=60", "--set", f"square.marker={tmp_path / 'marker'}"],
         env=env,
         cwd=ROOT,
         stdout=subprocess.DEVNULL,

@@ -2,20 +2,20 @@
 
 make-items (once) -> numbers/<item>/value.txt ; square (per video) -> squares/<item>/value.txt ;
 total (once) -> total/total.txt. A value file that holds no number makes its video fail;
-`sleep_s` makes square slow; `total.wait` makes total wait for a person;
+`sleep_s` makes square slow (`marker` names a file it writes "<item> <pid>" to as it starts);
+`total.wait` makes total wait for a person;
 `total.show_previous` makes it say what it saw of its own earlier output (ctx.previous).
 """
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.errors import InputError, Waiting
 from pipeline.stage import Context, Stage
-
-MARKER_ENV = "TOY_MARKER"
 
 
 @dataclass(frozen=True)
@@ -31,6 +31,7 @@ class MakeParams:
 @dataclass(frozen=True)
 class SquareParams:
     sleep_s: float = 0.0  # per item, after writing part of the output
+    marker: str = ""  # a file to write "<item> <pid>" to when an item starts
 
 
 @dataclass(frozen=True)
@@ -57,12 +58,9 @@ def square(ctx: Context) -> None:
     for _ in ctx.progress(range(4), desc="steps"):
         pass
     (ctx.out / "partial.txt").write_text("started")
+    if ctx.params.marker:  # which video started, in which process
+        Path(ctx.params.marker).write_text(f"{ctx.item} {os.getpid()}")
     if ctx.params.sleep_s:
-        import os
-
-        marker = os.environ.get(MARKER_ENV)
-        if marker:
-            Path(marker).write_text(ctx.item or "")
         time.sleep(ctx.params.sleep_s)
     (ctx.out / "value.txt").write_text(str(value * value))
     ctx.metric(f"square.{ctx.item}", value * value)

@@ -1,0 +1,354 @@
+"""The Dask executor on a LocalCluster of 2 worker processes: the local executor's guarantees,
+and the checks a cluster needs (scheduler, package and code, shared folder, GPU resource)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+import pipeline.dask_executor
+from pipeline.cli import main
+from pipeline.dask_executor import SCHEDULER_ENV
+from tests.pipeline.test_runner import ROOT, ran, tree
+
+
+def dask_run(workdir: Path, scheduler: str, *args: str) -> int:
+    argv = ["run", "--workdir", str(workdir), "--executor", "dask", "--scheduler", scheduler]
+    return main([*argv, *args])
+
+
+def one_error_line(capsys) -> str:
+    err = capsys.readouterr().err
+    lines = [line for line in err.strip().splitlines() if line.startswith("dlpose: error:")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def test_the_same_outputs_as_the_local_executor_with_one_line_per_item_and_its_worker(
+    tmp_path, toy_registry, dask_scheduler, capsys
+):
+    assert main(["run", "--workdir", str(tmp_path / "local"), "-q", "--jobs", "2"]) == 0
+    capsys.readouterr()
+    assert dask_run(tmp_path / "dask", dask_scheduler) == 0
+    assert tree(tmp_path / "local") == tree(tmp_path / "dask")
+    out, err = capsys.readouterr()
+    done = [line for line in out.splitlines() if line.startswith("+ ")]
+    assert [line.split(":")[0] for line in done if not line.startswith("+ square")] == [
+        "+ make-items",
+        "+ total",
+    ]
+    assert sorted(line.split(":")[0] for line in done if line.startswith("+ square")) == [
+        "+ square[v0]",
+        "+ square[v1]",
+        "+ square[v2]",
+    ]
+    assert all(" on tcp://127.0.0.1:" in line for line in done)
+    # the workers' log records (progress lines, figures) reach the driver's log
+    deadline = time.time() + 10
+    while "total.sum = 14" not in err and time.time() < deadline:
+        time.sleep(0.1)
+        err += capsys.readouterr().err
+    for item in ("v0", "v1", "v2"):
+        assert f"INFO dlpose: square[{item}] steps: 4/4 (100%)" in err
+    assert "INFO dlpose: total.sum = 14" in err
+    # up to date on either executor: the keys and manifests are the same
+    assert main(["run", "--workdir", str(tmp_path / "dask")]) == 0
+    assert ran(capsys) == []
+    assert dask_run(tmp_path / "local", dask_scheduler, "--set", "total.scale=2") == 0
+    assert ran(capsys) == ["total"]
+
+
+def test_a_failing_video_is_named_and_the_others_are_kept(
+    tmp_path, toy_registry, dask_scheduler, capsys
+):
+    assert main(["run", "--workdir", str(tmp_path), "make-items", "-q"]) == 0
+    value = tmp_path / "numbers" / "v1" / "value.txt"
+    value.write_text("two")
+    assert dask_run(tmp_path, dask_scheduler) == 1
+    out = capsys.readouterr().out
+    assert f": {value}: expected a number, got 'two'" in out
+    assert "x square[v1]: failed on tcp://127.0.0.1:" in out and "Traceback" not in out
+    assert (tmp_path / "squares" / "v0" / "value.txt").read_text() == "1"
+    assert (tmp_path / "squares" / "v2" / "value.txt").read_text() == "9"
+    assert not (tmp_path / "squares" / "v1").exists()
+    value.write_text("2")
+    assert dask_run(tmp_path, dask_scheduler) == 0
+    assert ran(capsys) == ["square[v1]", "total"]
+
+
+def test_a_worker_killed_mid_task_leaves_no_output_taken_as_done(
+    tmp_path, toy_registry, dask_scheduler, capsys
+):
+    marker = tmp_path / "marker"
+    killed = []
+
+    def kill_the_first_worker_that_starts():
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            parts = marker.read_text().split() if marker.exists() else []
+            if len(parts) == 2:
+                killed.append(parts[0])
+                os.kill(int(parts[1]), signal.SIGKILL)  # its nanny starts a new one
+                return
+            time.sleep(0.02)
+
+    killer = threading.Thread(target=kill_the_first_worker_that_starts)
+    killer.start()
+    work = tmp_path / "work"
+    sets = ["--set", "square.sleep_s=1.5", "--set", f"square.marker={marker}"]
+    code = dask_run(work, dask_scheduler, *sets)
+    killer.join()
+    out = capsys.readouterr().out
+    assert killed, "no task started"
+    # The scheduler ran the killed video again on a live worker; the killed attempt left only
+    # a temporary folder, which nothing took as done.
+    assert code == 0, out
+    assert list((work / "squares").glob(f".tmp-{killed[0]}-*"))
+    assert main(["run", "--workdir", str(tmp_path / "clean"), "-q", *sets]) == 0
+    assert tree(work) == tree(tmp_path / "clean")
+    capsys.readouterr()
+    # The rerun removes the leftover and finds everything up to date.
+    assert dask_run(work, dask_scheduler, *sets) == 0
+    assert ran(capsys) == []
+    assert not list(work.rglob(".tmp-*"))
+
+
+def test_ctrl_c_cancels_the_submitted_tasks(tmp_path, dask_scheduler):
+    from dask.distributed import Client
+
+    marker, work = tmp_path / "marker", tmp_path / "work"
+    env = {**os.environ, "DLPOSE_REGISTRY": "tests.pipeline.toy_stages", "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--workdir", str(work)]
+    cmd += ["--executor", "dask", "--scheduler", dask_scheduler]
+    driver = subprocess.Popen(
+        [*cmd, "--set", "square.sleep_s=8", "--set", f"square.marker={marker}"],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    deadline = time.time() + 60
+    while not marker.exists():
+        assert driver.poll() is None and time.time() < deadline, "no task started"
+        time.sleep(0.05)
+    driver.send_signal(signal.SIGINT)
+    out, _ = driver.communicate(timeout=60)
+    assert driver.returncode == 130, out
+    assert "dlpose: interrupted; rerun to resume" in out
+    with Client(dask_scheduler, set_as_default=False) as client:
+        client.wait_for_workers(2, timeout=30)
+        assert all(not running for running in client.processing().values())
+    time.sleep(1)
+    # Nothing of the cancelled run was promoted, then or later.
+    assert not [p for p in (work / "squares").iterdir() if not p.name.startswith(".")]
+    subprocess.run(cmd, env=env, cwd=ROOT, check=True, capture_output=True)
+    assert (work / "total" / "total.txt").read_text() == "14"
+
+
+def test_the_scheduler_comes_from_the_environment_or_the_config(
+    tmp_path, toy_registry, dask_scheduler, monkeypatch, capsys
+):
+    monkeypatch.setenv(SCHEDULER_ENV, dask_scheduler)
+    assert main(["run", "--workdir", str(tmp_path / "env"), "--executor", "dask"]) == 0
+    assert " on tcp://" in capsys.readouterr().out
+    monkeypatch.delenv(SCHEDULER_ENV)
+    config = tmp_path / "cluster.yaml"
+    config.write_text(f"run:\n  executor: dask\n  scheduler: {dask_scheduler}\n")
+    assert main(["run", "--workdir", str(tmp_path / "cfg"), "--config", str(config)]) == 0
+    assert " on tcp://" in capsys.readouterr().out
+    assert main(["run", "--workdir", str(tmp_path / "cfg2"), "--executor", "local"]) == 0
+    assert " on tcp://" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--executor", "dask"], "--executor dask needs the scheduler's address: --scheduler"),
+        (["--scheduler", "tcp://127.0.0.1:8786"], "--scheduler ADDRESS needs --executor dask"),
+        (
+            ["--executor", "dask", "--scheduler", "tcp://127.0.0.1"],
+            "scheduler address 'tcp://127.0.0.1' is not SCHEME://HOST:PORT",
+        ),
+        (["--set", "run.executor=slurm"], "run.executor = 'slurm' (from --set): expected one of"),
+    ],
+)
+def test_bad_executor_settings_are_one_line(
+    tmp_path, toy_registry, monkeypatch, capsys, argv, message
+):
+    monkeypatch.delenv(SCHEDULER_ENV, raising=False)
+    assert main(["run", "--workdir", str(tmp_path), *argv]) == 2
+    assert message in one_error_line(capsys)
+    assert not (tmp_path / "numbers").exists()
+
+
+def test_a_scheduler_that_does_not_answer_is_one_line_within_the_timeout(
+    tmp_path, toy_registry, capsys
+):
+    import socket
+
+    with socket.socket() as sock:  # a port nothing listens on
+        sock.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{sock.getsockname()[1]}"
+    started = time.time()
+    assert dask_run(tmp_path, address, "--set", "run.scheduler_timeout_s=1") == 2
+    assert time.time() - started < 15
+    line = one_error_line(capsys)
+    assert f"the Dask scheduler {address} does not answer within 1 s" in line
+    assert not (tmp_path / "numbers").exists()
+
+
+def test_workers_without_the_package_or_with_other_code_are_refused_before_work(
+    tmp_path, toy_registry, dask_scheduler, monkeypatch, capsys
+):
+    # A distribution no worker has: what a worker without dlpose reports.
+    monkeypatch.setattr(pipeline.dask_executor, "DISTRIBUTION", "dlpose-not-installed")
+    assert dask_run(tmp_path, dask_scheduler) == 2
+    line = one_error_line(capsys)
+    assert "lacks the package dlpose-not-installed (PackageNotFoundError)" in line
+    monkeypatch.undo()
+    monkeypatch.setenv("DLPOSE_REGISTRY", "tests.pipeline.toy_stages")
+    # A driver with another version, then with other code, than its workers.
+    monkeypatch.setattr(pipeline.dask_executor, "installed_version", lambda: "0.0.1")
+    assert dask_run(tmp_path, dask_scheduler) == 2
+    assert "has dlpose 0.1.0, this driver 0.0.1" in one_error_line(capsys)
+    monkeypatch.setattr(pipeline.dask_executor, "installed_version", lambda: "0.1.0")
+    real = pipeline.dask_executor.fingerprint
+    monkeypatch.setattr(
+        pipeline.dask_executor, "fingerprint", lambda stages: {**real(stages), "square": "edited"}
+    )
+    assert dask_run(tmp_path, dask_scheduler) == 2
+    assert "runs other code than this driver for square: install" in one_error_line(capsys)
+    assert not (tmp_path / "numbers").exists()
+
+
+def gpu_total(monkeypatch):
+    """Declare the toy `total` a GPU stage."""
+    import tests.pipeline.toy_stages as toy
+
+    stages = [dataclasses.replace(s, gpu=True) if s.name == "total" else s for s in toy.STAGES]
+    monkeypatch.setattr(toy, "STAGES", stages)
+
+
+def test_a_gpu_stage_on_a_cluster_without_a_gpu_worker_names_the_resource(
+    tmp_path, toy_registry, dask_scheduler, monkeypatch, capsys
+):
+    gpu_total(monkeypatch)
+    assert dask_run(tmp_path, dask_scheduler, "--device", "cuda") == 2
+    line = one_error_line(capsys)
+    assert "stage total needs a GPU (device cuda) but no worker of the Dask cluster" in line
+    assert "offers the resource GPU" in line and "--resources GPU=1" in line
+    assert not (tmp_path / "numbers").exists()
+    # auto (or cpu): the cluster has no GPU, so the stage runs on a CPU worker
+    assert dask_run(tmp_path, dask_scheduler, "-q") == 0
+
+
+def start_worker(scheduler: str, *args: str, prefix: tuple[str, ...] = ()) -> subprocess.Popen:
+    cmd = [*prefix, sys.executable, "-m", "distributed.cli.dask_worker", scheduler]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen(
+        [*cmd, "--nthreads", "1", "--no-dashboard", *args],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+
+@pytest.fixture
+def bare_scheduler():
+    """A scheduler with no worker yet, for workers the test starts itself."""
+    from dask.distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=0, dashboard_address=None)
+    workers: list[subprocess.Popen] = []
+    client = Client(cluster, set_as_default=False)
+    yield cluster.scheduler_address, workers, client
+    client.close()
+    for worker in workers:
+        worker.terminate()
+        worker.wait(30)
+    cluster.close()
+
+
+def test_a_gpu_stage_goes_to_the_worker_offering_the_resource(
+    tmp_path, toy_registry, bare_scheduler, monkeypatch, capsys
+):
+    address, workers, client = bare_scheduler
+    workers.append(start_worker(address))
+    workers.append(start_worker(address, "--resources", "GPU=1"))
+    client.wait_for_workers(2, timeout=60)
+    info = client.scheduler_info(n_workers=-1)["workers"]
+    (gpu,) = [a for a, w in info.items() if w["resources"].get("GPU")]
+    gpu_total(monkeypatch)
+    # auto with a GPU worker present: the stage asks for the resource (the worker, with no
+    # CUDA here, then resolves auto to cpu)
+    assert dask_run(tmp_path, address) == 0
+    assert "+ total: done in " in (out := capsys.readouterr().out)
+    assert next(line for line in out.splitlines() if line.startswith("+ total")).endswith(gpu)
+
+
+def test_a_work_folder_the_workers_cannot_see_is_one_line_before_any_work(
+    tmp_path, toy_registry, bare_scheduler, capsys
+):
+    # The worker runs in its own mount namespace, where an empty file system covers tmp_path:
+    # what a worker on a machine without the driver's file system sees.
+    probe = subprocess.run(["unshare", "-m", "--propagation", "private", "true"], check=False)
+    if probe.returncode != 0:
+        pytest.skip("unshare -m is not allowed here")
+    address, workers, client = bare_scheduler
+    hide = f'mount -t tmpfs none {tmp_path} && exec "$@"'
+    workers.append(
+        start_worker(
+            address, prefix=("unshare", "-m", "--propagation", "private", "sh", "-c", hide, "sh")
+        )
+    )
+    client.wait_for_workers(1, timeout=60)
+    work = tmp_path / "work"
+    assert dask_run(work, address) == 2
+    line = one_error_line(capsys)
+    reading = f"reading {work}/.dlpose/dask-run: No such file or directory"
+    assert f"cannot see the work folder {work} ({reading})" in line
+    assert "every worker mounts at the same path" in line
+    assert not (work / "numbers").exists()
+
+
+def test_dlpose_cluster_local_prints_its_address_and_stops_on_ctrl_c(tmp_path):
+    from dask.distributed import Client
+
+    cmd = [
+        sys.executable,
+        "-m",
+        "pipeline.cli",
+        "cluster",
+        "local",
+        "--workers",
+        "2",
+        "--port",
+        "0",
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
+    try:
+        first = proc.stdout.readline()
+        assert first.startswith("Dask scheduler at tcp://127.0.0.1:"), first
+        address = first.split()[3]
+        assert (
+            proc.stdout.readline().strip()
+            == f"use it with: dlpose run --executor dask --scheduler {address}"
+        )
+        with Client(address, set_as_default=False, timeout=30) as client:
+            client.wait_for_workers(2, timeout=60)
+            assert len(client.scheduler_info(n_workers=-1)["workers"]) == 2
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(60) == 0
