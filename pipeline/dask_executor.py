@@ -49,6 +49,12 @@ SCHEDULER_ENV = "DLPOSE_DASK_SCHEDULER"
 DISTRIBUTION = "dlpose"
 #: The Dask worker resource a GPU stage asks for on a CUDA device.
 GPU = "GPU"
+#: Dask's nannies start workers with MALLOC_TRIM_THRESHOLD_=65536 (against memory
+#: fragmentation); with it glibc maps and unmaps every frame-sized array, and the image stages
+#: ran 2-3 times slower (a cv2 blur + resize loop: 0.11 s -> 0.27 s here). dlpose's clusters
+#: unset it; on other clusters set this variable in the workers' environment (the README's
+#: SLURM example does).
+TRIM_SETTING = "DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_TRIM_THRESHOLD_=None"
 
 
 class DaskExecutor:
@@ -125,6 +131,14 @@ class DaskExecutor:
         runner.device = runner.config.run.device
         self._check_gpu(runner.device, stages)
         self._plan_threads(reports)
+        trimmed = [w for w, report in reports.items() if report["malloc_trim"]]
+        if trimmed:
+            log.warning(
+                "%d Dask worker(s) run with MALLOC_TRIM_THRESHOLD_ set (Dask's default), which "
+                "slows the image stages 2-3x; start them with %s",
+                len(trimmed),
+                TRIM_SETTING,
+            )
         self.client.forward_logging("dlpose", level=logging.getLogger("dlpose").getEffectiveLevel())
 
     def _run_on_workers(self, fn: Callable, *args) -> dict[str, object]:
@@ -262,6 +276,7 @@ def _worker_report(stages: list[Stage], token_file: str, inputs: dict[str, str])
         "missing_inputs": [name for name, path in inputs.items() if not os.path.exists(path)],
         "code": fingerprint(stages),
         "cpus": _cpus(),
+        "malloc_trim": "MALLOC_TRIM_THRESHOLD_" in os.environ,
     }
 
 
@@ -296,22 +311,29 @@ def _first_line(exc: BaseException) -> str:
 
 
 # -- dlpose cluster local ---------------------------------------------------------------
+def new_local_cluster(workers: int, threads: int = 1, **options):
+    """A LocalCluster of `workers` processes under nannies, without Dask's malloc trimming."""
+    import dask
+    from dask.distributed import LocalCluster
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+        return LocalCluster(
+            n_workers=workers,
+            threads_per_worker=threads,
+            processes=True,
+            dashboard_address=None,
+            **options,
+        )
+
+
 def local_cluster(
     workers: int, threads: int, host: str, port: int, resources: dict[str, float]
 ) -> int:
     """Start a LocalCluster, print its address, and keep it until Ctrl-C."""
     import time
 
-    from dask.distributed import LocalCluster
-
-    cluster = LocalCluster(
-        n_workers=workers,
-        threads_per_worker=threads,
-        processes=True,
-        host=host,
-        scheduler_port=port,
-        dashboard_address=None,
-        resources=resources or None,
+    cluster = new_local_cluster(
+        workers, threads, host=host, scheduler_port=port, resources=resources or None
     )
     address = cluster.scheduler_address
     print(f"Dask scheduler at {address} ({workers} workers x {threads} threads)", flush=True)

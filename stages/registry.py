@@ -13,6 +13,7 @@ from stages import (
     downsample,
     ingest,
     path2pose,
+    scale_bench,
     score_clips,
     score_smooth,
     simulate,
@@ -47,6 +48,7 @@ BENCHMARKS = [
     downsample.benchmark,
     score_smooth.benchmark,
     path2pose.bench.benchmark,
+    scale_bench.benchmark,
 ]
 HEADLINE = (
     "clips.boundary_error_frames",

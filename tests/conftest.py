@@ -9,13 +9,12 @@ def toy_registry(monkeypatch):
 
 @pytest.fixture(scope="session")
 def dask_scheduler():
-    """A LocalCluster of 2 worker processes (1 thread each, under nannies) for the session;
+    """A LocalCluster of 2 worker processes (1 thread each, under nannies, as `dlpose cluster
+    local` starts them) for the session;
     yields its scheduler's address. Spawned workers get this process's sys.path, so they import
     the test-only stages as the driver does."""
-    from dask.distributed import LocalCluster
+    from pipeline.dask_executor import new_local_cluster
 
-    cluster = LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
-    )
+    cluster = new_local_cluster(2)
     yield cluster.scheduler_address
     cluster.close()

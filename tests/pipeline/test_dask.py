@@ -40,6 +40,7 @@ def test_the_same_outputs_as_the_local_executor_with_one_line_per_item_and_its_w
     assert dask_run(tmp_path / "dask", dask_scheduler) == 0
     assert tree(tmp_path / "local") == tree(tmp_path / "dask")
     out, err = capsys.readouterr()
+    assert "MALLOC_TRIM_THRESHOLD_" not in err  # dlpose's own clusters do not trim
     done = [line for line in out.splitlines() if line.startswith("+ ")]
     assert [line.split(":")[0] for line in done if not line.startswith("+ square")] == [
         "+ make-items",
@@ -292,7 +293,10 @@ def test_a_gpu_stage_goes_to_the_worker_offering_the_resource(
     # auto with a GPU worker present: the stage asks for the resource (the worker, with no
     # CUDA here, then resolves auto to cpu)
     assert dask_run(tmp_path, address) == 0
-    assert "+ total: done in " in (out := capsys.readouterr().out)
+    out, err = capsys.readouterr()
+    # (plain `dask worker`s: the driver says what slows them down)
+    assert "2 Dask worker(s) run with MALLOC_TRIM_THRESHOLD_ set" in err
+    assert "+ total: done in " in out
     assert next(line for line in out.splitlines() if line.startswith("+ total")).endswith(gpu)
 
 
