@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import importlib.metadata
 import logging
@@ -67,6 +68,7 @@ class DaskExecutor:
         self.gpu = False  # whether GPU stages ask for the GPU resource
         self.threads: dict[str, tuple[int, int]] = {}  # worker -> (cpus, cpus per task)
         self._submitted = 0
+        self.code: dict[str, str] = {}  # the driver's fingerprint() of the plan
 
     # -- before any work ---------------------------------------------------------------
     def start(self, runner: Runner, plan: list[str]) -> None:
@@ -102,7 +104,7 @@ class DaskExecutor:
         self.token_file.write_text(self.token)
         inputs = {name: str(path) for name, path in runner.config.inputs.items()}
         reports = self._run_on_workers(_worker_report, stages, str(self.token_file), inputs)
-        here = fingerprint(stages)
+        here = self.code = fingerprint(stages)
         for worker, report in reports.items():
             if isinstance(report, BaseException):
                 raise DlposeError(
@@ -110,10 +112,11 @@ class DaskExecutor:
                     "install this checkout of dlpose on every worker"
                 )
             if report["token"] != self.token:
+                why = report["token_error"] or "it holds another token: another folder"
                 raise DlposeError(
                     f"worker {worker} cannot see the work folder {runner.workdir.root} "
-                    f"(reading {self.token_file}: {report['token_error']}): put the work "
-                    "folder on a file system every worker mounts at the same path"
+                    f"(reading {self.token_file}: {why}): put the work folder on a file "
+                    "system every worker mounts at the same path"
                 )
             if report["missing_inputs"]:
                 name = report["missing_inputs"][0]
@@ -201,6 +204,7 @@ class DaskExecutor:
             future = self.client.submit(
                 execute_task,
                 job,
+                {k: v for k, v in self.code.items() if k in ("engine", job.stage.name)},
                 self.threads,
                 level,
                 key=f"dlpose-{job.label}-{self.token[:8]}-{self._submitted}",
@@ -245,13 +249,27 @@ class DaskExecutor:
 
 
 # -- on the workers ---------------------------------------------------------------------
-def execute_task(job: Job, threads: dict[str, tuple[int, int]], level: int) -> Result:
-    """One job on a worker: resolve the device here, share the CPUs, run, say where."""
+def execute_task(
+    job: Job, code: dict[str, str], threads: dict[str, tuple[int, int]], level: int
+) -> Result:
+    """One job on a worker: check it may run here, resolve the device here, share the CPUs,
+    run, say where. The checks repeat start()'s for workers that joined the cluster later (a
+    batch cluster grows as its jobs leave the queue)."""
     from dask.distributed import get_worker
 
     worker = get_worker().address
     logging.getLogger("dlpose").setLevel(level)
     try:
+        if _stage_code(job.stage) != code:
+            raise DlposeError(
+                f"worker {worker} runs other code than the driver for {job.stage.name}"
+            )
+        token_file, token = job.guard
+        if _read(token_file)[0] != token:
+            raise DlposeError(
+                f"worker {worker} cannot read this run's token {token_file} (the run was "
+                "cancelled, or the work folder is not on a file system this worker shares)"
+            )
         device = resolve_device(job.device)
     except DlposeError as exc:
         return Result(job.label, False, error=str(exc), worker=worker)
@@ -265,11 +283,21 @@ def execute_task(job: Job, threads: dict[str, tuple[int, int]], level: int) -> R
     return result
 
 
-def _worker_report(stages: list[Stage], token_file: str, inputs: dict[str, str]) -> dict:
+@functools.cache
+def _stage_code(stage: Stage) -> dict[str, str]:
+    return fingerprint([stage])
+
+
+def _read(path: str) -> tuple[str | None, str]:
+    """(the file's text, "") or (None, why it cannot be read)."""
     try:
-        token, token_error = Path(token_file).read_text(), ""
+        return Path(path).read_text(), ""
     except OSError as exc:
-        token, token_error = None, exc.strerror or str(exc)
+        return None, exc.strerror or str(exc)
+
+
+def _worker_report(stages: list[Stage], token_file: str, inputs: dict[str, str]) -> dict:
+    token, token_error = _read(token_file)
     return {
         "token": token,
         "token_error": token_error,

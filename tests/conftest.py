@@ -1,3 +1,5 @@
+import logging
+
 import pytest
 
 
@@ -18,3 +20,17 @@ def dask_scheduler():
     cluster = new_local_cluster(2)
     yield cluster.scheduler_address
     cluster.close()
+
+
+@pytest.fixture(autouse=True)
+def _drop_cli_log_handlers():
+    """`dlpose` (cli.main) sets up logging to the stderr of the moment, which pytest closes
+    after the test; later records (the in-process Dask scheduler logs from its own thread)
+    would then fail on the closed stream. Remove the handlers a test's CLI calls added."""
+    root = logging.getLogger()
+    before, level = list(root.handlers), root.level
+    yield
+    for handler in list(root.handlers):
+        if type(handler) is logging.StreamHandler and handler not in before:
+            root.removeHandler(handler)
+    root.setLevel(level)

@@ -267,9 +267,11 @@ def start_worker(scheduler: str, *args: str, prefix: tuple[str, ...] = ()) -> su
 @pytest.fixture
 def bare_scheduler():
     """A scheduler with no worker yet, for workers the test starts itself."""
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
-    cluster = LocalCluster(n_workers=0, dashboard_address=None)
+    from pipeline.dask_executor import new_local_cluster
+
+    cluster = new_local_cluster(0)
     workers: list[subprocess.Popen] = []
     client = Client(cluster, set_as_default=False)
     yield cluster.scheduler_address, workers, client
@@ -356,3 +358,41 @@ def test_dlpose_cluster_local_prints_its_address_and_stops_on_ctrl_c(tmp_path):
     finally:
         proc.send_signal(signal.SIGINT)
         assert proc.wait(60) == 0
+
+
+def test_each_task_repeats_the_checks_for_workers_that_joined_later(
+    tmp_path, toy_registry, dask_scheduler
+):
+    """A batch cluster grows after the run started: every task checks its worker's code and
+    that it sees the work folder (here the driver's view changes after start() instead)."""
+    from pipeline import dag, registry
+    from pipeline.config import load_config
+    from pipeline.dask_executor import DaskExecutor
+    from pipeline.runner import Runner
+    from pipeline.workdir import Workdir
+
+    reg = registry.load()
+    config = load_config(reg.param_types())
+    executor = DaskExecutor(dask_scheduler)
+    runner = Runner(dag.build_graph(reg.stages), config, Workdir(tmp_path), executor=executor,
+                    echo=lambda text: None)  # fmt: skip
+    plan = runner.plan([], None)
+    runner.workdir.open()
+    try:
+        executor.start(runner, plan)
+        assert runner.run(["make-items"], set())
+        square = runner.graph.stages["square"]
+        job = runner._job(square, "v0", runner.key(square, "v0"))
+        right = dict(executor.code)
+        executor.code["square"] = "edited"
+        (result,) = executor.run([job], lambda result: None)
+        assert not result.ok
+        assert result.error == f"worker {result.worker} runs other code than the driver for square"
+        executor.code = right
+        executor.token_file.unlink()
+        (result,) = executor.run([job], lambda result: None)
+        assert not result.ok and "cannot read this run's token" in result.error
+        assert not (tmp_path / "squares" / "v0").exists()
+    finally:
+        executor.close()
+        runner.workdir.close()
