@@ -2,10 +2,19 @@
 
 The paper removed sequences in which the larva was still for more than 2 s, leaving 165 clips.
 
-Motion between consecutive kept frames a, b is the change of the larva's region:
-    motion = |A xor B| / |A or B|   (1 - IoU of the two foreground masks)
-where A, B are the foreground masks: the frame reduced to `analysis_size` px on its long side
-(only if larger), Gaussian-blurred with sigma `blur_sigma_px`, thresholded by Otsu's method.
+Motion between consecutive kept frames a, b is the change of the objects' regions:
+    motion = max over objects O of |(A xor B) in O| / |O|
+where A, B are the foreground masks (the frame reduced to `analysis_size` px on its long side,
+only if larger, Gaussian-blurred with sigma `blur_sigma_px`, thresholded by Otsu's method) and
+the objects O are the connected components of A or B that are at least `min_thickness_share` as
+thick (largest inscribed radius) as the thickest one. With the larva alone in view this is
+1 - IoU of the two masks. Real dishes hold more bright things: dust and food particles (some
+drifting), a clump of food, the dish rim where the view reaches it. Counting each object on its
+own makes a static clump neither dilute the larva's motion nor look still for it; objects count
+only if they hold a bright core (above Otsu's threshold of the foreground pixels themselves),
+since a dim thing near the threshold flickers with the noise; and the thickness floor drops
+specks (a drifting one would make a still larva look like it moves) and thin arcs such as the
+rim, whose edges flicker as much as a crawling larva's.
 Why this measure:
 - a still body gives (nearly) 0 whatever its brightness does: GCaMP fluorescence keeps changing
   after a larva stops (calcium decay over 0.2-1 s) and photobleaching dims the whole video; a
@@ -25,8 +34,10 @@ remaining frames split into clips at the removed periods; clips shorter than `mi
 are dropped. Clip ids: <video>_c00, <video>_c01, ... in time order.
 
 Threshold choice (still_threshold = 0.02), measured on kept frames (3 FPS):
-- simulator (`simulate`, 256 x 256 px, 64 px/mm, MJPG q95, seed 0): truly still pairs
-  0.005-0.012; moving pairs 5th percentile 0.019, median 0.068 (min 0.006, isolated);
+- simulator, the demo's 4 larvae (384 x 384 px, 96 px/mm, MJPG q85): truly still pairs at
+  most 0.010 (90th percentile 0.008) on clean frames and 0.018 (0.014) with the `mild`
+  nuisances (a food clump, specks, the rim, bubbles); moving pairs 5th percentile 0.014-0.023,
+  median 0.09-0.12;
 - tests/stages/synthetic_videos.py blob (MJPG, noise, flicker, bleaching): still <= 0.018,
   moving >= 0.069.
 Only a run of still pairs lasting > 2 s is cut, so an isolated slow moving pair is harmless.
@@ -70,6 +81,10 @@ class Params:
     still_threshold: float = 0.02  # motion below which a pair of kept frames counts as still
     blur_sigma_px: float = 1.5  # Gaussian sigma at analysis resolution, against camera noise
     analysis_size: int = 512  # long side (px) the masks are computed at; speed, not accuracy
+    # Objects thinner than this share of the thickest are not the larva: on the simulator's
+    # `mild` dishes, specks and the rim arcs are 0.1-0.3 of the larva's half width, food clumps
+    # about as thick as the larva.
+    min_thickness_share: float = 0.5
     min_clip_frames: int = 1  # shorter clips are dropped (1 keeps everything)
 
     def __post_init__(self):
@@ -81,12 +96,18 @@ class Params:
             raise ValueError(f"clips.blur_sigma_px must be >= 0, got {self.blur_sigma_px}")
         if self.analysis_size < 16:
             raise ValueError(f"clips.analysis_size must be >= 16, got {self.analysis_size}")
+        if not 0 <= self.min_thickness_share <= 1:
+            raise ValueError(
+                f"clips.min_thickness_share must be in [0, 1], got {self.min_thickness_share}"
+            )
         if self.min_clip_frames < 1:
             raise ValueError(f"clips.min_clip_frames must be >= 1, got {self.min_clip_frames}")
 
 
 def foreground_mask(image: np.ndarray, analysis_size: int, blur_sigma_px: float) -> np.ndarray:
-    """Bright-object mask: reduce, blur, Otsu. An image with no contrast has no foreground."""
+    """Bright-object levels (uint8): reduce, blur, Otsu: 1 = foreground, 2 = its bright core
+    (above Otsu's threshold of the foreground itself), 0 = background. An image with no
+    contrast has no foreground."""
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     image = image.astype(np.float32)
@@ -96,26 +117,51 @@ def foreground_mask(image: np.ndarray, analysis_size: int, blur_sigma_px: float)
         image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
     if blur_sigma_px > 0:
         image = cv2.GaussianBlur(image, (0, 0), blur_sigma_px)
+    levels = np.zeros(image.shape, np.uint8)
     if image.max() - image.min() < 1e-6 * max(1.0, abs(float(image.max()))):
-        return np.zeros(image.shape, bool)
-    return image > threshold_otsu(image)
+        return levels
+    foreground = image > threshold_otsu(image)
+    levels[foreground] = 1
+    bright = image[foreground]
+    if bright.size and bright.max() > bright.min():
+        levels[foreground & (image > threshold_otsu(bright))] = 2
+    return levels
 
 
-def mask_change(a: np.ndarray, b: np.ndarray) -> float:
-    """1 - IoU of two masks; 0 when both are empty (nothing there, nothing moved)."""
-    union = np.count_nonzero(a | b)
-    if union == 0:
+def mask_change(a: np.ndarray, b: np.ndarray, min_thickness_share: float = 0.5) -> float:
+    """The largest change of any object between two frames' foreground levels (or boolean
+    masks), see the module docstring; 0 when both are empty (nothing there, nothing moved).
+    Where cores are marked (level 2), only objects holding one count: a dim thing near the
+    threshold flickers with the noise; the larva is bright."""
+    a, b = np.asarray(a, np.uint8), np.asarray(b, np.uint8)
+    union = ((a > 0) | (b > 0)).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(union, connectivity=8)
+    if count < 2:
         return 0.0
-    return np.count_nonzero(a ^ b) / union
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    inside = cv2.distanceTransform(union, cv2.DIST_L2, 3)
+    thickness = np.zeros(count, np.float32)
+    np.maximum.at(thickness, labels.ravel(), inside.ravel())
+    candidates = np.ones(count - 1, bool)
+    cored = np.bincount(labels[(a == 2) | (b == 2)], minlength=count)[1:] > 0
+    if cored.any():
+        candidates &= cored
+    thick = candidates & (thickness[1:] >= min_thickness_share * thickness[1:][candidates].max())
+    changed = np.bincount(labels[(a > 0) != (b > 0)], minlength=count)[1:]
+    return float((changed[thick] / areas[thick]).max())
 
 
-def motion_series(images, analysis_size: int = 512, blur_sigma_px: float = 1.5) -> np.ndarray:
+def motion_series(
+    images, analysis_size: int = 512, blur_sigma_px: float = 1.5, min_thickness_share: float = 0.5
+) -> np.ndarray:
     """Motion of each frame from the previous one (NaN for the first); streams over `images`."""
     motion = []
     previous = None
     for image in images:
         mask = foreground_mask(image, analysis_size, blur_sigma_px)
-        motion.append(np.nan if previous is None else mask_change(previous, mask))
+        motion.append(
+            np.nan if previous is None else mask_change(previous, mask, min_thickness_share)
+        )
         previous = mask
     return np.asarray(motion, dtype=np.float64)
 
@@ -187,7 +233,10 @@ def find_clips(frames_dir: Path, video: str, params: Params, progress=lambda it,
             yield image
 
     motion = motion_series(
-        progress(images(), len(table)), params.analysis_size, params.blur_sigma_px
+        progress(images(), len(table)),
+        params.analysis_size,
+        params.blur_sigma_px,
+        params.min_thickness_share,
     )
     removed = still_periods(motion, time_s, params.still_threshold, params.still_min_s)
     clips = split_clips(video, len(table), removed, time_s, frame_s, params.min_clip_frames)

@@ -17,11 +17,16 @@ Artifacts:
   played back, "" for procedural). The body mask is not stored: it is exactly
   body_mask(keypoints, height, width), the outline the renderer filled.
   `truth/items.json` lists the video ids. During "pause" no keypoint moves, and only then.
+  The nuisances (stages/simulation/nuisance.py; `nuisance` names the level) are recorded too:
+  blur_sigma_px (T,) and visible_fraction (T,); debris (n, 5), debris_parts (p, 4),
+  debris_xy (T, n_drifting, 2), bubbles (m, 3), rim (3,), in pixels (Truth's fields say what
+  each holds); classical_iou: the classical segmenter's IoU on every CLASSICAL_EVERY_S-th frame.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import multiprocessing
@@ -42,9 +47,11 @@ import tifffile
 from pipeline.command import Command
 from pipeline.errors import ConfigError, DlposeError, InputError
 from pipeline.stage import Context, Stage
+from stages.segmentation.classical import classical_mask, mask_iou
+from stages.simulation import nuisance
 from stages.simulation.behaviour import STATE_NAMES, Arena, Motion, ProceduralLarva
 from stages.simulation.body import make_body_plan, outline
-from stages.simulation.render import Look, Renderer, body_texture, calcium_trace
+from stages.simulation.render import Look, Renderer, body_texture, calcium_trace, clean_background
 from stages.skeleton import contour_from_centerline
 
 DRIVES = ("procedural", "larvaworld")
@@ -52,6 +59,9 @@ CODECS = ("mjpg", "raw", "tiff")
 FIELD_MM = 4.0  # the paper's camera field: a 2000 px frame at ~500 px/mm (the real crop's scale)
 PAPER_PX_PER_MM = 500.0  # the scale the renderer's look (blur, edge, glow) is tuned at
 TRUTH_FILE = "truth.npz"
+#: Every this many video frames the classical segmenter is scored on the rendered frame
+#: (simulate.classical_iou: how hard the frames are): once a second at 100 FPS.
+CLASSICAL_EVERY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -75,6 +85,29 @@ class Params:
     gain: float = 0.5  # gray levels per photo-electron: sets the Poisson (shot) noise
     blur_um: float = 4.0  # Gaussian blur sigma in micrometres (2 px at 500 px/mm)
     bleach_tau_s: float = 1200.0  # photobleaching time constant (guess: 5-60 min)
+    # What a real dish adds (stages/simulation/nuisance.py): a level sets them all together,
+    # and any of the fields below, when set, overrides its level's value.
+    nuisance: Literal["none", "mild", "hard"] = "none"
+    illumination: float | None = None
+    background_field: float | None = None
+    agar_texture: float | None = None
+    agar_grain_um: float | None = None
+    rim: float | None = None
+    rim_width_um: float | None = None
+    debris_per_mm2: float | None = None
+    debris_radius_um: tuple[float, float] | None = None
+    debris_brightness: tuple[float, float] | None = None
+    drifting_share: float | None = None
+    drift_um_per_s: float | None = None
+    large_debris: int | None = None
+    large_debris_drifts: bool | None = None
+    bubbles: int | None = None
+    bubble_radius_um: tuple[float, float] | None = None
+    focus_drift_um: float | None = None
+    focus_period_s: float | None = None
+    exposure_ms: float | None = None
+    rest_brightness: float | None = None
+    leave_view_bl: float | None = None
 
     def __post_init__(self):
         def bad(name, why):
@@ -107,6 +140,7 @@ class Params:
             bad("codec", f"unknown codec; expected one of {CODECS}")
         if not 1 <= self.jpeg_quality <= 100:
             bad("jpeg_quality", "must be 1..100")
+        self.nuisances  # noqa: B018 (validates the level and every nuisance value)
         if self.n_frames < 2:
             bad("seconds", f"gives {self.n_frames} frame(s) at {self.fps} FPS; need 2 or more")
         view_mm = min(self.size) / self.scale
@@ -127,6 +161,12 @@ class Params:
         return round(self.seconds * self.fps)
 
     @property
+    def nuisances(self) -> nuisance.Nuisances:
+        """The nuisance settings: the level's, with the fields set here overriding them."""
+        names = [f.name for f in dataclasses.fields(nuisance.Nuisances)]
+        return nuisance.resolve(self.nuisance, {name: getattr(self, name) for name in names})
+
+    @property
     def look(self) -> Look:
         base = Look(
             signal=self.signal,
@@ -134,6 +174,7 @@ class Params:
             read_noise=self.read_noise,
             gain=self.gain,
             blur_sigma=self.blur_um * PAPER_PX_PER_MM / 1000.0,
+            rest_brightness=self.nuisances.rest_brightness,
         )
         return base.scaled(self.scale / PAPER_PX_PER_MM)
 
@@ -169,6 +210,14 @@ class Truth:
     video_file: str
     drive: str
     track: str
+    nuisance: str = "none"  # the level; the scene's geometry below is in pixels
+    blur_sigma_px: np.ndarray | None = None  # (T,) the optics' blur of every frame
+    visible_fraction: np.ndarray | None = None  # (T,) share of the body inside the view
+    debris: np.ndarray | None = None  # (n, 5) x, y, reach, brightness, drifting (0/1)
+    debris_parts: np.ndarray | None = None  # (p, 4) item, dx, dy, radius: each item's discs
+    debris_xy: np.ndarray | None = None  # (T, n_drifting, 2) drifting items over time
+    bubbles: np.ndarray | None = None  # (m, 3) x, y, radius
+    rim: np.ndarray | None = None  # (3,) dish wall centre x, y and radius
 
     def state_mask(self, name: str) -> np.ndarray:
         return self.state == self.state_names.index(name)
@@ -203,6 +252,14 @@ def load_truth(folder: str | Path) -> Truth:
             video_file=str(data["video_file"]),
             drive=str(data["drive"]),
             track=str(data["track"]),
+            nuisance=str(data["nuisance"]),
+            blur_sigma_px=data["blur_sigma_px"],
+            visible_fraction=data["visible_fraction"],
+            debris=data["debris"],
+            debris_parts=data["debris_parts"],
+            debris_xy=data["debris_xy"],
+            bubbles=data["bubbles"],
+            rim=data["rim"],
         )
     except KeyError as exc:
         raise InputError(path, f"truth file lacks {exc}") from None
@@ -291,9 +348,13 @@ def larva_motion(params: Params, index: int, seed: int) -> tuple[Motion, float, 
     length = params.body_length_mm * params.scale * rng.uniform(0.9, 1.1)
     plan = make_body_plan(length, params.width_ratio)
     width, height = params.size
-    view_radius = min(params.dish_mm * params.scale, width, height) / 2
+    dish_radius = params.dish_mm * params.scale / 2
+    # The view bounds the motion too, unless the larva may leave it (a nuisance), by so much.
+    view_radius = min(width, height) / 2 + params.nuisances.leave_view_bl * length
     # Keep the trail inside the wall by what a cast and the half width can add on top of it.
-    arena = Arena(center=(width / 2, height / 2), radius=view_radius - 0.45 * length)
+    arena = Arena(
+        center=(width / 2, height / 2), radius=min(dish_radius, view_radius) - 0.45 * length
+    )
     if params.drive == "procedural":
         larva = ProceduralLarva(plan, arena, params.fps, rng)
         return larva.simulate(params.n_frames), length, ""
@@ -301,6 +362,32 @@ def larva_motion(params: Params, index: int, seed: int) -> tuple[Motion, float, 
 
     motion, track = playback_motion(plan, arena, params.fps, params.n_frames, index, rng)
     return motion, length, track
+
+
+def video_renderer(params: Params, length: float, index: int, seed: int) -> Renderer:
+    """The renderer of video `index`: its look (signal varies +-15 % between larvae), texture,
+    noise stream and, unless the level is none, its scene of nuisances."""
+    look_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 1]))
+    look = replace(params.look, signal=params.look.signal * look_rng.uniform(0.85, 1.15))
+    noise_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 2]))
+    width, height = params.size
+    scene = None
+    if not params.nuisances.is_none:
+        scene = nuisance.make_scene(
+            params.nuisances,
+            width,
+            height,
+            params.scale,
+            length,
+            look.signal,
+            clean_background(width, height, look),
+            look.blur_sigma,
+            params.fps,
+            params.n_frames,
+            params.dish_mm * params.scale / 2,
+            np.random.default_rng(np.random.SeedSequence([seed, index, 3])),
+        )
+    return Renderer(width, height, look, body_texture(look_rng), noise_rng, scene)
 
 
 def simulate_video(
@@ -316,27 +403,35 @@ def simulate_video(
     motion, length, track = larva_motion(params, index, seed)
     keypoints = contour_from_centerline(motion.nodes, motion.half_widths).astype(np.float32)
     calcium = calcium_trace(motion.shortening, params.fps)
-    look_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 1]))
-    look = replace(params.look, signal=params.look.signal * look_rng.uniform(0.85, 1.15))
-    noise_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 2]))
+    renderer = video_renderer(params, length, index, seed)
     width, height = params.size
-    renderer = Renderer(width, height, look, body_texture(look_rng), noise_rng)
     n = params.n_frames
+    scene = renderer.scene
     time_s = np.arange(n) / params.fps
     bleach = np.exp(-time_s / params.bleach_tau_s)
     video_file = video_id + video_suffix(params.codec)
     sink = VideoSink(
         videos_dir / video_file, params.codec, params.fps, params.size, params.jpeg_quality
     )
+    score_every = max(1, round(CLASSICAL_EVERY_S * params.fps))
+    ious = []
     frames = range(n) if progress is None else progress(range(n), n, video_id)
     try:
         for t in frames:
             # Render from the float32 keypoints the truth stores: the truth is the drawn pose.
-            sink.write(renderer.render(keypoints[t].astype(np.float64), calcium[t], bleach[t]))
+            pose = keypoints[t].astype(np.float64)
+            previous = keypoints[t - 1].astype(np.float64) if t > 0 else None
+            image = renderer.render(pose, calcium[t], bleach[t], t, previous)
+            sink.write(image)
+            if t % score_every == 0:
+                ious.append(mask_iou(classical_mask(image), body_mask(pose, height, width)))
     finally:
         sink.close()
     poly = body_polygon(keypoints)
     box = np.concatenate([poly.min(axis=1), poly.max(axis=1)], axis=1).astype(np.float32)
+    visible = np.ones(n, np.float32)
+    if params.nuisances.leave_view_bl > 0:
+        visible = visible_fractions(keypoints, width, height)
     out = truth_dir / video_id
     out.mkdir(parents=True, exist_ok=True)
     np.savez(
@@ -358,8 +453,30 @@ def simulate_video(
         video_file=np.array(video_file),
         drive=np.array(params.drive),
         track=np.array(track),
+        nuisance=np.array(params.nuisance),
+        blur_sigma_px=(
+            np.full(n, renderer.look.blur_sigma, np.float32) if scene is None else scene.blur_sigma
+        ),
+        visible_fraction=visible,
+        debris=np.zeros((0, 5), np.float32) if scene is None else scene.debris,
+        debris_parts=np.zeros((0, 4), np.float32) if scene is None else scene.debris_parts,
+        debris_xy=np.zeros((n, 0, 2), np.float32) if scene is None else scene.debris_xy,
+        bubbles=np.zeros((0, 3), np.float32) if scene is None else scene.bubbles,
+        rim=np.full(3, np.nan, np.float32) if scene is None else scene.rim,
+        classical_iou=np.array(ious, np.float32),
     )
     return video_id
+
+
+def visible_fractions(keypoints: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Share of each pose's body outline that lies inside the view (T,)."""
+    out = np.empty(len(keypoints), np.float32)
+    for t, pose in enumerate(keypoints):
+        poly = body_polygon(pose.astype(np.float64))
+        area = 0.5 * abs(np.dot(poly[:, 0], np.roll(poly[:, 1], 1)) - np.dot(
+            poly[:, 1], np.roll(poly[:, 0], 1)))  # fmt: skip
+        out[t] = min(1.0, body_mask(pose, height, width).sum() / max(area, 1e-9))
+    return out
 
 
 def simulate(
@@ -411,6 +528,19 @@ def run(ctx: Context) -> None:
     )
     ctx.set_items(ids, artifact="truth")
     ctx.metric("simulate.fps", params.larvae * params.n_frames / (time.perf_counter() - start))
+    ious = classical_ious(ctx.outputs["truth"], ids)
+    ctx.metric("simulate.classical_iou", float(np.mean(ious)))
+    ctx.metric("simulate.classical_iou_min", float(np.min(ious)))
+
+
+def classical_ious(truth_dir: Path, ids: list[str]) -> np.ndarray:
+    """The classical segmenter's mask IoU on the scored frames of every video (see
+    CLASSICAL_EVERY_S): how hard the rendered frames are for a plain threshold."""
+    scores = []
+    for video_id in ids:
+        with np.load(truth_dir / video_id / TRUTH_FILE, allow_pickle=False) as z:
+            scores.append(z["classical_iou"])
+    return np.concatenate(scores)
 
 
 STAGE = Stage(
@@ -454,8 +584,13 @@ def _configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--reference",
         type=Path,
-        default=Path("../shared/reference/dlpose_real_crop.gif"),
-        help="real reference frames for the figure (a GIF)",
+        default=None,
+        metavar="GIF",
+        help="real reference frames (a GIF, e.g. ../shared/reference/dlpose_real_crop.gif): "
+        "adds a row of real frames to the report's figures",
+    )
+    parser.add_argument(
+        "--nuisance", default=d.nuisance, help="none, mild or hard (the demo: mild)"
     )
 
 
@@ -469,6 +604,7 @@ def _command(args: argparse.Namespace) -> int:
             px_per_mm=args.px_per_mm,
             drive=args.drive,
             codec=args.codec,
+            nuisance=args.nuisance,
         )
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
@@ -480,8 +616,10 @@ def _command(args: argparse.Namespace) -> int:
     (truth_dir / "items.json").write_text(json.dumps(ids, indent=1))
     print(f"wrote {len(ids)} videos to {args.out / 'videos'} and their truth to {truth_dir}")
     if args.report is not None:
-        from stages.simulation.kinematics import write_report
+        from stages.simulation.report import write_report
 
+        if args.reference is None:
+            print("no --reference GIF given: the figures show synthetic frames only")
         for path in write_report(args.out, args.report, args.reference):
             print(f"wrote {path}")
     return 0
@@ -497,23 +635,29 @@ COMMAND = Command(
 
 # --- benchmark ------------------------------------------------------------------------------
 def render_fps(params: Params, n_frames: int = 100) -> float:
-    """Frames per second of the renderer alone, for a procedural larva at params' size."""
-    motion, _, _ = larva_motion(replace(params, seconds=n_frames / params.fps, larvae=1), 0, 0)
+    """Frames per second of the renderer alone (nuisances included), for a procedural larva at
+    params' size."""
+    params = replace(params, seconds=n_frames / params.fps, larvae=1)
+    motion, length, _ = larva_motion(params, 0, 0)
     keypoints = contour_from_centerline(motion.nodes, motion.half_widths)
     calcium = calcium_trace(motion.shortening, params.fps)
-    width, height = params.size
-    renderer = Renderer(
-        width, height, params.look, body_texture(np.random.default_rng(0)), np.random.default_rng(1)
-    )
+    renderer = video_renderer(params, length, 0, 0)
     renderer.render(keypoints[0], calcium[0], 1.0)  # warm-up
     start = time.perf_counter()
-    for t in range(n_frames):
-        renderer.render(keypoints[t], calcium[t], 1.0)
-    return n_frames / (time.perf_counter() - start)
+    for t in range(1, n_frames):
+        renderer.render(keypoints[t], calcium[t], 1.0, t, keypoints[t - 1])
+    return (n_frames - 1) / (time.perf_counter() - start)
 
 
 def benchmark() -> dict[str, float]:
+    """Render speed; `fps_demo_mild` (the demo's nuisances) beside `fps_demo` (none), the goal
+    being at most 1.5 x slower (`mild_slowdown`)."""
+    demo = replace(demo_params(), nuisance="none")
+    clean = render_fps(demo, 400)
+    mild = render_fps(replace(demo, nuisance="mild"), 400)
     return {
-        "simulate.fps_demo": render_fps(demo_params(), 400),
+        "simulate.fps_demo": clean,
+        "simulate.fps_demo_mild": mild,
+        "simulate.mild_slowdown": clean / mild,
         "simulate.fps_2000": render_fps(Params(size=(2000, 2000)), 40),
     }

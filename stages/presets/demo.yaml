@@ -8,6 +8,7 @@ simulate:
   larvae: 4          # one video per larva; one of them becomes the test split
   seconds: 150       # 450 frames at 3 FPS per larva, before still periods are cut
   size: [384, 384]   # 96 px/mm: the larva is about 96 px long (the paper: 2000 px, 500 px/mm)
+  nuisance: mild     # a real dish: uneven light, agar, the rim, debris, a food clump, a bubble
 
 windows:
   step: 5            # twice the paper's overlap: more windows from the demo's 10 minutes of video

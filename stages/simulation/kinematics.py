@@ -1,5 +1,5 @@
-"""The simulator's report: a kinematics table from the ground truth, and a figure of synthetic
-frames beside real ones. Written by `dlpose simulate --report DIR`.
+"""The simulated kinematics, measured from the ground truth, beside the literature's ranges (a
+table of `dlpose simulate --report DIR`, stages/simulation/report.py).
 
 The table measures what the spec (shared/spec/simulator.md) gives literature ranges for, from the
 truth, pooled over videos: stride frequency (1 / the median time between contraction peaks of a
@@ -10,15 +10,11 @@ angles, head casts and the share of time per behaviour; shapes come from the key
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import cv2
 import numpy as np
 import pandas as pd
 from scipy.signal import find_peaks
 
-from pipeline.errors import InputError
-from stages.skeleton import HEAD, TAIL, body_length, centerline, segment_lengths
+from stages.skeleton import body_length, centerline, segment_lengths
 
 # quantity -> literature range (shared/spec/simulator.md)
 LITERATURE = {
@@ -162,145 +158,3 @@ def kinematics_table(truths: list, label: str) -> pd.DataFrame:
     table = pd.DataFrame(rows)
     table.loc[table["quantity"] == "time share: back (%)", "literature"] = "about 2"
     return table
-
-
-# --- figure -------------------------------------------------------------------------------
-REAL_CROP = (330, 624)  # width, height of the real reference crop, at ~500 px/mm
-
-
-def upright_crop(frame: np.ndarray, keypoints: np.ndarray, scale: float) -> np.ndarray:
-    """A REAL_CROP-sized view of the larva, head up, magnified by `scale` (to 500 px/mm)."""
-    center = keypoints.mean(axis=0)
-    axis = keypoints[HEAD] - keypoints[TAIL]
-    angle = np.degrees(np.arctan2(axis[1], axis[0])) + 90.0  # turn the axis to point up
-    m = cv2.getRotationMatrix2D((float(center[0]), float(center[1])), angle, scale)
-    m[:, 2] += np.array(REAL_CROP) / 2 - center
-    return cv2.warpAffine(frame, m, REAL_CROP, flags=cv2.INTER_LINEAR)
-
-
-def _read_frame(video: Path, index: int) -> np.ndarray:
-    if video.suffix == ".tif":
-        import tifffile
-
-        return tifffile.imread(video, key=index)
-    cap = cv2.VideoCapture(str(video))
-    cap.set(cv2.CAP_PROP_POS_FRAMES, index)
-    ok, frame = cap.read()
-    cap.release()
-    if not ok:
-        raise ValueError(f"cannot read frame {index} of {video}")
-    return frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-
-
-def _real_frames(gif: Path, count: int) -> list[np.ndarray]:
-    from PIL import Image, ImageSequence
-
-    with Image.open(gif) as im:
-        frames = [np.array(f.convert("L")) for f in ImageSequence.Iterator(im)]
-    picks = np.linspace(0, len(frames) - 1, count).astype(int)
-    return [frames[i] for i in picks]
-
-
-def _draw_skeleton(image: np.ndarray, kp: np.ndarray) -> np.ndarray:
-    """The authors' overlay style: pairs joined across the body, the outline, head and tail."""
-    rgb = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
-    pts = np.round(kp).astype(np.int32)
-    cv2.polylines(rgb, [pts], True, (0, 230, 230), 1, cv2.LINE_AA)
-    for i in range(1, 11):
-        cv2.line(rgb, tuple(pts[i]), tuple(pts[22 - i]), (0, 230, 230), 1, cv2.LINE_AA)
-    for i in range(22):
-        cv2.circle(rgb, tuple(pts[i]), 3, (255, 255, 255), -1, cv2.LINE_AA)
-    cv2.circle(rgb, tuple(pts[HEAD]), 6, (230, 0, 0), -1, cv2.LINE_AA)
-    cv2.circle(rgb, tuple(pts[TAIL]), 6, (0, 90, 90), -1, cv2.LINE_AA)
-    return rgb
-
-
-def write_figure(run_dir: Path, out_png: Path, reference_gif: Path, n: int = 4) -> Path:
-    """Real reference frames (top) beside synthetic frames of the first video, plain and with the
-    true keypoints drawn (the real crop carries the authors' overlay), all at ~500 px/mm."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from stages.simulate import load_truth
-
-    truth_dirs = sorted(p for p in (run_dir / "truth").iterdir() if p.is_dir())
-    tr = load_truth(truth_dirs[0])
-    video = run_dir / "videos" / tr.video_file
-    scale = 500.0 / tr.px_per_mm
-    # The middle frame of each behaviour present, then evenly spread frames to fill up.
-    picks = []
-    for name in ("run", "sweep", "turn", "pause", "back"):
-        idx = np.nonzero(tr.state_mask(name))[0]
-        if len(idx) and len(picks) < n:
-            picks.append(int(idx[len(idx) // 2]))
-    for i in np.linspace(0, len(tr.keypoints) - 1, n + 2)[1:-1].astype(int):
-        if len(picks) < n and i not in picks:
-            picks.append(int(i))
-    picks.sort()
-    synthetic, overlaid = [], []
-    for i in picks:
-        frame = _read_frame(video, i)
-        crop = upright_crop(frame, tr.keypoints[i], scale)
-        synthetic.append(crop)
-        # The keypoints, mapped through the same rotation as the crop.
-        center = tr.keypoints[i].mean(axis=0)
-        axis = tr.keypoints[i][HEAD] - tr.keypoints[i][TAIL]
-        angle = np.degrees(np.arctan2(axis[1], axis[0])) + 90.0
-        m = cv2.getRotationMatrix2D((float(center[0]), float(center[1])), angle, scale)
-        m[:, 2] += np.array(REAL_CROP) / 2 - center
-        kp = np.c_[tr.keypoints[i], np.ones(22)] @ m.T
-        overlaid.append(_draw_skeleton(crop, kp))
-    real = _real_frames(reference_gif, n)
-    fig, axes = plt.subplots(3, n, figsize=(2.2 * n, 3 * 4.2), dpi=110)
-    rows = [
-        ("real (DLPose crop, authors' overlay)", real),
-        ("synthetic", synthetic),
-        ("synthetic + true keypoints", overlaid),
-    ]
-    for r, (title, images) in enumerate(rows):
-        for c, image in enumerate(images):
-            ax = axes[r, c]
-            ax.imshow(image, cmap="gray", vmin=0, vmax=255)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if c == 0:
-                ax.set_ylabel(title, fontsize=8)
-            if r > 0:
-                state = tr.state_names[tr.state[picks[c]]]
-                ax.set_title(f"{tr.video_id} t={tr.time_s[picks[c]]:.2f}s {state}", fontsize=7)
-    fig.suptitle(
-        f"synthetic ({tr.width}x{tr.height} px, {tr.px_per_mm:.0f} px/mm, {tr.drive}) "
-        "shown at 500 px/mm",
-        fontsize=9,
-    )
-    fig.tight_layout()
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png)
-    plt.close(fig)
-    return out_png
-
-
-def write_report(run_dir: Path, report_dir: Path, reference_gif: Path) -> list[Path]:
-    """The figure and the kinematics table (Markdown + CSV) of a simulated run folder."""
-    from stages.simulate import load_truth
-
-    truths = [load_truth(p) for p in sorted((run_dir / "truth").iterdir()) if p.is_dir()]
-    drive = truths[0].drive
-    report_dir.mkdir(parents=True, exist_ok=True)
-    table = kinematics_table(truths, f"simulated ({drive}, {len(truths)} larvae)")
-    csv = report_dir / f"kinematics_{drive}.csv"
-    md = report_dir / f"kinematics_{drive}.md"
-    table.to_csv(csv, index=False)
-    md.write_text(_markdown(table))
-    if not Path(reference_gif).is_file():
-        raise InputError(reference_gif, "reference GIF not found (pass --reference PATH)")
-    return [csv, md, write_figure(run_dir, report_dir / f"figure_{drive}.png", reference_gif)]
-
-
-def _markdown(table: pd.DataFrame) -> str:
-    """A GitHub Markdown table (pandas.to_markdown would need the optional tabulate package)."""
-    lines = ["| " + " | ".join(table.columns) + " |", "|" + "---|" * len(table.columns)]
-    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in table.itertuples(False)]
-    return "\n".join(lines) + "\n"

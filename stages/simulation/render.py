@@ -22,6 +22,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from stages.simulation.body import dense_centerline, outline
+from stages.simulation.nuisance import Scene, debris_signal, item_box
 from stages.skeleton import N_SEGMENTS, centerline, widths
 
 #: Dense centerline samples per segment: the body coordinate of a pixel is read off its
@@ -46,6 +47,7 @@ class Look:
     gain: float = 0.5  # gray levels per photo-electron (Poisson part of the noise)
     read_noise: float = 1.0  # gray levels (Gaussian part)
     offset: float = 0.5  # camera black level
+    rest_brightness: float = 1.0  # a resting segment's brightness; activity brings it to 1 + dff
 
     def scaled(self, factor: float) -> Look:
         """The same look for a picture `factor` times the paper's 500 px/mm."""
@@ -60,6 +62,7 @@ class Look:
             gain=self.gain,
             read_noise=self.read_noise,
             offset=self.offset,
+            rest_brightness=self.rest_brightness,
         )
 
 
@@ -88,8 +91,18 @@ def cross_profile(x: np.ndarray) -> np.ndarray:
     return 0.25 * solid + 0.75 * shell
 
 
+def clean_background(width: int, height: int, look: Look) -> np.ndarray:
+    """The dish without nuisances: a slightly uneven illumination, falling off by 30 % towards
+    the corners (H, W) float32."""
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    r2 = ((xx - width / 2) ** 2 + (yy - height / 2) ** 2) / (0.5 * max(width, height)) ** 2
+    return (look.background * (1.0 - 0.15 * r2)).astype(np.float32)
+
+
 class Renderer:
-    """Draws frames of one video: a fixed frame size, look, texture and noise stream."""
+    """Draws frames of one video: a fixed frame size, look, texture and noise stream, and
+    optionally a scene of nuisances (stages/simulation/nuisance.py) under and around the larva.
+    """
 
     def __init__(
         self,
@@ -98,35 +111,49 @@ class Renderer:
         look: Look,
         texture: np.ndarray,
         noise_rng: np.random.Generator,
+        scene: Scene | None = None,
     ):
         self.width, self.height, self.look = width, height, look
         self.texture = texture
         self.rng = noise_rng
-        yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
-        r2 = ((xx - width / 2) ** 2 + (yy - height / 2) ** 2) / (0.5 * max(width, height)) ** 2
-        # A slightly uneven illumination: the background falls off by 30% towards the corners.
-        self.background = (look.background * (1.0 - 0.15 * r2)).astype(np.float32)
+        self.scene = scene
+        self.background = clean_background(width, height, look)
         # Outside the larva the picture is background plus camera noise (a handful of photons
         # per pixel: a Gaussian approximation of its Poisson-Gaussian noise). Drawing that for
         # every pixel of every frame dominated the render time, so a bank of noise frames is drawn
         # once, slightly larger than the frame, and each frame takes a random window of a random
         # one: 16 x 33 x 33 different backgrounds, which no downstream stage can tell apart.
-        sd = np.sqrt(look.gain * self.background + look.read_noise**2)
-        pad = _BANK_PAD
-        big = np.pad(self.background, pad, mode="reflect")
-        big_sd = np.pad(sd, pad, mode="reflect")
+        # A scene's static layer has texture that a shifted window would tear at the edges of
+        # the redrawn boxes, so there the bank holds unit noise, scaled and added to the
+        # layer of the frame's focus level in place.
         n_bank = 16 if width * height <= 1_000_000 else 4
-        self.bank = [
-            np.clip(
-                np.rint(
-                    big + look.offset + big_sd * noise_rng.standard_normal(big.shape, np.float32)
-                ),
-                0,
-                255,
-            ).astype(np.uint8)
-            for _ in range(n_bank)
-        ]
-        self.margin = int(np.ceil(3 * max(look.blur_sigma, look.glow_sigma) + look.edge_px + 2))
+        pad = _BANK_PAD
+        if scene is None:
+            sd = np.sqrt(look.gain * self.background + look.read_noise**2)
+            big = np.pad(self.background, pad, mode="reflect")
+            big_sd = np.pad(sd, pad, mode="reflect")
+            self.bank = [
+                np.clip(
+                    np.rint(
+                        big
+                        + look.offset
+                        + big_sd * noise_rng.standard_normal(big.shape, np.float32)
+                    ),
+                    0,
+                    255,
+                ).astype(np.uint8)
+                for _ in range(n_bank)
+            ]
+        else:
+            shape = (height + 2 * pad, width + 2 * pad)
+            self.bank = [noise_rng.standard_normal(shape, np.float32) for _ in range(n_bank)]
+            self.static_sd = [
+                np.sqrt(look.gain * np.maximum(layer, 0.0) + look.read_noise**2)
+                for layer in scene.static
+            ]
+            self.static_dark = [layer + np.float32(look.offset) for layer in scene.static]
+        blur = look.blur_sigma if scene is None else float(scene.blur_sigma.max(initial=0.0))
+        self.margin = int(np.ceil(3 * max(blur, look.glow_sigma) + look.edge_px + 2))
 
     def box(self, keypoints: np.ndarray) -> tuple[int, int, int, int]:
         """Integer pixel box x0, y0, x1, y1 (exclusive) drawn around the body, in the frame."""
@@ -154,8 +181,10 @@ class Renderer:
         calcium: np.ndarray,
         bleach: float,
         box: tuple[int, int, int, int],
+        blur_sigma: float | None = None,
     ) -> np.ndarray:
-        """The noise-free fluorescence (gray levels above background) inside `box`, blurred."""
+        """The noise-free fluorescence (gray levels above background) inside `box`, blurred
+        (by the look's blur, or by `blur_sigma` where the focus drifts)."""
         look = self.look
         x0, y0 = box[:2]
         alpha = self.coverage(keypoints, box)
@@ -208,28 +237,121 @@ class Renderer:
         head_marks = 1.0 - 0.7 * np.maximum(hooks * (from_tip > 0.08), 0.8 * rod)
         # Calcium: each segment brightens with its own contraction signal.
         centers = np.arange(N_SEGMENTS) + 0.5
-        brightness = np.interp(s, centers, 1.0 + look.dff * np.asarray(calcium))
+        calcium = np.asarray(calcium)
+        if look.rest_brightness == 1.0:
+            level = 1.0 + look.dff * calcium
+        else:  # dim at rest (a nuisance): activity brings a segment up to the same peak
+            level = look.rest_brightness + (1.0 - look.rest_brightness + look.dff) * calcium
+        brightness = np.interp(s, centers, level)
 
         body = cross_profile(np.abs(lateral)) * bands * texture * head_marks * brightness
         fluor = (look.signal * bleach) * alpha * body
         glow = cv2.GaussianBlur(alpha, (0, 0), look.glow_sigma) * (look.glow * look.signal * bleach)
-        return cv2.GaussianBlur(fluor.astype(np.float32), (0, 0), look.blur_sigma) + glow
+        sigma = look.blur_sigma if blur_sigma is None else blur_sigma
+        return cv2.GaussianBlur(fluor.astype(np.float32), (0, 0), sigma) + glow
 
-    def render(self, keypoints: np.ndarray, calcium: np.ndarray, bleach: float) -> np.ndarray:
-        """One noisy 8-bit frame (height, width) of the larva at `keypoints`."""
+    def _noisy(self, expected: np.ndarray) -> np.ndarray:
+        """Exact Poisson photon counts plus Gaussian read noise, as 8-bit gray levels."""
         look = self.look
+        photons = self.rng.poisson(np.maximum(expected, 0.0) / look.gain)
+        read = look.read_noise * self.rng.standard_normal(photons.shape, np.float32)
+        return np.clip(np.rint(look.gain * photons + read + look.offset), 0, 255).astype(np.uint8)
+
+    def render(
+        self,
+        keypoints: np.ndarray,
+        calcium: np.ndarray,
+        bleach: float,
+        t: int = 0,
+        previous: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """One noisy 8-bit frame (height, width) of the larva at `keypoints`.
+
+        With a scene: `t` is the frame index (the scene's focus and drifting debris at that
+        time) and `previous` the pose one frame earlier, over which the larva smears during the
+        exposure.
+        """
+        if self.scene is not None:
+            return self._render_scene(keypoints, calcium, bleach, t, previous)
         box = self.box(keypoints)
         x0, y0, x1, y1 = box
         k = self.rng.integers(len(self.bank))
         dy, dx = self.rng.integers(0, 2 * _BANK_PAD + 1, size=2)
         frame = self.bank[k][dy : dy + self.height, dx : dx + self.width].copy()
-        # The larva: exact Poisson photon counts plus Gaussian read noise.
         expected = self.background[y0:y1, x0:x1] + self.signal(keypoints, calcium, bleach, box)
-        photons = self.rng.poisson(np.maximum(expected, 0.0) / look.gain)
-        read = look.read_noise * self.rng.standard_normal(photons.shape, np.float32)
-        larva = look.gain * photons + read + look.offset
-        frame[y0:y1, x0:x1] = np.clip(np.rint(larva), 0, 255).astype(np.uint8)
+        frame[y0:y1, x0:x1] = self._noisy(expected)
         return frame
+
+    def _render_scene(
+        self,
+        keypoints: np.ndarray,
+        calcium: np.ndarray,
+        bleach: float,
+        t: int,
+        previous: np.ndarray | None,
+    ) -> np.ndarray:
+        scene = self.scene
+        level, sigma = int(scene.level[t]), float(scene.blur_sigma[t])
+        k = self.rng.integers(len(self.bank))
+        dy, dx = self.rng.integers(0, 2 * _BANK_PAD + 1, size=2)
+        noise = self.bank[k][dy : dy + self.height, dx : dx + self.width]
+        # OpenCV's add rounds and saturates into 8 bits in one pass (numpy takes four).
+        frame = cv2.add(
+            self.static_dark[level], cv2.multiply(self.static_sd[level], noise), dtype=cv2.CV_8U
+        )
+
+        # The poses the larva passes through during the exposure (one when it hardly moves).
+        poses = [keypoints]
+        if previous is not None and scene.exposure_frames > 0:
+            share = min(scene.exposure_frames, 1.0)
+            smear = share * float(np.abs(keypoints - previous).max())
+            # A pose every pixel of travel: finer smears vanish in the optics' blur.
+            n_sub = int(np.clip(np.ceil(smear), 1, 6))
+            if n_sub > 1:
+                poses = [previous + (keypoints - previous) * (1 - share * j / (n_sub - 1))
+                         for j in range(n_sub)]  # fmt: skip
+        boxes = [self.box(p) for p in poses]
+        box = (min(b[0] for b in boxes), min(b[1] for b in boxes),
+               max(b[2] for b in boxes), max(b[3] for b in boxes))  # fmt: skip
+
+        # Drifting debris: drawn on its own, or with the larva where their boxes meet.
+        reach = 3 * sigma + 2
+        with_larva = []
+        for j, index in enumerate(scene.drifting):
+            x, y = scene.debris_xy[t, j]
+            ibox = item_box(x, y, scene.debris[index, 2] + reach, self.width, self.height)
+            if ibox[0] >= ibox[2] or ibox[1] >= ibox[3]:
+                continue
+            if ibox[0] < box[2] and box[0] < ibox[2] and ibox[1] < box[3] and box[1] < ibox[3]:
+                box = (min(box[0], ibox[0]), min(box[1], ibox[1]),
+                       max(box[2], ibox[2]), max(box[3], ibox[3]))  # fmt: skip
+                with_larva.append((index, x, y))
+                continue
+            self._add_light(frame, ibox, self._debris(index, x, y, ibox, sigma))
+
+        x0, y0, x1, y1 = box
+        larva = sum(self.signal(p, calcium, bleach, box, sigma) for p in poses) / len(poses)
+        light = scene.excitation[y0:y1, x0:x1] * larva
+        for index, x, y in with_larva:
+            light += self._debris(index, x, y, box, sigma)
+        self._add_light(frame, box, light)
+        return frame
+
+    def _add_light(self, frame: np.ndarray, box, light: np.ndarray) -> None:
+        """Add `light` (expected gray levels) inside `box` of a frame that already holds the
+        noisy background there, with the light's own Poisson shot noise: a sum of Poisson
+        counts is a Poisson count, so this is the noise of the whole."""
+        patch = frame[box[1] : box[3], box[0] : box[2]]
+        gain = self.look.gain
+        counts = gain * self.rng.poisson(np.maximum(light, 0.0) / gain).astype(np.float32)
+        patch[...] = cv2.add(patch, counts, dtype=cv2.CV_8U)
+
+    def _debris(self, index: int, x: float, y: float, box, sigma: float) -> np.ndarray:
+        """A drifting debris item's light inside `box`, lit, blurred."""
+        scene = self.scene
+        light = debris_signal(scene.parts_of(index), float(scene.debris[index, 3]), x, y, box)
+        light = cv2.GaussianBlur(light, (0, 0), sigma)
+        return light * scene.excitation[box[1] : box[3], box[0] : box[2]]
 
 
 def calcium_trace(

@@ -124,3 +124,22 @@ def test_still_period_duration_rule():
     motion[3:10] = 0.0  # frames 2..9 still: 7 intervals = 2.33 s > 2 s
     motion[13:19] = 0.0  # frames 12..18 still: 6 intervals = 2.0 s, not longer than 2 s
     assert still_periods(motion, time_s, 0.005, 2.0) == [(2, 9)]
+
+
+def test_mask_measure_follows_the_larva_among_other_bright_things():
+    def frame(larva_x: int, speck_x: int, flicker: int) -> np.ndarray:
+        levels = np.zeros((120, 160), np.uint8)
+        yy, xx = np.mgrid[0:120, 0:160]
+        larva = ((xx - larva_x) / 30.0) ** 2 + ((yy - 60) / 9.0) ** 2 <= 1
+        levels[larva] = 1
+        levels[larva & (((xx - larva_x) / 24.0) ** 2 + ((yy - 60) / 6.0) ** 2 <= 1)] = 2
+        clump = (xx - 130) ** 2 + (yy - 20) ** 2 <= (9 + flicker) ** 2  # dim: no core
+        levels[clump] = 1
+        levels[(xx - speck_x) ** 2 + (yy - 100) ** 2 <= 4] = 2  # a bright drifting speck
+        levels[(yy >= 115 - flicker) & (yy < 118)] = 2  # a thin bright arc along the edge
+        return levels
+
+    still = mask_change(frame(60, 20, 0), frame(60, 24, 2))
+    assert still < Params().still_threshold
+    crawled = mask_change(frame(60, 20, 0), frame(63, 20, 0))
+    assert crawled > 3 * Params().still_threshold

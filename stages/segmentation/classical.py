@@ -1,0 +1,47 @@
+"""The classical segmenter: blur, Otsu threshold, largest connected component, holes filled.
+
+The baseline every learned segmenter is judged against, the fallback for a first round with no
+trained model, and the simulator's measure of how hard its frames are (simulate.classical_iou).
+On clean frames (a bright larva on a black field) it is hard to beat; every nuisance of a real
+dish (uneven light, debris, a dim body) pulls it off.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def classical_mask(image: np.ndarray, blur_sigma_px: float = 1.0) -> np.ndarray:
+    """Boolean mask (H, W) of the largest bright object of a grayscale frame; all False when
+    the frame is flat (no object to find)."""
+    image = np.asarray(image)
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    smooth = image.astype(np.float32)
+    if blur_sigma_px > 0:
+        smooth = cv2.GaussianBlur(smooth, (0, 0), blur_sigma_px)
+    low, high = float(smooth.min()), float(smooth.max())
+    if high - low < 1e-6:
+        return np.zeros(image.shape, bool)
+    # OpenCV's Otsu works on 8 bits: the blurred frame is spread over 0..255 first (for an
+    # 8-bit frame that is at most a stretch, so no level is merged with another).
+    levels = np.round((smooth - low) * (255.0 / (high - low))).astype(np.uint8)
+    _, foreground = cv2.threshold(levels, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(foreground, connectivity=8)
+    if count < 2:
+        return np.zeros(image.shape, bool)
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    # Holes filled: the outer contour of the component, drawn filled.
+    contours, _ = cv2.findContours(
+        (labels == largest).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+    )
+    mask = np.zeros(image.shape, np.uint8)
+    cv2.drawContours(mask, contours, -1, 1, thickness=cv2.FILLED)
+    return mask.astype(bool)
+
+
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (1.0 when both are empty)."""
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
