@@ -57,7 +57,7 @@ def test_the_truth_says_where_each_nuisance_is(tmp_path):
     drifting = np.flatnonzero(truth.debris[:, 4] > 0)
     assert 0 < len(drifting) < len(truth.debris)
     checked = 0
-    for i, (x, y, reach, brightness, drifts) in enumerate(truth.debris):
+    for i, (x, y, _reach, brightness, drifts) in enumerate(truth.debris):
         if drifts:
             x, y = truth.debris_xy[-1, list(drifting).index(i)]
         inside = (0 <= x < 160) and (0 <= y < 160)
