@@ -150,11 +150,12 @@ class DaskExecutor:
     def _check_versions(self) -> None:
         mine = installed_version()
         versions = self._run_on_workers(importlib.metadata.version, DISTRIBUTION)
+        wanted = f"{DISTRIBUTION} {mine}" if mine else DISTRIBUTION
         for worker, version in versions.items():
             if isinstance(version, BaseException):
                 raise DlposeError(
                     f"worker {worker} lacks the package {DISTRIBUTION} "
-                    f"({type(version).__name__}): install dlpose {mine or ''} on every worker"
+                    f"({type(version).__name__}): install {wanted} on every worker"
                 )
             if mine is not None and version != mine:
                 raise DlposeError(

@@ -302,29 +302,34 @@ def test_a_gpu_stage_goes_to_the_worker_offering_the_resource(
     assert next(line for line in out.splitlines() if line.startswith("+ total")).endswith(gpu)
 
 
-def test_a_work_folder_the_workers_cannot_see_is_one_line_before_any_work(
+def test_folders_the_workers_cannot_see_are_one_line_before_any_work(
     tmp_path, toy_registry, bare_scheduler, capsys
 ):
-    # The worker runs in its own mount namespace, where an empty file system covers tmp_path:
-    # what a worker on a machine without the driver's file system sees.
-    probe = subprocess.run(["unshare", "-m", "--propagation", "private", "true"], check=False)
-    if probe.returncode != 0:
-        pytest.skip("unshare -m is not allowed here")
+    # The worker runs in its own mount namespace, where an empty file system covers `hidden`:
+    # what a worker on a machine without the driver's file system sees there.
+    hidden = tmp_path / "hidden"
+    hidden.mkdir()
+    unshare = ("unshare", "-m", "--propagation", "private", "sh", "-c")
+    hide = f'mount -t tmpfs none {hidden} && exec "$@"'
+    if subprocess.run([*unshare, hide, "sh", "true"], check=False).returncode != 0:
+        pytest.skip("this machine does not allow a private mount namespace (unshare -m)")
     address, workers, client = bare_scheduler
-    hide = f'mount -t tmpfs none {tmp_path} && exec "$@"'
-    workers.append(
-        start_worker(
-            address, prefix=("unshare", "-m", "--propagation", "private", "sh", "-c", hide, "sh")
-        )
-    )
+    workers.append(start_worker(address, prefix=(*unshare, hide, "sh")))
     client.wait_for_workers(1, timeout=60)
-    work = tmp_path / "work"
+    work = hidden / "work"
     assert dask_run(work, address) == 2
     line = one_error_line(capsys)
     reading = f"reading {work}/.dlpose/dask-run: No such file or directory"
     assert f"cannot see the work folder {work} ({reading})" in line
     assert "every worker mounts at the same path" in line
     assert not (work / "numbers").exists()
+    # a bound input folder the workers cannot see, with a work folder they can
+    lab = hidden / "lab_numbers"
+    (lab / "a").mkdir(parents=True)
+    (lab / "a" / "value.txt").write_text("3")
+    assert dask_run(tmp_path / "work", address, "--set", f"inputs.numbers={lab}") == 2
+    assert f"cannot see inputs.numbers ({lab}): bound input folders" in one_error_line(capsys)
+    assert not (tmp_path / "work" / "squares").exists()
 
 
 def test_dlpose_cluster_local_prints_its_address_and_stops_on_ctrl_c(tmp_path):
