@@ -97,8 +97,16 @@ def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
         dest="cluster_command", required=True, parser_class=_Parser
     )
     local = cluster_sub.add_parser("local", help="a LocalCluster on this machine, until Ctrl-C")
-    local.add_argument("--workers", type=_positive_int, default=2, metavar="N")
-    local.add_argument("--threads-per-worker", type=_positive_int, default=1, metavar="N")
+    local.add_argument(
+        "--workers", type=_positive_int, default=2, metavar="N", help="worker processes (2)"
+    )
+    local.add_argument(
+        "--threads-per-worker",
+        type=_positive_int,
+        default=1,
+        metavar="N",
+        help="tasks each worker runs at once (1)",
+    )
     local.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
     local.add_argument("--port", type=int, default=8786, help="scheduler port (8786; 0: any)")
     local.add_argument(
