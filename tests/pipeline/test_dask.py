@@ -332,7 +332,7 @@ def test_folders_the_workers_cannot_see_are_one_line_before_any_work(
     assert not (tmp_path / "work" / "squares").exists()
 
 
-def test_dlpose_cluster_local_prints_its_address_and_stops_on_ctrl_c(tmp_path):
+def test_dlpose_cluster_local_prints_its_address_and_stops_on_sigterm(tmp_path):
     from dask.distributed import Client
 
     cmd = [
@@ -361,7 +361,7 @@ def test_dlpose_cluster_local_prints_its_address_and_stops_on_ctrl_c(tmp_path):
             client.wait_for_workers(2, timeout=60)
             assert len(client.scheduler_info(n_workers=-1)["workers"]) == 2
     finally:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGTERM)  # as a batch system ends a job; Ctrl-C does the same
         assert proc.wait(60) == 0
 
 
