@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
@@ -38,6 +39,13 @@ def _positive_int(text: str) -> int:
 
 def _common() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
+    add_common_arguments(common)
+    return common
+
+
+def add_common_arguments(common: argparse.ArgumentParser) -> None:
+    """The options every command that reads the config takes (--workdir, --preset, ...); stage
+    modules' commands that run stages add them too (see run_pipeline)."""
     common.add_argument("--workdir", type=Path, default=Path("work"), help="work folder (work/)")
     common.add_argument("--preset", help="config preset shipped with the stages (demo, paper)")
     common.add_argument(
@@ -60,7 +68,6 @@ def _common() -> argparse.ArgumentParser:
     common.add_argument("--seed", type=int, help="global seed (default: run.seed)")
     common.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     common.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    return common
 
 
 def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
@@ -104,13 +111,18 @@ def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
 
 
 def resolve_config(args, reg: registry.Registry) -> Config:
+    """The config of the command line; source artifacts (folders people fill) that the config
+    does not bind elsewhere are bound to their place in the work folder."""
     preset = reg.preset(args.preset) if args.preset else None
     sets = list(args.sets)
     if args.device:
         sets.append(f"run.device={args.device}")
     if args.seed is not None:
         sets.append(f"run.seed={args.seed}")
-    return load_config(reg.param_types(), preset, tuple(args.config), tuple(sets))
+    config = load_config(reg.param_types(), preset, tuple(args.config), tuple(sets))
+    workdir = getattr(args, "workdir", Path("work"))
+    sources = {name: workdir / name for name in reg.sources if name not in config.inputs}
+    return dataclasses.replace(config, inputs={**sources, **config.inputs})
 
 
 def resolve_device(device: str) -> str:
@@ -175,29 +187,47 @@ def dispatch(args, reg: registry.Registry) -> int:
             reason = f": {state.reason}" if state.reason else ""
             print(f"{name:<18} {state.status}{reason}")
         return 0
-    # run
-    runner = Runner(graph, config, workdir, jobs=args.jobs, show_progress=not args.quiet)
-    plan = runner.plan(args.stages, args.until)
+    ok, _ = run_pipeline(args, reg, args.stages, args.until, args.force, args.jobs)
+    return 0 if ok else 1
+
+
+def run_pipeline(
+    args,
+    reg: registry.Registry,
+    targets: list[str],
+    until: str | None = None,
+    force: bool = False,
+    jobs: int = 1,
+) -> tuple[bool, Runner]:
+    """Run `targets` (and what they need; all stages when empty) as `dlpose run` does, with the
+    config of the common options in `args`. Returns (no stage failed, the runner)."""
+    config = resolve_config(args, reg)
+    graph = dag.build_graph(reg.stages, bound=config.inputs)
+    workdir = Workdir(args.workdir)
+    runner = Runner(graph, config, workdir, jobs=jobs, show_progress=not args.quiet)
+    plan = runner.plan(targets, until)
     skipped = [n for n in graph.unavailable if n not in plan]
     workdir.open()
+    for name in reg.sources:  # a source folder nobody has filled yet is an empty one
+        config.inputs[name].mkdir(parents=True, exist_ok=True)
     try:
         for leftover in workdir.remove_leftovers():
             log.info("removed the partial output of an interrupted run: %s", leftover)
         runner.device = resolve_device(config.run.device)
         # --force reruns the named stages, or the whole plan when none is named.
-        force = (set(args.stages) or set(plan)) if args.force else set()
-        ok = runner.run(plan, force)
+        forced = (set(targets) or set(plan)) if force else set()
+        ok = runner.run(plan, forced)
     finally:
         workdir.close()
     for name, why in runner.waiting.items():
         print(f"waiting for you: {name}: {why}")
-    if skipped and not args.stages and not args.until:
+    if skipped and not targets and not until:
         print(
             "not run (unavailable): " + "; ".join(f"{n} ({graph.unavailable[n]})" for n in skipped)
         )
     if runner.workdir.metrics_file.exists():
         print(f"figures: {runner.workdir.metrics_file}")
-    return 0 if ok else 1
+    return ok, runner
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,7 +1,9 @@
 """Where the engine finds its stages: `stages.registry`, or the module $DLPOSE_REGISTRY names.
 
 A registry module exposes STAGES (list of Stage), and may expose COMMANDS (extra subcommands),
-BENCHMARKS (functions returning {key: number}) and PRESETS_DIR (a folder of <name>.yaml).
+BENCHMARKS (functions returning {key: number}), PRESETS_DIR (a folder of <name>.yaml) and
+SOURCES (artifacts no stage makes, filled by people: they live in the work folder under their
+name unless the config's `inputs:` binds them elsewhere, and the engine only reads them).
 Tests point $DLPOSE_REGISTRY at small test-only stages; a lab can point it at its own module.
 """
 
@@ -27,6 +29,7 @@ class Registry:
     commands: tuple[Command, ...]
     benchmarks: tuple
     presets_dir: Path | None
+    sources: tuple[str, ...] = ()
 
     def preset(self, name: str) -> Path:
         names = sorted(p.stem for p in self.presets_dir.glob("*.yaml")) if self.presets_dir else []
@@ -51,4 +54,5 @@ def load(name: str | None = None) -> Registry:
         commands=tuple(getattr(module, "COMMANDS", ())),
         benchmarks=tuple(getattr(module, "BENCHMARKS", ())),
         presets_dir=Path(presets) if presets else None,
+        sources=tuple(getattr(module, "SOURCES", ())),
     )

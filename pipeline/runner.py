@@ -218,7 +218,10 @@ class Runner:
             path = self.view(artifact, item)
             if self.is_per_video(artifact) and item is not None and path == self.artifact(artifact):
                 return None  # the per-video input has not been made for this video
-            digest = self.workdir.content_hash(path)
+            if artifact in stage.key_files:
+                digest = self.workdir.files_hash(path, stage.key_files[artifact](path))
+            else:
+                digest = self.workdir.content_hash(path)
             if digest is None:
                 return None
             inputs[artifact] = digest

@@ -39,6 +39,10 @@ class Stage:
     scope: "once" or "per_video".
     code: extra modules (dotted names) whose source counts as this stage's code; the module of
         `run` always counts. A change in any of them reruns the stage.
+    key_files: input artifact -> function (folder -> the files in it that count); for those
+        inputs only the named files make the stage stale when they change. For a folder people
+        work in and a program also writes to (annotation rounds: only what a person saved
+        counts), or one whose place a stage needs but not its content (an empty list).
     """
 
     name: str
@@ -49,6 +53,7 @@ class Stage:
     section: str | None = None
     scope: Scope = "once"
     code: tuple[str, ...] = ()
+    key_files: dict[str, Callable[[Path], Iterable[Path]]] = field(default_factory=dict)
     doc: str = ""
 
     @property

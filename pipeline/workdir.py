@@ -125,9 +125,16 @@ class Workdir:
             return self.file_hash(path)
         if not path.is_dir():
             return None
+        return self.files_hash(path, iter_files(path))
+
+    def files_hash(self, folder: Path, files) -> str | None:
+        """Hash of the named files of a folder, by their paths relative to it and contents;
+        None if the folder does not exist."""
+        if not folder.is_dir():
+            return None
         digest = hashlib.sha256()
-        for file in sorted(iter_files(path)):
-            digest.update(file.relative_to(path).as_posix().encode() + b"\0")
+        for file in sorted(Path(f) for f in files):
+            digest.update(file.relative_to(folder).as_posix().encode() + b"\0")
             digest.update(self.file_hash(file).encode())
         return digest.hexdigest()
 

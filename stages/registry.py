@@ -7,10 +7,12 @@ anyway); COMMANDS the extra `dlpose` subcommands; BENCHMARKS what `make bench` r
 from pathlib import Path
 
 from stages import (
+    annotate,
     clips,
     downsample,
     ingest,
     path2pose,
+    sample,
     score_clips,
     score_smooth,
     simulate,
@@ -20,6 +22,8 @@ from stages import (
 )
 
 PRESETS_DIR = Path(__file__).parent / "presets"
+#: Folders people fill: the labelme annotation rounds (<workdir>/annotations unless bound).
+SOURCES = ("annotations",)
 
 STAGES = [
     simulate.STAGE,
@@ -27,6 +31,10 @@ STAGES = [
     downsample.STAGE,
     clips.STAGE,
     score_clips.STAGE,
+    annotate.IMPORT_STAGE,
+    sample.STAGE,
+    annotate.EXPORT_STAGE,
+    annotate.SCORE_STAGE,
     truth_poses.STAGE,
     smooth.STAGE,
     score_smooth.STAGE,
@@ -36,6 +44,8 @@ STAGES = [
 ]
 COMMANDS = [
     simulate.COMMAND,
+    annotate.ANNOTATE_COMMAND,
+    annotate.CLEAN_COMMAND,
     windows.COMMAND,
     path2pose.train.COMMAND,
     path2pose.synthesize.COMMAND,

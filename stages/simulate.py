@@ -15,7 +15,7 @@ Artifacts:
   signal in [0, 1] that brightened each segment); scalars fps, width, height, px_per_mm,
   body_length_px (rest length), seed; strings video_file, drive, track (the larvaworld track
   played back, "" for procedural). The body mask is not stored: it is exactly
-  body_mask(keypoints, height, width), the outline the renderer filled.
+  stages.skeleton.body_mask(keypoints, height, width), the outline the renderer filled.
   `truth/items.json` lists the video ids. During "pause" no keypoint moves, and only then.
   The nuisances (stages/simulation/nuisance.py; `nuisance` names the level) are recorded too:
   blur_sigma_px (T,) and visible_fraction (T,); debris (n, 5), debris_parts (p, 4),
@@ -50,9 +50,9 @@ from pipeline.stage import Context, Stage
 from stages.segmentation.classical import classical_mask, mask_iou
 from stages.simulation import nuisance
 from stages.simulation.behaviour import STATE_NAMES, Arena, Motion, ProceduralLarva
-from stages.simulation.body import make_body_plan, outline
+from stages.simulation.body import make_body_plan
 from stages.simulation.render import Look, Renderer, body_texture, calcium_trace, clean_background
-from stages.skeleton import contour_from_centerline
+from stages.skeleton import body_mask, body_outline, contour_from_centerline
 
 DRIVES = ("procedural", "larvaworld")
 CODECS = ("mjpg", "raw", "tiff")
@@ -265,21 +265,6 @@ def load_truth(folder: str | Path) -> Truth:
         raise InputError(path, f"truth file lacks {exc}") from None
 
 
-def body_polygon(keypoints: np.ndarray) -> np.ndarray:
-    """The body outline (..., P, 2) the renderer fills: a smooth curve through the 22 keypoints,
-    rounded at the tail, pointed at the head (stages/simulation/body.py)."""
-    return outline(keypoints)
-
-
-def body_mask(keypoints: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Boolean mask (height, width) of one pose's body outline (pixel centres inside)."""
-    mask = np.zeros((height, width), np.uint8)
-    shift = 4
-    poly = np.round(body_polygon(np.asarray(keypoints, np.float64)) * (1 << shift))
-    cv2.fillPoly(mask, [poly.astype(np.int32)], 1, lineType=cv2.LINE_8, shift=shift)
-    return mask.astype(bool)
-
-
 # --- video files ----------------------------------------------------------------------------
 class VideoSink:
     """Writes 8-bit grayscale frames as an MJPG AVI, a raw AVI or a TIFF stack."""
@@ -427,7 +412,7 @@ def simulate_video(
                 ious.append(mask_iou(classical_mask(image), body_mask(pose, height, width)))
     finally:
         sink.close()
-    poly = body_polygon(keypoints)
+    poly = body_outline(keypoints)
     box = np.concatenate([poly.min(axis=1), poly.max(axis=1)], axis=1).astype(np.float32)
     visible = np.ones(n, np.float32)
     if params.nuisances.leave_view_bl > 0:
@@ -472,7 +457,7 @@ def visible_fractions(keypoints: np.ndarray, width: int, height: int) -> np.ndar
     """Share of each pose's body outline that lies inside the view (T,)."""
     out = np.empty(len(keypoints), np.float32)
     for t, pose in enumerate(keypoints):
-        poly = body_polygon(pose.astype(np.float64))
+        poly = body_outline(pose.astype(np.float64))
         area = 0.5 * abs(np.dot(poly[:, 0], np.roll(poly[:, 1], 1)) - np.dot(
             poly[:, 1], np.roll(poly[:, 0], 1)))  # fmt: skip
         out[t] = min(1.0, body_mask(pose, height, width).sum() / max(area, 1e-9))

@@ -138,3 +138,70 @@ def contour_from_centerline(nodes: np.ndarray, half_widths: np.ndarray) -> np.nd
     kp[..., PAIRS[:, 0], :] = inner + offset
     kp[..., PAIRS[:, 1], :] = inner - offset
     return kp
+
+
+# --- the body outline and mask ---------------------------------------------------------------
+#: Points per keypoint-to-keypoint span of the outline: 6 keeps the curve smooth at 2000 px.
+OUTLINE_STEPS = 6
+
+# The outline runs head -> side B -> tail -> side A -> head, as an open chain that starts and
+# ends at the head: the chain's ends make a corner (the pointed head), while the tail is an
+# inner point of the chain and gets a smooth, rounded cap.
+_OUTLINE_ORDER = np.array([HEAD, *range(HEAD + 1, N_KEYPOINTS), TAIL, *range(1, HEAD), HEAD])
+
+
+def catmull_rom(points: np.ndarray, steps: int) -> np.ndarray:
+    """Uniform Catmull-Rom curve through points (..., N, 2), `steps` samples per span.
+
+    Written out because no library here gives an interpolating spline with the end behaviour we
+    need (a corner where the chain ends) vectorized over leading axes. The ends are extended by
+    reflection, so the first and last spans leave their end points in a straight line. Returns
+    (..., (N - 1) * steps + 1, 2); the input points are samples 0, steps, 2 * steps, ...
+    """
+    p = np.asarray(points, dtype=np.float64)
+    first = 2 * p[..., :1, :] - p[..., 1:2, :]
+    last = 2 * p[..., -1:, :] - p[..., -2:-1, :]
+    ext = np.concatenate([first, p, last], axis=-2)
+    p0, p1, p2, p3 = ext[..., :-3, :], ext[..., 1:-2, :], ext[..., 2:-1, :], ext[..., 3:, :]
+    t = (np.arange(steps) / steps)[:, None]  # (steps, 1)
+    t2, t3 = t * t, t * t * t
+    # Standard Catmull-Rom basis (tension 0.5), evaluated for every span at once.
+    curve = 0.5 * (
+        2 * p1[..., None, :]
+        + (p2 - p0)[..., None, :] * t
+        + (2 * p0 - 5 * p1 + 4 * p2 - p3)[..., None, :] * t2
+        + (3 * p1 - p0 - 3 * p2 + p3)[..., None, :] * t3
+    )  # (..., N - 1, steps, 2)
+    curve = curve.reshape((*curve.shape[:-3], -1, 2))
+    return np.concatenate([curve, p[..., -1:, :]], axis=-2)
+
+
+def body_outline(keypoints: np.ndarray) -> np.ndarray:
+    """The closed body outline (..., P, 2) through the 22 keypoints, P = 22 * OUTLINE_STEPS: a
+    smooth curve (Catmull-Rom), rounded at the tail, with a corner at the pointed head.
+
+    Keypoint k lies on the outline exactly (the curve interpolates its points). The last point
+    (the head again) is dropped, so the polygon is closed implicitly. The starting point is the
+    head. This is the mask the segmenter learns from an annotation's keypoints, and the
+    outline the simulator draws.
+    """
+    kp = np.asarray(keypoints, dtype=np.float64)
+    if kp.shape[-2:] != (N_KEYPOINTS, 2):
+        raise ValueError(f"expected keypoints of shape (..., {N_KEYPOINTS}, 2), got {kp.shape}")
+    return catmull_rom(kp[..., _OUTLINE_ORDER, :], OUTLINE_STEPS)[..., :-1, :]
+
+
+def body_mask(keypoints: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Boolean mask (height, width) of one pose's body outline (pixel centres inside)."""
+    return polygon_mask(body_outline(np.asarray(keypoints, np.float64)), height, width)
+
+
+def polygon_mask(polygon: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Boolean mask (height, width) of a polygon (P, 2) in pixels, at 1/16 px vertex precision."""
+    import cv2
+
+    mask = np.zeros((height, width), np.uint8)
+    shift = 4
+    poly = np.round(np.asarray(polygon, np.float64) * (1 << shift)).astype(np.int32)
+    cv2.fillPoly(mask, [poly], 1, lineType=cv2.LINE_8, shift=shift)
+    return mask.astype(bool)

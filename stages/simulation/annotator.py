@@ -45,6 +45,35 @@ def _swap_sides(kp: np.ndarray) -> np.ndarray:
     return out
 
 
+def click(
+    truth: np.ndarray,
+    image_size: tuple[int, int],
+    rng: np.random.Generator,
+    settings: AnnotatorSettings = AnnotatorSettings(),
+) -> tuple[np.ndarray, list[tuple[str, tuple[int, ...]]]]:
+    """What the simulated person clicks for one true pose (22, 2) on an image of size (w, h):
+    (clicked keypoints, slips as (kind, keypoints))."""
+    truth = np.asarray(truth, dtype=np.float64)
+    length = float(body_length(truth))
+    clicked = truth + rng.normal(0.0, settings.click_noise * length, truth.shape)
+    slips: list[tuple[str, tuple[int, ...]]] = []
+    if rng.uniform() < settings.swap_rate:
+        clicked = _swap_sides(clicked)
+        slips.append(("swap_sides", tuple(int(i) for i in PAIRS.ravel())))
+    wrong = np.nonzero(rng.uniform(size=N_KEYPOINTS) < settings.misplace_rate)[0]
+    for i in wrong:
+        angle = rng.uniform(0, 2 * np.pi)
+        distance = rng.uniform(*settings.misplace_distance) * length
+        clicked[i] += distance * np.array([np.cos(angle), np.sin(angle)])
+    if len(wrong):
+        slips.append(("misplaced", tuple(int(i) for i in wrong)))
+    # A click lands on the image: clip to the pixel area.
+    width, height = image_size
+    clicked[:, 0] = np.clip(clicked[:, 0], 0, width - 1)
+    clicked[:, 1] = np.clip(clicked[:, 1], 0, height - 1)
+    return clicked, slips
+
+
 def annotate(
     json_paths: Sequence[str | Path],
     image_paths: Sequence[str | Path],
@@ -63,25 +92,11 @@ def annotate(
     if not len(json_paths) == len(image_paths) == len(keypoints):
         raise ValueError("need one json path, one image path and one pose per frame")
     width, height = image_size
-    slips: list[Slip] = []
+    found: list[Slip] = []
     for json_path, image_path, truth in zip(json_paths, image_paths, keypoints, strict=True):
-        json_path = Path(json_path)
-        length = float(body_length(truth))
-        clicked = truth + rng.normal(0.0, settings.click_noise * length, truth.shape)
-        if rng.uniform() < settings.swap_rate:
-            clicked = _swap_sides(clicked)
-            slips.append(Slip(json_path, "swap_sides", tuple(int(i) for i in PAIRS.ravel())))
-        wrong = np.nonzero(rng.uniform(size=N_KEYPOINTS) < settings.misplace_rate)[0]
-        for i in wrong:
-            angle = rng.uniform(0, 2 * np.pi)
-            distance = rng.uniform(*settings.misplace_distance) * length
-            clicked[i] += distance * np.array([np.cos(angle), np.sin(angle)])
-        if len(wrong):
-            slips.append(Slip(json_path, "misplaced", tuple(int(i) for i in wrong)))
-        # A click lands on the image: clip to the pixel area.
-        clicked[:, 0] = np.clip(clicked[:, 0], 0, width - 1)
-        clicked[:, 1] = np.clip(clicked[:, 1], 0, height - 1)
+        clicked, slips = click(truth, image_size, rng, settings)
+        found += [Slip(Path(json_path), kind, points) for kind, points in slips]
         write_annotation(
             json_path, image_path, clicked, width, height, simulated=True, description=DESCRIPTION
         )
-    return slips
+    return found

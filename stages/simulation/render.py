@@ -8,9 +8,10 @@ the edge is soft and the whole image a little blurred. Contracting segments get 
 the calcium signal. The head carries the dark mouth hooks and the cephalopharyngeal skeleton.
 
 Every frame is drawn from the same 22 keypoints the ground truth holds: the filled area is
-body.outline(keypoints), and the body coordinates of each pixel (which segment, how far from the
-midline) come from the centerline the keypoints define (stages.skeleton.centerline). Only the
-larva's bounding box is drawn; the background is precomputed. Noise is Poisson-Gaussian.
+skeleton.body_outline(keypoints), and the body coordinates of each pixel (which segment, how far
+from the midline) come from the centerline the keypoints define (stages.skeleton.centerline).
+Only the larva's bounding box is drawn; the background is precomputed. Noise is
+Poisson-Gaussian.
 """
 
 from __future__ import annotations
@@ -21,9 +22,9 @@ import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from stages.simulation.body import dense_centerline, outline
+from stages.simulation.body import dense_centerline
 from stages.simulation.nuisance import Scene, debris_signal, item_box
-from stages.skeleton import N_SEGMENTS, centerline, widths
+from stages.skeleton import N_SEGMENTS, body_outline, centerline, widths
 
 #: Dense centerline samples per segment: the body coordinate of a pixel is read off its
 #: nearest sample (then refined by projection), so this only needs to resolve the bending.
@@ -157,7 +158,7 @@ class Renderer:
 
     def box(self, keypoints: np.ndarray) -> tuple[int, int, int, int]:
         """Integer pixel box x0, y0, x1, y1 (exclusive) drawn around the body, in the frame."""
-        poly = outline(keypoints)
+        poly = body_outline(keypoints)
         x0, y0 = np.floor(poly.min(axis=0)).astype(int) - self.margin
         x1, y1 = np.ceil(poly.max(axis=0)).astype(int) + self.margin + 1
         return max(x0, 0), max(y0, 0), min(x1, self.width), min(y1, self.height)
@@ -168,7 +169,7 @@ class Renderer:
         mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
         shift = 4  # sub-pixel vertex precision of fillPoly: 1/16 px
         # Pixel centres sit at integer coordinates, as in OpenCV: the box corner is (x0, y0).
-        poly = np.round((outline(keypoints) - [x0, y0]) * (1 << shift))
+        poly = np.round((body_outline(keypoints) - [x0, y0]) * (1 << shift))
         cv2.fillPoly(mask, [poly.astype(np.int32)], 1, lineType=cv2.LINE_8, shift=shift)
         inside = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         outside = cv2.distanceTransform(1 - mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)

@@ -22,7 +22,7 @@ from pipeline.errors import InputError
 from stages.segmentation.classical import classical_mask, mask_iou
 from stages.simulation.kinematics import kinematics_table
 from stages.simulation.nuisance import LEVELS
-from stages.skeleton import HEAD, TAIL
+from stages.skeleton import HEAD, TAIL, body_mask
 
 #: The nuisances the study turns on one at a time (fields of Nuisances, set to their `hard`
 #: value; the debris group sets its companions with it).
@@ -213,7 +213,7 @@ def nuisance_study(
 ) -> Study:
     """Render `larvae` procedural larvae for `seconds` under each setting (the same motion and
     seeds throughout) and score the classical segmenter on every 25th frame."""
-    from stages.simulate import Params, body_mask, larva_motion, video_renderer
+    from stages.simulate import Params, larva_motion, video_renderer
     from stages.simulation.render import calcium_trace
     from stages.skeleton import contour_from_centerline
 

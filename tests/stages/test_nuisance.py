@@ -14,6 +14,7 @@ from pipeline.errors import ConfigError
 from stages import simulate as sim
 from stages.segmentation.classical import classical_mask, mask_iou
 from stages.simulation.nuisance import LEVELS, Nuisances
+from stages.skeleton import body_mask
 
 
 def _frames(path) -> np.ndarray:
@@ -53,7 +54,7 @@ def test_the_truth_says_where_each_nuisance_is(tmp_path):
                   debris_brightness=(0.8, 1.0), drifting_share=0.5, bubbles=2)  # fmt: skip
     (truth,) = _simulate(tmp_path, "d", **change)[:1]
     frames = _frames(tmp_path / "d" / "videos" / truth.video_file).astype(np.float32)
-    larva = sim.body_mask(truth.keypoints[-1], 160, 160)
+    larva = body_mask(truth.keypoints[-1], 160, 160)
     drifting = np.flatnonzero(truth.debris[:, 4] > 0)
     assert 0 < len(drifting) < len(truth.debris)
     checked = 0

@@ -19,7 +19,7 @@ from stages.simulation.behaviour import STATE_NAMES, Arena, ProceduralLarva
 from stages.simulation.body import make_body_plan
 from stages.simulation.kinematics import kinematics
 from stages.simulation.render import Renderer, body_texture, calcium_trace
-from stages.skeleton import contour_from_centerline
+from stages.skeleton import body_mask, body_outline, contour_from_centerline
 
 TINY = sim.Params(larvae=2, seconds=0.3, size=(96, 96))
 
@@ -52,7 +52,7 @@ def test_rendered_mask_matches_keypoint_polygon(procedural):
         cv2.fillPoly(polygon, [np.round(pose * 16).astype(np.int32)], 1, shift=4)
         assert _iou(drawn, polygon.astype(bool)) >= 0.95
         # And the documented truth mask is what was drawn.
-        assert _iou(drawn, sim.body_mask(pose, 320, 320)) >= 0.99
+        assert _iou(drawn, body_mask(pose, 320, 320)) >= 0.99
         # The noisy frame, thresholded at a third of the body's level, shows the same body.
         frame = renderer.render(pose, np.zeros(11), 1.0)
         seen = frame > params.signal / 3
@@ -73,7 +73,7 @@ def test_keypoints_lie_on_the_body_contour(procedural):
 
 def test_head_is_pointed_and_tail_blunt(procedural):
     _, _, kp, _, _ = procedural
-    poly = sim.body_polygon(kp[0].astype(np.float64))  # starts at the head
+    poly = body_outline(kp[0].astype(np.float64))  # starts at the head
     steps = len(poly) // 22
 
     def turn_deg(i):  # direction change of the outline at point i
