@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import hashlib
 import importlib.metadata
 import logging
@@ -284,9 +283,13 @@ def execute_task(
     return result
 
 
-@functools.cache
+_CODE: dict[str, dict[str, str]] = {}  # stage name -> fingerprint, once per worker process
+
+
 def _stage_code(stage: Stage) -> dict[str, str]:
-    return fingerprint([stage])
+    if stage.name not in _CODE:
+        _CODE[stage.name] = fingerprint([stage])
+    return _CODE[stage.name]
 
 
 def _read(path: str) -> tuple[str | None, str]:

@@ -1,9 +1,11 @@
 """Where the engine finds its stages: `stages.registry`, or the module $DLPOSE_REGISTRY names.
 
 A registry module exposes STAGES (list of Stage), and may expose COMMANDS (extra subcommands),
-BENCHMARKS (functions returning {key: number}), PRESETS_DIR (a folder of <name>.yaml) and
+BENCHMARKS (functions returning {key: number}), PRESETS_DIR (a folder of <name>.yaml),
 HEADLINE (the figures `dlpose metrics` shows first: metric keys or fnmatch patterns such as
-"pose.nmpjpe.round*", in print order; without it every figure is shown).
+"pose.nmpjpe.round*", in print order; without it every figure is shown) and
+SOURCES (artifacts no stage makes, filled by people: they live in the work folder under their
+name unless the config's `inputs:` binds them elsewhere, and the engine only reads them).
 Tests point $DLPOSE_REGISTRY at small test-only stages; a lab can point it at its own module.
 """
 
@@ -31,6 +33,7 @@ class Registry:
     benchmarks: tuple
     presets_dir: Path | None
     headline: tuple[str, ...] | None = None  # None: the registry names no headline figures
+    sources: tuple[str, ...] = ()
 
     def preset(self, name: str) -> Path:
         names = sorted(p.stem for p in self.presets_dir.glob("*.yaml")) if self.presets_dir else []
@@ -71,4 +74,5 @@ def load(name: str | None = None) -> Registry:
         benchmarks=tuple(getattr(module, "BENCHMARKS", ())),
         presets_dir=Path(presets) if presets else None,
         headline=tuple(headline) if headline is not None else None,
+        sources=tuple(getattr(module, "SOURCES", ())),
     )

@@ -9,10 +9,12 @@ print order (`dlpose metrics --all` prints every figure, the per-video ones too)
 from pathlib import Path
 
 from stages import (
+    annotate,
     clips,
     downsample,
     ingest,
     path2pose,
+    sample,
     scale_bench,
     score_clips,
     score_smooth,
@@ -23,6 +25,8 @@ from stages import (
 )
 
 PRESETS_DIR = Path(__file__).parent / "presets"
+#: Folders people fill: the labelme annotation rounds (<workdir>/annotations unless bound).
+SOURCES = ("annotations",)
 
 STAGES = [
     simulate.STAGE,
@@ -30,6 +34,10 @@ STAGES = [
     downsample.STAGE,
     clips.STAGE,
     score_clips.STAGE,
+    annotate.IMPORT_STAGE,
+    sample.STAGE,
+    annotate.EXPORT_STAGE,
+    annotate.SCORE_STAGE,
     truth_poses.STAGE,
     smooth.STAGE,
     score_smooth.STAGE,
@@ -39,6 +47,8 @@ STAGES = [
 ]
 COMMANDS = [
     simulate.COMMAND,
+    annotate.ANNOTATE_COMMAND,
+    annotate.CLEAN_COMMAND,
     windows.COMMAND,
     path2pose.train.COMMAND,
     path2pose.synthesize.COMMAND,
