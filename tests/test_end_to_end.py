@@ -108,10 +108,12 @@ def test_metrics_prints_the_headline_figures_then_says_how_many_more(demo_run, c
 
 def comparable(work) -> dict[str, object]:
     """Every result file of a run, with what must differ between two runs taken out: the work
-    folder's own path (sources.csv names the videos' paths) and the wall-clock timings the
-    stages record (simulate.fps, the training history's seconds)."""
+    folder's own path (sources.csv names the videos' paths), the wall-clock timings the
+    stages record (simulate.fps, the training history's seconds) and the times of day they
+    write into text files (a round's `created`, say)."""
     import csv
     import io
+    import re
 
     import torch
 
@@ -127,9 +129,11 @@ def comparable(work) -> dict[str, object]:
             out[rel.as_posix()] = repr(state)  # tensors print their values
             continue
         data = path.read_bytes().replace(str(work).encode(), b"<work>")
+        if path.suffix in (".json", ".csv", ".md", ".txt", ".yaml"):
+            data = re.sub(rb"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d", b"<time>", data)
         if rel.as_posix() == "metrics.json":
             figures = json.loads(data)
-            figures.pop("simulate.fps")
+            figures.pop("simulate.fps", None)
             data = figures
         elif rel.name == "history.csv":
             rows = list(csv.DictReader(io.StringIO(data.decode())))
