@@ -1,3 +1,5 @@
+import logging
+
 import pytest
 
 
@@ -5,3 +7,30 @@ import pytest
 def toy_registry(monkeypatch):
     """Point the engine at the test-only stages of tests/pipeline/toy_stages.py."""
     monkeypatch.setenv("DLPOSE_REGISTRY", "tests.pipeline.toy_stages")
+
+
+@pytest.fixture(scope="session")
+def dask_scheduler():
+    """A LocalCluster of 2 worker processes (1 thread each, under nannies, as `dlpose cluster
+    local` starts them) for the session;
+    yields its scheduler's address. Spawned workers get this process's sys.path, so they import
+    the test-only stages as the driver does."""
+    from pipeline.dask_executor import new_local_cluster
+
+    cluster = new_local_cluster(2)
+    yield cluster.scheduler_address
+    cluster.close()
+
+
+@pytest.fixture(autouse=True)
+def _drop_cli_log_handlers():
+    """`dlpose` (cli.main) sets up logging to the stderr of the moment, which pytest closes
+    after the test; later records (the in-process Dask scheduler logs from its own thread)
+    would then fail on the closed stream. Remove the handlers a test's CLI calls added."""
+    root = logging.getLogger()
+    before, level = list(root.handlers), root.level
+    yield
+    for handler in list(root.handlers):
+        if type(handler) is logging.StreamHandler and handler not in before:
+            root.removeHandler(handler)
+    root.setLevel(level)
