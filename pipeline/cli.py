@@ -291,6 +291,11 @@ def run_pipeline(
 
 
 def main(argv: list[str] | None = None) -> int:
+    # OpenMP threads that spin while they wait made torch 5-10 times slower whenever another
+    # process held a core of this 2-core machine (measured: a ResNet-18 forward, 0.65-1.4 s
+    # spinning, 0.12-0.15 s passive); waiting passively costs next to nothing when the cores
+    # are free. It must be set before torch loads OpenMP, so here, first.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     try:
         reg = registry.load()
         parser = build_parser(reg)

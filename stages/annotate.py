@@ -24,7 +24,7 @@ import argparse
 import json
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -41,7 +41,7 @@ from stages.posetable import COORD_COLUMNS
 from stages.sample import FILE_NAME as SAMPLES_FILE
 from stages.sample import videos_of
 from stages.simulation.annotator import DESCRIPTION, AnnotatorSettings, click
-from stages.skeleton import KEYPOINT_NAMES, nmpjpe
+from stages.skeleton import KEYPOINT_NAMES, N_KEYPOINTS, nmpjpe
 
 REPORT_FILE = "report.json"
 LABELS_FILE = "labels.txt"  # the 22 labels, written beside the rounds for labelme --labels
@@ -102,6 +102,54 @@ def run_export_round(ctx: Context) -> None:
     ctx.log.info("%s: %d frames, %s: %s", exported.folder, len(exported.frames), state, command)
 
 
+@dataclass(frozen=True)
+class QueueParams:
+    # The last refinement round to export: after it, the queue is kept but no round is written
+    # (the demo stops after two; a lab stops whenever it is content). None: no limit.
+    max_rounds: int | None = None
+
+    def __post_init__(self):
+        if self.max_rounds is not None and self.max_rounds < 0:
+            raise ValueError(f"export-queue.max_rounds must be >= 0, got {self.max_rounds}")
+
+
+def run_export_queue(ctx: Context) -> None:
+    """The next round: the queued frames, pre-filled with the keypoint model's predictions."""
+    from stages.outliers import QUEUE_FILE
+
+    params: QueueParams = ctx.params
+    root = ctx.inputs["annotations"]
+    table = label_table.read(ctx.inputs["labels"])
+    queue = pd.read_csv(ctx.inputs["queue"] / QUEUE_FILE, dtype={"video": str, "clip": str})
+    model = json.loads((ctx.inputs["keypoint_model"] / "model.json").read_text())
+    number = int(table["round"].max()) + 1 if len(table) else 0
+    record = {"round": number, "model": model["model"], "frames": len(queue)}
+    if params.max_rounds is not None and number > params.max_rounds:
+        record["exported"] = False
+        record["why"] = f"export-queue.max_rounds is {params.max_rounds}: refinement is finished"
+        ctx.log.info("export-queue: %s", record["why"])
+    elif queue.empty:
+        record["exported"] = False
+        record["why"] = "the queue is empty: no frame was flagged"
+        ctx.warn(record["why"])
+    else:
+        frames = export_frames(queue.assign(reason=queue["signals"]), ctx.inputs["frames"])
+        coords = queue[list(COORD_COLUMNS)].to_numpy(np.float64).reshape(-1, N_KEYPOINTS, 2)
+        frames = [replace(f, prefill=kp) for f, kp in zip(frames, coords, strict=True)]
+        labels_path = write_labels_file(root)
+        exported = rounds.export_round(root, number, frames, "outliers", model["model"], image_size)
+        record.update(
+            exported=True,
+            folder=str(exported.folder),
+            saved=len(exported.saved()),
+            labelme=rounds.labelme_command(exported.folder, labels_path),
+        )
+        ctx.log.info(
+            "%s: %d frames to correct: %s", exported.folder, len(frames), record["labelme"]
+        )
+    (ctx.out / "next_round.json").write_text(json.dumps(record, indent=1))
+
+
 # --- import -------------------------------------------------------------------------------
 def contour_orientation(kp: np.ndarray) -> float:
     """Signed area of the contour through the clicked keypoints in skeleton order, in image
@@ -145,9 +193,10 @@ def check_annotation(
     if outside.any():
         i = int(np.flatnonzero(outside)[0])
         raise InputError(
-            path, f"point {KEYPOINT_NAMES[i]!r} at ({kp[i, 0]:.1f}, {kp[i, 1]:.1f}) lies outside "
+            path,
+            f"point {KEYPOINT_NAMES[i]!r} at ({kp[i, 0]:.1f}, {kp[i, 1]:.1f}) lies outside "
             f"the {frame.width} x {frame.height} image",
-        )  # fmt: skip
+        )
     if contour_orientation(kp) < 0:
         raise InputError(
             path,
@@ -196,9 +245,14 @@ def import_rounds(
             round_ = rounds.read_round(folder)
         except InputError as exc:
             reports.append(
-                RoundReport(folder.name, "unreadable round.json", problems=[{
-                    "file": f"{folder.name}/{rounds.ROUND_FILE}", "problem": exc.problem}])
-            )  # fmt: skip
+                RoundReport(
+                    folder.name,
+                    "unreadable round.json",
+                    problems=[
+                        {"file": f"{folder.name}/{rounds.ROUND_FILE}", "problem": exc.problem}
+                    ],
+                )
+            )
             continue
         if round_ is None:
             reports.append(RoundReport(folder.name, "not exported by dlpose (no round.json)"))
@@ -405,6 +459,15 @@ EXPORT_STAGE = Stage(
     outputs=("first_round",),
     key_files={"annotations": rounds.no_files},
     doc="write round_00 (the sampled frames) into the annotations folder, for labelme",
+)
+QUEUE_STAGE = Stage(
+    name="export-queue",
+    run=run_export_queue,
+    inputs=("queue", "frames", "labels", "keypoint_model", "annotations"),
+    outputs=("next_round",),
+    params=QueueParams,
+    key_files={"annotations": rounds.no_files},
+    doc="write the next round (the queued frames, pre-filled) into the annotations folder",
 )
 IMPORT_STAGE = Stage(
     name="import-annotations",

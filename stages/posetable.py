@@ -2,7 +2,8 @@
 artifacts all hold it), and the only code that reads or writes it.
 
 A pose table is a pandas DataFrame, one row per frame, with the columns
-    video (str), clip (str), frame (int, the kept-frame index), time_s (float),
+    video (str), clip (str), frame (int, the kept-frame index), optionally source_frame (int,
+    the frame of the source video it was kept from), time_s (float),
     x00, y00, x01, y01, ..., x21, y21 (float32 pixels, x right, y down; NaN = missing),
     and optionally conf00 .. conf21 (float32 keypoint confidences in [0, 1]).
 Keypoint numbering follows stages/skeleton.py (0 = tail, 11 = head). On disk it is a CSV with
@@ -23,6 +24,7 @@ from stages.skeleton import N_KEYPOINTS
 ID_COLUMNS = ("video", "clip", "frame", "time_s")
 COORD_COLUMNS = tuple(f"{axis}{k:02d}" for k in range(N_KEYPOINTS) for axis in "xy")
 CONF_COLUMNS = tuple(f"conf{k:02d}" for k in range(N_KEYPOINTS))
+SOURCE_COLUMN = "source_frame"
 FILE_NAME = "poses.csv"
 
 
@@ -33,9 +35,10 @@ def make_table(
     time_s: np.ndarray,
     keypoints: np.ndarray,
     conf: np.ndarray | None = None,
+    source_frame: np.ndarray | None = None,
 ) -> pd.DataFrame:
-    """A pose table from arrays: keypoints (T, 22, 2), conf (T, 22) or None; video and clip are
-    one id for all rows or one per row."""
+    """A pose table from arrays: keypoints (T, 22, 2), conf (T, 22) or None, source_frame (T,)
+    or None; video and clip are one id for all rows or one per row."""
     keypoints = np.asarray(keypoints, dtype=np.float32)
     n = len(keypoints)
     if keypoints.shape != (n, N_KEYPOINTS, 2):
@@ -44,8 +47,10 @@ def make_table(
         "video": np.broadcast_to(np.asarray(video, dtype=object), (n,)),
         "clip": np.broadcast_to(np.asarray(clip, dtype=object), (n,)),
         "frame": np.asarray(frame, dtype=np.int64).reshape(n),
-        "time_s": np.asarray(time_s, dtype=np.float64).reshape(n),
     }
+    if source_frame is not None:
+        columns[SOURCE_COLUMN] = np.asarray(source_frame, dtype=np.int64).reshape(n)
+    columns["time_s"] = np.asarray(time_s, dtype=np.float64).reshape(n)
     flat = keypoints.reshape(n, 2 * N_KEYPOINTS)
     columns.update({name: flat[:, i] for i, name in enumerate(COORD_COLUMNS)})
     if conf is not None:
@@ -95,7 +100,10 @@ def validate(table: pd.DataFrame, path: str | Path) -> pd.DataFrame:
     twice in one clip.
     """
     has_conf = CONF_COLUMNS[0] in table.columns
-    expected = list(ID_COLUMNS) + list(COORD_COLUMNS) + (list(CONF_COLUMNS) if has_conf else [])
+    ids = list(ID_COLUMNS)
+    if SOURCE_COLUMN in table.columns:
+        ids.insert(3, SOURCE_COLUMN)
+    expected = ids + list(COORD_COLUMNS) + (list(CONF_COLUMNS) if has_conf else [])
     missing = [c for c in expected if c not in table.columns]
     if missing:
         raise InputError(path, f"pose table lacks column {missing[0]!r} ({len(missing)} missing)")
@@ -114,14 +122,16 @@ def validate(table: pd.DataFrame, path: str | Path) -> pd.DataFrame:
             value = table[name].iloc[row]
             raise InputError(path, f"column {name!r} has a non-numeric value {value!r} (row {row})")
         out[name] = values
-    for name in ("frame", "time_s"):
+    integers = ["frame", *([SOURCE_COLUMN] if SOURCE_COLUMN in ids else [])]
+    for name in (*integers, "time_s"):
         if out[name].isna().any():
             raise InputError(path, f"column {name!r} has an empty value")
-    if not np.all(out["frame"].to_numpy() == np.round(out["frame"].to_numpy())):
-        raise InputError(path, "column 'frame' has a non-integer value")
-    out["frame"] = out["frame"].astype(np.int64)
+    for name in integers:
+        if not np.all(out[name].to_numpy() == np.round(out[name].to_numpy())):
+            raise InputError(path, f"column {name!r} has a non-integer value")
+        out[name] = out[name].astype(np.int64)
     out["time_s"] = out["time_s"].astype(np.float64)
-    for name in expected[4:]:
+    for name in expected[len(ids) :]:
         out[name] = out[name].astype(np.float32)
     if has_conf:
         conf = out[list(CONF_COLUMNS)].to_numpy()

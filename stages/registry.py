@@ -13,16 +13,25 @@ from stages import (
     clips,
     downsample,
     ingest,
+    outliers,
     path2pose,
+    refine,
     sample,
     scale_bench,
     score_clips,
+    score_outliers,
     score_smooth,
     simulate,
     smooth,
-    truth_poses,
     windows,
 )
+from stages.keypoints import estimate
+from stages.keypoints import evaluate as evaluate_poses
+from stages.keypoints import export as export_poses
+from stages.keypoints import train as train_keypoints
+from stages.segmentation import crop, segment
+from stages.segmentation import score as score_segment
+from stages.segmentation import train as train_segmenter
 
 PRESETS_DIR = Path(__file__).parent / "presets"
 #: Folders people fill: the labelme annotation rounds (<workdir>/annotations unless bound).
@@ -38,9 +47,22 @@ STAGES = [
     sample.STAGE,
     annotate.EXPORT_STAGE,
     annotate.SCORE_STAGE,
-    truth_poses.STAGE,
+    train_segmenter.STAGE,
+    segment.STAGE,
+    score_segment.STAGE,
+    crop.STAGE,
+    train_keypoints.STAGE,
+    estimate.STAGE,
+    evaluate_poses.EVALUATE_STAGE,
+    evaluate_poses.SCORE_STAGE,
+    outliers.STAGE,
+    annotate.QUEUE_STAGE,
+    refine.LEDGER_STAGE,
+    refine.BASELINE_STAGE,
     smooth.STAGE,
     score_smooth.STAGE,
+    score_outliers.STAGE,
+    export_poses.STAGE,
     windows.STAGE,
     path2pose.train.STAGE,
     path2pose.synthesize.STAGE,
@@ -49,6 +71,7 @@ COMMANDS = [
     simulate.COMMAND,
     annotate.ANNOTATE_COMMAND,
     annotate.CLEAN_COMMAND,
+    refine.REFINE_COMMAND,
     windows.COMMAND,
     path2pose.train.COMMAND,
     path2pose.synthesize.COMMAND,

@@ -36,6 +36,9 @@ THUMBNAIL = (32, 16)  # width, height of the larva picture k-means clusters (alo
 class Params:
     method: Literal["uniform", "diverse"] = "uniform"
     rate: int = 30  # one frame in `rate` of each video's kept frames in clips (the paper: 30)
+    # Videos no frame is chosen from: the demo keeps one larva unseen by the vision models, so
+    # their figures are measured on an animal they never learned from.
+    holdout_videos: tuple[str, ...] = ()
 
     def __post_init__(self):
         if self.rate < 1:
@@ -120,6 +123,8 @@ def choose(
     """The sample of every video (see the module docstring)."""
     rows = []
     for video in videos:
+        if video in params.holdout_videos:
+            continue
         candidates = clip_frames(frames_root / video, clips_root / video)
         fresh = [(video, int(s)) not in annotated for s in candidates["source_frame"]]
         candidates = candidates[fresh].reset_index(drop=True)

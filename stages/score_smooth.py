@@ -1,10 +1,9 @@
 """Demo-only scoring of the smoothing stage against the simulator's truth.
 
-Reads, per video, the jittered poses and the truth written by `truth-poses` (poses.csv and
-truth.csv in the `poses` artifact) and the smoothed poses, and records how much the smoothing
-helped: NMPJPE against the truth before and after, the jitter measure before and after, and
-the peristaltic wave kept (segment-length oscillation amplitude, smoothed / truth). The smooth
-stage itself never sees the truth.
+Reads, per video, the estimated poses (`poses`, with their source frames), the smoothed poses
+and the truth, and records how much the smoothing helped: NMPJPE against the truth before and
+after, the jitter measure before and after, and the peristaltic wave kept (segment-length
+oscillation amplitude, smoothed / truth). The smooth stage itself never sees the truth.
 """
 
 from __future__ import annotations
@@ -22,9 +21,23 @@ from stages import posetable
 from stages.skeleton import nmpjpe, segment_lengths
 from stages.smooth import Params as SmoothParams
 from stages.smooth import jitter_measure, smooth_table, true_runs, wave_amplitude
-from stages.truth_poses import TRUTH_FILE, add_jitter
 
 SCORES_FILE = "scores.json"
+
+
+def add_jitter(kp: np.ndarray, jitter: float, rng: np.random.Generator) -> np.ndarray:
+    """kp (T, 22, 2) plus independent Gaussian error whose expected NMPJPE is `jitter`: the
+    error of independent per-frame estimates, to measure smoothing on known poses.
+
+    For an isotropic 2-D Gaussian of per-coordinate sigma, E||e|| = sigma * sqrt(pi / 2), so
+    sigma = jitter * L / sqrt(pi / 2) with L each frame's true body length.
+    """
+    from stages.skeleton import body_length
+
+    kp = np.asarray(kp, dtype=np.float64)
+    sigma = jitter * body_length(kp) / np.sqrt(np.pi / 2)
+    noise = rng.standard_normal(kp.shape) * sigma[..., None, None]
+    return (kp + noise).astype(np.float32)
 
 
 def wave_gain(estimates: list[np.ndarray], truths: list[np.ndarray]) -> float:
@@ -85,6 +98,16 @@ def _aligned_clips(jittered: pd.DataFrame, truth: pd.DataFrame, smoothed: pd.Dat
     return out
 
 
+def truth_at(poses: pd.DataFrame, truth_folder, path) -> pd.DataFrame:
+    """The pose table of the true poses at the rows' source frames."""
+    from stages.simulate import load_truth
+
+    if posetable.SOURCE_COLUMN not in poses.columns:
+        raise InputError(path, "the poses name no source frame to find the truth of")
+    truth = load_truth(truth_folder)
+    return posetable.with_keypoints(poses, truth.keypoints[poses[posetable.SOURCE_COLUMN]])
+
+
 def run(ctx: Context) -> None:
     poses_root, smoothed_root = ctx.inputs["poses"], ctx.inputs["smoothed"]
     folders = [f for f in poses_root.iterdir() if f.is_dir() and not f.name.startswith(".")]
@@ -93,11 +116,9 @@ def run(ctx: Context) -> None:
         raise InputError(poses_root, "no per-video pose folders")
     clips, per_video = [], []
     for video in videos:
-        truth_path = poses_root / video / TRUTH_FILE
-        if not truth_path.is_file():
-            raise InputError(truth_path, "no truth.csv: these poses were not made by truth-poses")
-        truth = posetable.read(truth_path)
-        jittered = posetable.read(poses_root / video / posetable.FILE_NAME)
+        path = poses_root / video / posetable.FILE_NAME
+        jittered = posetable.read(path)
+        truth = truth_at(jittered, ctx.inputs["truth"] / video, path)
         smoothed_path = smoothed_root / video / posetable.FILE_NAME
         aligned = _aligned_clips(jittered, truth, posetable.read(smoothed_path), smoothed_path)
         clips += aligned
@@ -112,7 +133,7 @@ def run(ctx: Context) -> None:
 STAGE = Stage(
     name="score-smooth",
     run=run,
-    inputs=("poses", "smoothed"),
+    inputs=("poses", "smoothed", "truth"),
     outputs=("smooth_scores",),
     params=None,
     scope="once",

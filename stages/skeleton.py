@@ -22,6 +22,15 @@ HEAD = 11
 #: Across-body pairs (i, 22 - i): left/right contour points at the same body position.
 PAIRS = np.array([(i, N_KEYPOINTS - i) for i in range(1, 11)], dtype=np.intp)
 
+#: Keypoint order after a left-right mirror: each side's points take the other side's labels
+#: (`kp[MIRROR]`).
+MIRROR = np.arange(N_KEYPOINTS)
+MIRROR[PAIRS[:, 0]], MIRROR[PAIRS[:, 1]] = PAIRS[:, 1], PAIRS[:, 0]
+
+#: Keypoint order of a head/tail swap that keeps the clockwise order (`kp[HEAD_TAIL_SWAP]`):
+#: what a model that takes the body for turned by 180 degrees outputs.
+HEAD_TAIL_SWAP = (np.arange(N_KEYPOINTS) + HEAD) % N_KEYPOINTS
+
 #: The 2 x 11 grid of the discriminator and classifier (paper Fig. 2): row A holds keypoints
 #: 0..10, row B keypoints 21, 20, ..., 11, so each column holds points close on the body.
 GRID_INDEX = np.array([list(range(0, 11)), list(range(21, 10, -1))], dtype=np.intp)

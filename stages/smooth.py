@@ -188,7 +188,9 @@ def project_shapes(kp: np.ndarray, n_components: int) -> np.ndarray | None:
 
 
 def _regular_grid(rows: pd.DataFrame, first: int, last: int) -> pd.DataFrame:
-    """The clip's rows on every frame first..last (absent frames as NaN rows, time filled)."""
+    """The clip's rows on every frame first..last (absent frames as NaN rows, time filled).
+    The source frame column is left out: frames.csv traces every kept frame to its source."""
+    rows = rows.drop(columns=[posetable.SOURCE_COLUMN], errors="ignore")
     frames = np.arange(first, last + 1)
     grid = rows.set_index("frame").reindex(frames)
     grid.index.name = "frame"

@@ -1,6 +1,11 @@
 import logging
+import os
 
 import pytest
+
+# As `dlpose` itself does (pipeline/cli.py main): OpenMP threads that wait passively, set before
+# any test imports torch, so tests stay fast while another process holds a core.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 @pytest.fixture

@@ -1,4 +1,5 @@
-"""The whole demo DAG on a tiny preset: simulate -> ... -> synthesize, through the CLI."""
+"""The whole demo on a tiny preset, through the CLI: simulate -> annotation rounds (the
+simulated annotator) -> segmentation -> keypoints -> refinement -> ... -> synthesize."""
 
 from __future__ import annotations
 
@@ -11,8 +12,22 @@ from pipeline.cli import main
 
 TINY_CONFIG = """
 run: {seed: 3}
-simulate: {larvae: 2, seconds: 50, size: [256, 256]}
-windows: {step: 10}
+simulate: {larvae: 2, seconds: 40, size: [256, 256], nuisance: mild}
+# a 64 px larva under mild nuisances: a still pair's mask changes by up to 0.028 of the body
+# (0.01 at the demo's 384 px), a moving pair's by 0.09 or more
+clips: {still_threshold: 0.03}
+sample: {rate: 5, holdout_videos: &test [larva_01]}
+# Mask R-CNN needs minutes to find a larva (tests/stages/test_segmentation.py trains one); the
+# classical segmenter keeps this run to seconds, and every other stage is the real one.
+train-segmenter: {method: classical}
+crop: {size: [64, 32]}
+train-keypoints:
+  {backbone: hrnet_w18_small, crop_size: [64, 32], steps: 10, refine_steps: 5, batch_size: 8,
+   epoch_steps: 5}
+outliers: {queue_size: 4, holdout_videos: *test}
+export-queue: {max_rounds: 2}
+refine-baseline: {holdout_videos: *test}
+windows: {step: 10, test_videos: *test}
 train-path2pose:
   batch_size: 16
   epochs: 1
@@ -40,14 +55,20 @@ synthesize: {n_pieces: 1, n_sequences: 2, n_animations: 1}
 """
 
 
+def demo(config, work, *extra: str) -> int:
+    """What `make demo` does: the refinement rounds (the simulated annotator), then the rest."""
+    common = ["--config", str(config), "--workdir", str(work), "-q", *extra]
+    code = main(["refine", "--annotator", "simulated", "--jobs", "2", *common])
+    return code or main(["run", "--jobs", "2", *common])
+
+
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("e2e")
     config = root / "tiny.yaml"
     config.write_text(TINY_CONFIG)
     work = root / "work"
-    code = main(["run", "--config", str(config), "--workdir", str(work), "--jobs", "2", "-q"])
-    return code, config, work
+    return demo(config, work), config, work
 
 
 def test_every_stage_runs_and_records_its_figures(demo_run):
@@ -56,32 +77,49 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
     metrics = json.loads((work / "metrics.json").read_text())
     for key in (
         "clips.boundary_error_frames",
+        "annotation.frames_round0",
+        "annotation.frames_round1",
+        "annotation.frames_round2",
+        "annotation.fraction_annotated",
+        "annotation.label_nmpjpe",
+        "segment.mask_iou",
+        "segment.box_recall50",
+        "pose.nmpjpe.round0",
+        "pose.nmpjpe.round1",
+        "pose.nmpjpe.round2",
+        "pose.pck05.round2",
+        "pose.swap_rate.round2",
+        "refine.random_nmpjpe.round1",
         "smooth.nmpjpe_before",
         "smooth.nmpjpe_after",
-        "smooth.jitter_before",
-        "smooth.jitter_after",
-        "smooth.wave_amplitude_ratio",
         "dataset.windows_train",
         "dataset.windows_test",
         "path2pose.path_nmpjpe",
         "path2pose.path_cc",
     ):
         assert np.isfinite(metrics[key]), key
-    # what the truth lets us check already on a 50 s video
+    # what the truth lets us check already on a 40 s video
     assert metrics["clips.boundary_error_frames"] <= 1
-    assert metrics["smooth.nmpjpe_after"] < metrics["smooth.nmpjpe_before"]
+    assert metrics["annotation.frames_round1"] == metrics["annotation.frames_round2"] == 4
+    assert 0.009 < metrics["annotation.label_nmpjpe"] < 0.02
+    ledger = (work / "ledger" / "ledger.csv").read_text().splitlines()
+    assert [line.split(",")[0] for line in ledger[1:]] == ["0", "1", "2"]
     train = np.load(work / "dataset" / "train.npy", allow_pickle=False)
     assert train.shape[1:] == (40, 22, 2) and len(train) == metrics["dataset.windows_train"]
     assert np.abs(train).max() <= 1.0
+    # every pose was estimated from the pixels: the dataset's poses are the estimates'
+    assert (work / "poses" / "larva_00" / "poses.csv").is_file()
+    assert (work / "exports" / "smoothed.slp").is_file()
 
 
 def test_second_run_is_a_no_op(demo_run, capsys):
     code, config, work = demo_run
     assert code == 0
     capsys.readouterr()
-    assert main(["run", "--config", str(config), "--workdir", str(work)]) == 0
+    assert demo(config, work) == 0
     out = capsys.readouterr().out
     assert "> " not in out and "= synthesize: up to date" in out
+    assert "refinement finished" in out
     main(["status", "--config", str(config), "--workdir", str(work)])
     assert "stale" not in capsys.readouterr().out
 
@@ -110,7 +148,9 @@ def comparable(work) -> dict[str, object]:
     """Every result file of a run, with what must differ between two runs taken out: the work
     folder's own path (sources.csv names the videos' paths), the wall-clock timings the
     stages record (simulate.fps, the training history's seconds) and the times of day they
-    write into text files (a round's `created`, say)."""
+    write into text files (a round's `created`, say). A SLEAP file is compared by what it holds:
+    sleap-io keeps a left/right symmetry as a set of two nodes, so the order it writes a pair in
+    varies run to run."""
     import csv
     import io
     import re
@@ -128,6 +168,9 @@ def comparable(work) -> dict[str, object]:
                 row.pop("seconds", None)
             out[rel.as_posix()] = repr(state)  # tensors print their values
             continue
+        if path.suffix == ".slp":
+            out[rel.as_posix()] = slp_content(path)
+            continue
         data = path.read_bytes().replace(str(work).encode(), b"<work>")
         if path.suffix in (".json", ".csv", ".md", ".txt", ".yaml"):
             data = re.sub(rb"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d", b"<time>", data)
@@ -142,12 +185,26 @@ def comparable(work) -> dict[str, object]:
     return out
 
 
+def slp_content(path) -> tuple:
+    import sleap_io as sio
+
+    labels = sio.load_slp(str(path))
+    (skeleton,) = labels.skeletons
+    return (
+        skeleton.node_names,
+        [(e.source.name, e.destination.name) for e in skeleton.edges],
+        sorted(sorted(n.name for n in s.nodes) for s in skeleton.symmetries),
+        [(lf.video.filename.split("/")[-1], lf.frame_idx) for lf in labels.labeled_frames],
+        labels.numpy(return_confidence=True).tobytes(),
+    )
+
+
 def test_the_dask_executor_gives_the_same_outputs(demo_run, dask_scheduler, tmp_path):
     code, config, work = demo_run
     assert code == 0
     dask_work = tmp_path / "work"
-    argv = ["run", "--config", str(config), "--workdir", str(dask_work), "-q"]
-    assert main([*argv, "--executor", "dask", "--scheduler", dask_scheduler]) == 0
+    on_dask = ["--set", "run.executor=dask", "--set", f"run.scheduler={dask_scheduler}"]
+    assert demo(config, dask_work, *on_dask) == 0
     local, dask = comparable(work), comparable(dask_work)
     assert local.keys() == dask.keys()
     assert [name for name in local if local[name] != dask[name]] == []

@@ -7,8 +7,9 @@ import pytest
 from pipeline.errors import InputError
 from pipeline.stage import Context
 from stages import posetable, score_smooth, smooth
-from stages.truth_poses import add_jitter
+from stages.score_smooth import add_jitter
 from tests.stages.peristalsis import crawl
+from tests.stages.truthfile import write_truth
 
 
 def crawl_clips(stride_hz, n_clips=6, n_frames=200):
@@ -18,17 +19,15 @@ def crawl_clips(stride_hz, n_clips=6, n_frames=200):
     return truths, [add_jitter(t, 0.01, rng).astype(np.float64) for t in truths]
 
 
-def as_table(clips, video="larva_00"):
-    parts = [
-        posetable.make_table(
-            video,
-            f"{video}_c{k:02d}",
-            np.arange(len(kp)) + 1000 * k,
-            (np.arange(len(kp)) + 1000 * k) / 3.0,
-            kp,
+def as_table(clips, video="larva_00", source_frames=False):
+    """Clip k's frames are 1000 k + 0, 1, ...; with source_frames, source frame = frame."""
+    parts = []
+    for k, kp in enumerate(clips):
+        frames = np.arange(len(kp)) + 1000 * k
+        source = {"source_frame": frames} if source_frames else {}
+        parts.append(
+            posetable.make_table(video, f"{video}_c{k:02d}", frames, frames / 3.0, kp, **source)
         )
-        for k, kp in enumerate(clips)
-    ]
     return pd.concat(parts, ignore_index=True)
 
 
@@ -113,9 +112,12 @@ def _stage_inputs(tmp_path, video="larva_00"):
     clips = tmp_path / "clips" / video
     poses.mkdir(parents=True)
     clips.mkdir(parents=True)
-    table = as_table(jittered, video)
+    table = as_table(jittered, video, source_frames=True)
     posetable.write(table, poses / "poses.csv")
-    posetable.write(as_table(truths, video), poses / "truth.csv")
+    true_poses = np.zeros((1000 * len(truths), 22, 2), np.float32)
+    for k, kp in enumerate(truths):
+        true_poses[1000 * k : 1000 * k + len(kp)] = kp
+    write_truth(tmp_path / "truth" / video, true_poses)
     ranges = [(c, int(r["frame"].min()), int(r["frame"].max())) for c, r in posetable.clips(table)]
     pd.DataFrame(ranges, columns=["clip", "first_frame", "last_frame"]).to_csv(
         clips / "clips.csv", index=False
@@ -147,7 +149,11 @@ def test_run_writes_smoothed_table_and_summary_then_scores(tmp_path):
     ctx = Context(
         stage="score-smooth",
         params=None,
-        inputs={"poses": tmp_path / "poses", "smoothed": tmp_path / "smoothed"},
+        inputs={
+            "poses": tmp_path / "poses",
+            "smoothed": tmp_path / "smoothed",
+            "truth": tmp_path / "truth",
+        },
         outputs={"smooth_scores": scores_out},
         device="cpu",
         seed=0,

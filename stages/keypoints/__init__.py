@@ -1,0 +1,1 @@
+"""Keypoints: HRNet heatmaps on the crops, their training, estimation and evaluation."""

@@ -1,0 +1,96 @@
+"""Stage `estimate`: the 22 keypoints of every crop, mapped back to frame coordinates: the poses.
+
+The keypoint model (train-keypoints) runs on each video's crops in batches on the chosen device;
+its heatmaps are decoded to sub-pixel points with a confidence each (stages/keypoints/model.py),
+optionally averaged with the mirrored crop's (`flip_test`), and mapped back through each crop's
+stored transform. A frame the segmenter found no larva in gets a missing pose (NaN), never zeros,
+and is counted.
+
+Output `poses/<video>/poses.csv`: the pose table (stages/posetable.py) of every kept frame in a
+clip, with the source frame and a confidence per keypoint; estimate.json: the model, counts.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from pipeline.errors import InputError
+from pipeline.stage import Context, Stage
+from stages import posetable
+from stages.keypoints.train import load_model, predict
+from stages.sample import clip_frames
+from stages.segmentation.crop import AFFINE, read_crops, to_frame
+
+
+@dataclass(frozen=True)
+class Params:
+    batch_size: int = 64
+    flip_test: bool = True  # average with the mirrored crop: better, twice the work
+
+    def __post_init__(self):
+        if self.batch_size < 1:
+            raise ValueError(f"estimate.batch_size must be at least 1, got {self.batch_size}")
+
+
+def run(ctx: Context) -> None:
+    params: Params = ctx.params
+    model, cfg = load_model(ctx.inputs["keypoint_model"], ctx.device)
+    crops, table, meta = read_crops(ctx.inputs["crops"])
+    if tuple(meta["size"]) != tuple(cfg.crop_size):
+        raise InputError(
+            ctx.inputs["crops"] / "crop.json",
+            f"crops are {tuple(meta['size'])} (crop.size) but the keypoint model was trained on "
+            f"{tuple(cfg.crop_size)} (train-keypoints.crop_size): make them the same",
+        )
+    ok = (table["status"] == "ok").to_numpy()
+    n = len(table)
+    keypoints = np.full((n, 22, 2), np.nan, np.float32)
+    conf = np.zeros((n, 22), np.float32)
+    index = np.flatnonzero(ok)
+    for start in ctx.progress(range(0, len(index), params.batch_size), desc="batches"):
+        rows = index[start : start + params.batch_size]
+        batch = crops[rows].astype(np.float32) / 255.0
+        points, c = predict(model, batch, cfg, ctx.device, len(rows), params.flip_test)
+        for i, row in enumerate(rows):
+            affine = table.loc[row, AFFINE].to_numpy(np.float64).reshape(2, 3)
+            keypoints[row] = to_frame(points[i], affine)
+            conf[row] = c[i]
+    frames = clip_frames(ctx.inputs["frames"], ctx.inputs["clips"]).set_index("frame")
+    times = pd.read_csv(ctx.inputs["frames"] / "frames.csv").set_index("frame")["time_s"]
+    kept = table["frame"].to_numpy()
+    poses = posetable.make_table(
+        ctx.item or "",
+        frames.loc[kept, "clip"].to_numpy(),
+        kept,
+        times.loc[kept].to_numpy(),
+        keypoints,
+        conf,
+        source_frame=table["source_frame"].to_numpy(),
+    )
+    posetable.write(poses, ctx.out / posetable.FILE_NAME)
+    info = {
+        "frames": n,
+        "missing": int((~ok).sum()),
+        "flip_test": params.flip_test,
+        "model": json.loads((ctx.inputs["keypoint_model"] / "model.json").read_text())["model"],
+    }
+    (ctx.out / "estimate.json").write_text(json.dumps(info, indent=1))
+    if info["missing"]:
+        ctx.warn(f"{info['missing']} of {n} frames have no pose (no larva segmented in them)")
+    ctx.metric(f"estimate.missing.{ctx.item}", info["missing"])
+
+
+STAGE = Stage(
+    name="estimate",
+    run=run,
+    inputs=("crops", "frames", "clips", "keypoint_model"),
+    outputs=("poses",),
+    params=Params,
+    scope="per_video",
+    code=("stages.keypoints.model", "stages.keypoints.train", "stages.segmentation.crop"),
+    doc="the 22 keypoints of every crop, mapped back to the frame: the pose table",
+)

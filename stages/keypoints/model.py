@@ -1,0 +1,159 @@
+"""The keypoint model: an HRNet backbone (timm, random weights) with a heatmap head, and the
+sub-pixel decoding of its heatmaps.
+
+The backbone's four branches (strides 4 to 32) are brought to stride 4 and concatenated, as
+HRNetV2 does for dense prediction; a 1 x 1 convolution fuses them. With `heatmap_stride` 2 the
+fused map is upsampled once more and joined with the stem's stride-2 features before the output
+layer: a larva's edge points sit a few pixels apart, and finer heatmaps halve the quantization
+that decoding has to undo. One heatmap per keypoint, read as a distribution over its cells
+(softmax) and trained towards a Gaussian target (sigma in heatmap cells) by cross-entropy
+(stages/keypoints/train.py).
+
+Coordinates: heatmap cell (u, v) stands for the crop pixel (s u + (s - 1) / 2, s v + (s - 1) / 2)
+with s the stride (cell centres on the pixels they cover); `heatmap_targets` and `decode` use the
+same mapping, so decoding a rendered target returns its point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy.ndimage import gaussian_filter
+from torch import nn
+
+from stages.skeleton import N_KEYPOINTS
+
+
+@dataclass(frozen=True)
+class KeypointConfig:
+    backbone: str = "hrnet_w32"  # the paper preset; the demo: hrnet_w18_small
+    crop_size: tuple[int, int] = (256, 128)  # (height, width) of the crops it reads
+    heatmap_stride: int = 2  # 2 or 4
+    head_channels: int = 64
+    sigma: float = 1.5  # target Gaussian, in heatmap cells
+
+    def __post_init__(self):
+        if self.heatmap_stride not in (2, 4):
+            raise ValueError(f"heatmap_stride must be 2 or 4, got {self.heatmap_stride}")
+        h, w = self.crop_size
+        if h % 32 or w % 32:
+            raise ValueError(
+                f"crop_size must be multiples of 32 (HRNet's stride), got {self.crop_size}"
+            )
+
+    @property
+    def heatmap_size(self) -> tuple[int, int]:
+        return self.crop_size[0] // self.heatmap_stride, self.crop_size[1] // self.heatmap_stride
+
+
+class HeatmapNet(nn.Module):
+    def __init__(self, cfg: KeypointConfig):
+        super().__init__()
+        import timm
+
+        self.cfg = cfg
+        self.backbone = timm.create_model(
+            cfg.backbone, pretrained=False, features_only=True, feature_location="", in_chans=1
+        )
+        channels = self.backbone.feature_info.channels()  # stem (stride 2), then the branches
+        c = cfg.head_channels
+        self.fuse = nn.Sequential(
+            nn.Conv2d(sum(channels[1:]), c, 1, bias=False), nn.BatchNorm2d(c), nn.ReLU(inplace=True)
+        )
+        self.refine = None
+        if cfg.heatmap_stride == 2:
+            self.refine = nn.Sequential(
+                nn.Conv2d(c + channels[0], c, 3, padding=1, bias=False),
+                nn.BatchNorm2d(c),
+                nn.ReLU(inplace=True),
+            )
+        self.out = nn.Conv2d(c, N_KEYPOINTS, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Crops (B, 1, H, W) in [0, 1] -> heatmaps (B, 22, H / s, W / s)."""
+        stem, *branches = self.backbone(x)
+        size = branches[0].shape[-2:]
+        ups = [
+            F.interpolate(b, size=size, mode="bilinear", align_corners=False) for b in branches[1:]
+        ]
+        y = self.fuse(torch.cat([branches[0], *ups], dim=1))
+        if self.refine is not None:
+            y = F.interpolate(y, size=stem.shape[-2:], mode="bilinear", align_corners=False)
+            y = self.refine(torch.cat([y, stem], dim=1))
+        return self.out(y)
+
+
+def to_cells(points: np.ndarray, stride: int) -> np.ndarray:
+    """Crop pixel coordinates -> heatmap cell coordinates."""
+    return (np.asarray(points, np.float64) - (stride - 1) / 2) / stride
+
+
+def to_pixels(cells: np.ndarray, stride: int) -> np.ndarray:
+    """Heatmap cell coordinates -> crop pixel coordinates."""
+    return np.asarray(cells, np.float64) * stride + (stride - 1) / 2
+
+
+def heatmap_targets(points: np.ndarray, cfg: KeypointConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian targets (22, h, w) for crop points (22, 2), and weights (22,): 0 for a keypoint
+    not annotated (NaN) or outside the crop, so it teaches nothing."""
+    h, w = cfg.heatmap_size
+    cells = to_cells(points, cfg.heatmap_stride)
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    out = np.zeros((N_KEYPOINTS, h, w), np.float32)
+    weight = np.zeros(N_KEYPOINTS, np.float32)
+    for k, (u, v) in enumerate(cells):
+        if not (np.isfinite(u) and np.isfinite(v)) or not (-1 <= u <= w and -1 <= v <= h):
+            continue
+        out[k] = np.exp(-((xs - u) ** 2 + (ys - v) ** 2) / (2 * cfg.sigma**2))
+        weight[k] = 1.0
+    return out, weight
+
+
+def probabilities(logits: torch.Tensor) -> torch.Tensor:
+    """The model's heatmaps as distributions over the cells (softmax per keypoint)."""
+    b, k, h, w = logits.shape
+    return torch.softmax(logits.reshape(b, k, -1), dim=-1).reshape(b, k, h, w)
+
+
+def decode(heatmaps: np.ndarray, stride: int, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel keypoints (B, 22, 2) in crop pixels and confidences (B, 22) from heatmaps
+    (distributions over the cells, see `probabilities`).
+
+    The peak is refined by one Newton step on the log of the heatmap smoothed by the target's
+    Gaussian (the distribution-aware decoding of Zhang et al., DARK, CVPR 2020): about twice
+    as precise as the argmax cell. The confidence is the probability within one cell of the
+    peak: near 1 for one sharp peak, low when the model is unsure where the point is.
+    """
+    hm = np.asarray(heatmaps, np.float64)
+    b, k, _, w = hm.shape
+    flat = hm.reshape(b, k, -1)
+    index = flat.argmax(axis=-1)
+    v, u = np.divmod(index, w)
+    around = np.pad(hm, ((0, 0), (0, 0), (1, 1), (1, 1)))
+    bi0, ki0 = np.meshgrid(np.arange(b), np.arange(k), indexing="ij")
+    conf = sum(around[bi0, ki0, v + 1 + dy, u + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1))
+    conf = np.clip(conf, 0.0, 1.0)
+    smooth = gaussian_filter(hm, sigma=(0, 0, sigma, sigma), mode="nearest")
+    log = np.log(np.maximum(smooth, 1e-10))
+    pad = np.pad(log, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge")
+    bi, ki = np.meshgrid(np.arange(b), np.arange(k), indexing="ij")
+    yc, xc = v + 1, u + 1
+
+    def at(dy, dx):
+        return pad[bi, ki, yc + dy, xc + dx]
+
+    dx = 0.5 * (at(0, 1) - at(0, -1))
+    dy = 0.5 * (at(1, 0) - at(-1, 0))
+    dxx = at(0, 1) - 2 * at(0, 0) + at(0, -1)
+    dyy = at(1, 0) - 2 * at(0, 0) + at(-1, 0)
+    dxy = 0.25 * (at(1, 1) - at(1, -1) - at(-1, 1) + at(-1, -1))
+    det = dxx * dyy - dxy**2
+    ok = det > 1e-12  # a proper maximum; else keep the cell
+    safe = np.where(ok, det, 1.0)
+    off_x = np.where(ok, -(dyy * dx - dxy * dy) / safe, 0.0)
+    off_y = np.where(ok, -(dxx * dy - dxy * dx) / safe, 0.0)
+    cells = np.stack([u + np.clip(off_x, -1, 1), v + np.clip(off_y, -1, 1)], axis=-1)
+    return to_pixels(cells, stride).astype(np.float32), conf.astype(np.float32)

@@ -1,0 +1,402 @@
+"""train-keypoints: HRNet heatmaps trained on crops of the annotated frames, one model per round.
+
+Training crops are cut the way the `crop` stage cuts them at inference (stages/segmentation/
+crop.py: the body axis vertical, one scale per video), here from the annotation's own mask, so
+this stage needs no segmenter. Augmentation composes one affine per sample with the crop's, so
+keypoints stay exact: a left-right mirror that swaps the two body sides (pairs (i, 22 - i):
+mirrored, side A would run counter-clockwise), a 180-degree turn (the crop does not know which
+end is up, so head and tail must be told apart by their look: the mouth hooks, the pointed
+end), a rotation of up to `rotate_deg`, scale and shift (what an imperfect mask does to the
+crop), gain, blur and camera noise. Keypoints not annotated teach nothing (weight 0).
+
+A share of the annotated frames (by a hash of video and source frame, stable across rounds) is
+held out: their NMPJPE (the paper's: mean keypoint error over the annotated body length) is
+measured after every epoch of `epoch_steps` steps (history.csv). Rounds and their reuse as in
+stages/training.py: round 0 trains `steps` from random weights (or `weights`), each later round
+`refine_steps` from the round before.
+
+Output `keypoint_model/`: model.json, checkpoint.pt (model, optimizer, scheduler, step,
+config, params, RNG states, history; `resume` continues it), history.csv.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, fields
+from functools import partial
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import torch
+import torch.nn.functional as F
+
+from pipeline.errors import InputError, Waiting
+from pipeline.stage import Context, Stage
+from stages import labels as label_table
+from stages import training
+from stages.keypoints.model import (
+    HeatmapNet,
+    KeypointConfig,
+    decode,
+    heatmap_targets,
+    probabilities,
+)
+from stages.segmentation.crop import body_axis, crop_transform, to_crop, to_frame, warp
+from stages.skeleton import MIRROR, N_KEYPOINTS, body_length
+
+FORMAT = "dlpose.keypoints/1"
+
+
+@dataclass(frozen=True)
+class Params(KeypointConfig):
+    """Training settings on top of the model's (KeypointConfig's fields)."""
+
+    steps: int = 6000  # round 0 (the paper preset, on a GPU)
+    refine_steps: int = 2000  # each later round, from the round before
+    epoch_steps: int = 200
+    batch_size: int = 32
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    margin: float = 1.3  # as the crop stage's: the median body length times this fills the crop
+    rotate_deg: float = 15.0
+    scale_jitter: float = 0.15
+    shift_jitter: float = 0.06  # of the crop's size
+    val_fraction: float = 0.15
+    amp: bool = True
+    weights: str | None = None
+    resume: str | None = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name in ("steps", "refine_steps", "epoch_steps", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(
+                    f"train-keypoints.{name} must be at least 1, got {getattr(self, name)}"
+                )
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(
+                f"train-keypoints.val_fraction must be in (0, 1), got {self.val_fraction}"
+            )
+
+    def model_config(self) -> KeypointConfig:
+        return KeypointConfig(**{f.name: getattr(self, f.name) for f in fields(KeypointConfig)})
+
+
+# --- data ---------------------------------------------------------------------------------
+@dataclass
+class Example:
+    video: str
+    source_frame: int
+    image: np.ndarray  # the full frame, uint8
+    keypoints: np.ndarray  # (22, 2) frame px, NaN where not annotated
+    affine: np.ndarray  # the crop transform, as the crop stage would make it
+
+
+def is_validation(video: str, source_frame: int, fraction: float) -> bool:
+    digest = hashlib.sha256(f"{video}/{int(source_frame)}".encode()).digest()
+    return int.from_bytes(digest[4:8], "little") / 2**32 < fraction
+
+
+def load_examples(rows: pd.DataFrame, frames_root: Path, params: Params) -> list[Example]:
+    """The annotated frames with a mask to find the body axis from, with their crop transforms
+    (one scale per video, from the median length of its annotated masks)."""
+    files: dict[str, dict[int, str]] = {}
+    found = []
+    for _, row in rows.iterrows():
+        video = row["video"]
+        if video not in files:
+            table = pd.read_csv(frames_root / video / "frames.csv")
+            files[video] = dict(zip(table["frame"], table["file"], strict=True))
+        path = frames_root / video / files[video][int(row["frame"])]
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise InputError(path, "cannot read the stored frame")
+        mask = label_table.mask(row, *image.shape)
+        axis = body_axis(mask) if mask is not None else None
+        if axis is None:
+            continue
+        found.append((video, int(row["source_frame"]), image, label_table.row_keypoints(row), axis))
+    lengths: dict[str, list[float]] = {}
+    for video, _, _, _, (_, _, length) in found:
+        lengths.setdefault(video, []).append(length)
+    out = []
+    for video, source_frame, image, kp, (centre, angle, _) in found:
+        scale = params.crop_size[0] / (params.margin * float(np.median(lengths[video])))
+        affine = crop_transform(centre, angle, scale, params.crop_size)
+        out.append(Example(video, source_frame, image, kp, affine))
+    return out
+
+
+def _about_centre(m2: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """A 2 x 2 linear map applied about the crop's centre, as a 3 x 3 matrix."""
+    h, w = size
+    c = np.array([(w - 1) / 2, (h - 1) / 2])
+    out = np.eye(3)
+    out[:2, :2] = m2
+    out[:2, 2] = c - m2 @ c
+    return out
+
+
+class Augment:
+    """One random augmented crop (image, crop keypoints) of an example."""
+
+    def __init__(self, params: Params, rng: np.random.Generator):
+        self.p, self.rng = params, rng
+
+    def __call__(self, ex: Example) -> tuple[np.ndarray, np.ndarray]:
+        p, rng = self.p, self.rng
+        h, w = p.crop_size
+        order = np.arange(N_KEYPOINTS)
+        t = np.eye(3)
+        if rng.uniform() < 0.5:  # mirror: side A would run counter-clockwise, so swap sides
+            t = _about_centre(np.diag([-1.0, 1.0]), p.crop_size) @ t
+            order = MIRROR
+        if rng.uniform() < 0.5:  # head up or down: learn which end is which from its look
+            t = _about_centre(-np.eye(2), p.crop_size) @ t
+        angle = np.radians(rng.uniform(-p.rotate_deg, p.rotate_deg))
+        scale = np.exp(rng.uniform(-p.scale_jitter, p.scale_jitter))
+        rot = scale * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        t = _about_centre(rot, p.crop_size) @ t
+        t[:2, 2] += rng.uniform(-p.shift_jitter, p.shift_jitter, 2) * np.array([w, h])
+        affine = (t @ np.vstack([ex.affine, [0, 0, 1]]))[:2]
+        image = warp(ex.image, affine, p.crop_size).astype(np.float32)
+        sigma = rng.uniform(0.0, 1.0)
+        if sigma > 0.3:
+            image = cv2.GaussianBlur(image, (0, 0), sigma)
+        image = image * rng.uniform(0.6, 1.4) + rng.normal(0, rng.uniform(0, 4), image.shape)
+        points = to_crop(ex.keypoints, affine)[order]
+        return np.clip(image / 255.0, 0.0, 1.0).astype(np.float32), points
+
+
+# --- training -----------------------------------------------------------------------------
+def heatmap_loss(
+    logits: torch.Tensor, targets: torch.Tensor, weights: torch.Tensor
+) -> torch.Tensor:
+    """Cross-entropy between each keypoint's heatmap, as a distribution over the cells (softmax)
+    and its Gaussian target normalized to sum 1; keypoints weighted (0: not annotated).
+
+    Each keypoint is in exactly one place, which a distribution says directly. The usual MSE on
+    raw heatmaps first learns to output zeros (most cells are 0) and only slowly the peaks:
+    measured here on round 0 of the demo, it had not left that plateau after 600 steps, where
+    this loss places the peaks within the first hundred.
+    """
+    b, k = logits.shape[:2]
+    logp = F.log_softmax(logits.reshape(b, k, -1), dim=-1)
+    target = targets.reshape(b, k, -1)
+    target = target / target.sum(dim=-1, keepdim=True).clamp_min(1e-12)
+    per_keypoint = -(target * logp).sum(dim=-1)
+    w = weights.reshape(b, k)
+    return (per_keypoint * w).sum() / w.sum().clamp_min(1.0)
+
+
+class Trainer:
+    def __init__(self, params: Params, device: str, total_steps: int):
+        self.params, self.device = params, torch.device(device)
+        self.cfg = params.model_config()
+        self.model = HeatmapNet(self.cfg).to(self.device)
+        self.opt = torch.optim.AdamW(
+            self.model.parameters(), lr=params.lr, weight_decay=params.weight_decay
+        )
+        self.reset_schedule(total_steps)
+        self.autocast, self.scaler = training.autocast(self.device, params.amp)
+
+    def reset_schedule(self, total_steps: int) -> None:
+        for group in self.opt.param_groups:
+            group["lr"] = self.params.lr
+        self.sched = training.one_cycle(self.opt, total_steps)
+
+    def step(self, images: np.ndarray, points: np.ndarray) -> float:
+        targets, weights = zip(*(heatmap_targets(p, self.cfg) for p in points), strict=True)
+        x = torch.from_numpy(images[:, None]).to(self.device)
+        y = torch.from_numpy(np.stack(targets)).to(self.device)
+        wt = torch.from_numpy(np.stack(weights)).to(self.device)
+        with self.autocast:
+            logits = self.model(x).float()
+        loss = heatmap_loss(logits, y, wt)
+        self.opt.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        self.scaler.step(self.opt)
+        self.scaler.update()
+        self.sched.step()
+        return loss.item()
+
+    def load_weights(self, path) -> list[str]:
+        return load_weights(self.model, path)
+
+    def state(self) -> dict:
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": self.opt.state_dict(),
+            "scheduler": self.sched.state_dict(),
+            "scaler": self.scaler.state_dict(),
+        }
+
+    def load_state(self, ckpt: dict, weights_only: bool = False) -> None:
+        self.model.load_state_dict(ckpt["model"])
+        if not weights_only:
+            self.opt.load_state_dict(ckpt["optimizer"])
+            self.sched.load_state_dict(ckpt["scheduler"])
+            self.scaler.load_state_dict(ckpt["scaler"])
+
+
+def load_weights(model: HeatmapNet, path) -> list[str]:
+    """A local weights file: a keypoint checkpoint or state dict, or an HRNet backbone's."""
+    path = Path(path)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a foreign or corrupt file
+        raise InputError(path, f"not a readable weights file: {exc}") from None
+    state = state.get("model", state) if isinstance(state, dict) else state
+    own = model.state_dict()
+    if not any(k in own for k in state):
+        state = {f"backbone.{k}": v for k, v in state.items()}
+    matched = {k: v for k, v in state.items() if k in own and v.shape == own[k].shape}
+    if len(matched) < 0.5 * len(own):
+        raise InputError(path, "weights of another architecture (few tensors match this model)")
+    model.load_state_dict(matched, strict=False)
+    return sorted(set(own) - set(matched))
+
+
+@torch.inference_mode()
+def predict(
+    model: HeatmapNet,
+    crops: np.ndarray,
+    cfg: KeypointConfig,
+    device,
+    batch: int = 64,
+    flip_test: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Keypoints (n, 22, 2) in crop px and confidences (n, 22) of crops (n, h, w) in [0, 1].
+
+    With `flip_test`, the mirrored crop's heatmaps (sides swapped back) are averaged in."""
+    model.eval()
+    points, conf = [], []
+    for start in range(0, len(crops), batch):
+        x = torch.from_numpy(np.ascontiguousarray(crops[start : start + batch])[:, None]).to(device)
+        heat = probabilities(model(x).float())
+        if flip_test:
+            mirrored = probabilities(model(torch.flip(x, dims=[-1])).float())
+            # Mirrored heatmap cell u stands for crop pixel (w - 1) - pixel(u): flip back, and
+            # swap the two sides' channels.
+            heat = 0.5 * (heat + torch.flip(mirrored, dims=[-1])[:, torch.from_numpy(MIRROR)])
+        p, c = decode(heat.cpu().numpy(), cfg.heatmap_stride, cfg.sigma)
+        points.append(p)
+        conf.append(c)
+    return np.concatenate(points), np.concatenate(conf)
+
+
+def nmpjpe_of(estimate: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """The paper's NMPJPE of each pose (n,): mean error over the annotated keypoints divided by
+    the reference's body length (poses with a keypoint not annotated use the others; the body
+    length needs them all, so those poses get the median length of the others)."""
+    err = np.linalg.norm(estimate - reference, axis=-1)
+    length = body_length(reference)
+    fallback = np.nanmedian(length) if np.isfinite(length).any() else np.nan
+    length = np.where(np.isfinite(length), length, fallback)
+    return np.nanmean(err, axis=-1) / length
+
+
+def validate(trainer: Trainer, examples: list[Example]) -> float:
+    """Mean NMPJPE of the held-out annotated frames, in frame pixels."""
+    cfg = trainer.cfg
+    crops = np.stack([warp(e.image, e.affine, cfg.crop_size) for e in examples]) / 255.0
+    points, _ = predict(trainer.model, crops.astype(np.float32), cfg, trainer.device)
+    frame_points = np.stack([to_frame(p, e.affine) for p, e in zip(points, examples, strict=True)])
+    reference = np.stack([e.keypoints for e in examples])
+    trainer.model.train()
+    return float(np.nanmean(nmpjpe_of(frame_points, reference)))
+
+
+def fit_round(
+    trainer, rows, steps, round_, first_step, rng, history, save, *, frames_root, progress
+) -> dict:
+    p = trainer.params
+    examples = load_examples(rows, frames_root, p)
+    held = [is_validation(e.video, e.source_frame, p.val_fraction) for e in examples]
+    val_set = [e for e, h in zip(examples, held, strict=True) if h]
+    train_set = [e for e, h in zip(examples, held, strict=True) if not h]
+    if not val_set or not train_set:
+        raise InputError(
+            frames_root,
+            f"round {round_} has {len(examples)} annotated frames: {len(train_set)} to train on "
+            f"and {len(val_set)} held out; train-keypoints.val_fraction cannot split them: "
+            "annotate more frames, or change it",
+        )
+    augment = Augment(p, rng)
+    losses = []
+    for step in progress(range(first_step, steps), f"round {round_} steps"):
+        picks = rng.integers(len(train_set), size=p.batch_size)
+        batch = [augment(train_set[i]) for i in picks]
+        losses.append(
+            trainer.step(np.stack([b[0] for b in batch]), np.stack([b[1] for b in batch]))
+        )
+        if (step + 1) % p.epoch_steps == 0 or step + 1 == steps:
+            history.append(
+                {
+                    "round": round_,
+                    "step": step + 1,
+                    "loss": float(np.mean(losses)),
+                    "val_nmpjpe": validate(trainer, val_set),
+                    "lr": trainer.opt.param_groups[0]["lr"],
+                }
+            )
+            losses = []
+            save(step + 1)
+    return {
+        "frames": len(train_set),
+        "held_out": len(val_set),
+        "val_nmpjpe": history[-1]["val_nmpjpe"],
+    }
+
+
+def load_model(folder: Path, device: str, round_: int | None = None):
+    """The trained keypoint model of a `keypoint_model` folder (its last round's, or round
+    `round_`'s), in eval mode, and its config."""
+    name = training.CHECKPOINT if round_ is None else training.round_file(round_)
+    ckpt = training.load_checkpoint(Path(folder) / name, FORMAT, "keypoint")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["config"].items()}
+    cfg = KeypointConfig(**values)
+    model = HeatmapNet(cfg)
+    model.load_state_dict(ckpt["model"])
+    return model.to(device).eval(), cfg
+
+
+def run(ctx: Context) -> None:
+    params: Params = ctx.params
+    table = label_table.read(ctx.inputs["labels"])
+    if table.empty:
+        raise Waiting(
+            "no annotated frame yet: annotate the exported round (dlpose annotate status shows "
+            "it and the labelme command), then run again"
+        )
+    frames_root = ctx.inputs["frames"]
+    info = training.train_rounds(
+        ctx,
+        artifact="keypoint_model",
+        table=table,
+        params=params,
+        fmt=FORMAT,
+        what="keypoint",
+        frames_root=frames_root,
+        new_trainer=lambda: Trainer(params, ctx.device, params.steps),
+        fit=partial(
+            fit_round,
+            frames_root=frames_root,
+            progress=lambda it, desc: ctx.progress(it, desc=desc),
+        ),
+    )
+    last = info["rounds"][str(info["round"])]
+    ctx.metric(f"keypoints.val_nmpjpe.round{info['round']}", last["val_nmpjpe"])
+
+
+STAGE = Stage(
+    name="train-keypoints",
+    run=run,
+    inputs=("labels", "frames"),
+    outputs=("keypoint_model",),
+    params=Params,
+    code=("stages.keypoints.model", "stages.training", "stages.segmentation.crop"),
+    doc="HRNet heatmaps on crops of the annotated frames, one model per annotation round",
+)

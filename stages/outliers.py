@@ -1,0 +1,287 @@
+"""Stage `outliers`: the frames the models most likely got wrong, queued for the next round.
+
+The paper: the top 5 principal components of the estimated poses, and the frames where
+PersistAD (ADTK) finds an anomaly in those series, are annotated next. Here:
+
+- Poses are body-aligned before PCA: each pose is moved to the centroid of its 22 points and
+  turned so that its tail-to-head vector points along +x. A pose with head and tail swapped
+  then lies reversed and scores far from its neighbours, which is what the detector should see.
+  PCA (scikit-learn, `components`) is fitted on all videos' complete aligned poses; each clip's
+  scores are a time series per component, and PersistAD runs on each (`persist_ad` below), and
+  on one more series: the pose's distance from the components' subspace (the reconstruction
+  error), since a single keypoint thrown off barely moves the top 5 scores.
+- Further signals: the keypoint model's confidence (mean over the 22 points below
+  `min_confidence`), body-shape plausibility (a segment's log length ratio to the larva's own
+  median beyond Q3 + c IQR of that larva's, or a self-intersecting contour) and a head/tail
+  flip against both neighbouring frames (the head nearer each neighbour's tail than its head).
+- Frames are ranked by how many signals flag them, then by how strongly; frames within
+  `min_gap` kept frames of an already chosen one in the same clip are dropped (near
+  duplicates), and the top `queue_size` are queued, with the signals that flagged each.
+  Frames already annotated, and videos held out (`holdout_videos`), are never queued.
+- `strategy: random` queues as many frames chosen uniformly at random instead: the baseline
+  the detector must beat.
+
+Output `queue/queue.csv`: video, source_frame, frame, clip, score, signals, and the predicted
+keypoints x00..y21 (the next round is pre-filled with them); queue.json: counts per signal.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+from sklearn.decomposition import PCA
+
+from pipeline.errors import InputError
+from pipeline.stage import Context, Stage
+from stages import labels as label_table
+from stages import posetable
+from stages.sample import videos_of
+from stages.skeleton import HEAD, TAIL, segment_lengths
+
+QUEUE_FILE = "queue.csv"
+SIGNALS = ("pca", "confidence", "shape", "flip")
+
+
+# --- PersistAD -----------------------------------------------------------------------------
+def persist_ad(
+    x: np.ndarray,
+    window: int = 1,
+    c: float = 3.0,
+    side: Literal["both", "positive", "negative"] = "both",
+    agg: Literal["median", "mean"] = "median",
+    min_periods: int | None = None,
+) -> np.ndarray:
+    """ADTK's PersistAD on a 1-D series: 1.0 (anomaly), 0.0, or NaN where undefined.
+
+    ADTK 0.6.2 does not run on pandas 3, so it is written out here with its semantics (its
+    Pipenet of DoubleRollingAggregate, InterQuartileRangeAD and a sign check):
+    d(t) = x(t) minus the median (or mean) of the `window` values before t, NaN until those
+    hold `min_periods` valid values (all `window` of them by default) or where x(t) is NaN;
+    Q1, Q3 = quartiles of |d| over the series (NaN skipped, linear interpolation, as pandas and
+    numpy compute them); anomaly where |d(t)| > Q3 + c (Q3 - Q1), and for side "positive" only
+    where d(t) > 0, for "negative" only where d(t) < 0.
+    """
+    if window < 1:
+        raise ValueError(f"persist_ad: window must be at least 1, got {window}")
+    if side not in ("both", "positive", "negative"):
+        raise ValueError(f"persist_ad: side must be both, positive or negative, got {side!r}")
+    if agg not in ("median", "mean"):
+        raise ValueError(f"persist_ad: agg must be median or mean, got {agg!r}")
+    series = pd.Series(np.asarray(x, dtype=np.float64))
+    past = series.shift(1).rolling(
+        window, min_periods=window if min_periods is None else min_periods
+    )
+    level = past.median() if agg == "median" else past.mean()
+    d = (series - level).to_numpy()
+    undefined = np.isnan(d)
+    out = np.full(len(d), np.nan)
+    if undefined.all():
+        return out
+    size = np.abs(d)
+    q1, q3 = np.nanquantile(size, [0.25, 0.75])
+    flag = size > q3 + c * (q3 - q1)
+    if side == "positive":
+        flag &= d > 0
+    elif side == "negative":
+        flag &= d < 0
+    out[~undefined] = flag[~undefined].astype(np.float64)
+    return out
+
+
+# --- the signals ---------------------------------------------------------------------------
+def aligned(kp: np.ndarray) -> np.ndarray:
+    """Poses (n, 22, 2) moved to their centroid and turned so tail -> head points along +x."""
+    centred = kp - kp.mean(axis=1, keepdims=True)
+    axis = kp[:, HEAD] - kp[:, TAIL]
+    angle = np.arctan2(axis[:, 1], axis[:, 0])
+    cos, sin = np.cos(-angle)[:, None], np.sin(-angle)[:, None]
+    x, y = centred[..., 0], centred[..., 1]
+    return np.stack([x * cos - y * sin, x * sin + y * cos], axis=-1)
+
+
+def self_intersecting(kp: np.ndarray) -> np.ndarray:
+    """(n,) whether each closed 22-point contour crosses itself (non-adjacent edges meet)."""
+    a = kp
+    b = np.roll(kp, -1, axis=1)
+    n = kp.shape[1]
+    i, j = np.triu_indices(n, k=2)
+    keep = ~((i == 0) & (j == n - 1))  # the first and last edges share a point
+    i, j = i[keep], j[keep]
+    p, r = a[:, i], b[:, i] - a[:, i]
+    q, s = a[:, j], b[:, j] - a[:, j]
+    cross = r[..., 0] * s[..., 1] - r[..., 1] * s[..., 0]
+    qp = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (qp[..., 0] * s[..., 1] - qp[..., 1] * s[..., 0]) / cross
+        u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / cross
+    hit = (np.abs(cross) > 1e-12) & (t > 0) & (t < 1) & (u > 0) & (u < 1)
+    return hit.any(axis=1)
+
+
+@dataclass(frozen=True)
+class Params:
+    components: int = 5  # the paper: top 5 PCs
+    window: int = 1  # PersistAD's
+    c: float = 3.0
+    side: Literal["both", "positive", "negative"] = "both"
+    agg: Literal["median", "mean"] = "median"
+    min_confidence: float = 0.5  # mean keypoint confidence below this is a signal
+    queue_size: int = 100  # frames queued for the next round
+    min_gap: int = 3  # kept frames around a chosen one that are not queued too
+    strategy: Literal["detector", "random"] = "detector"
+    holdout_videos: tuple[str, ...] = ()  # never queued (the demo's test larva)
+
+    def __post_init__(self):
+        if not 1 <= self.components <= 44:
+            raise ValueError(f"outliers.components must be in 1..44, got {self.components}")
+        if self.queue_size < 1:
+            raise ValueError(f"outliers.queue_size must be at least 1, got {self.queue_size}")
+        if self.min_gap < 0:
+            raise ValueError(f"outliers.min_gap must be >= 0, got {self.min_gap}")
+
+
+def signals(poses: pd.DataFrame, p: Params) -> pd.DataFrame:
+    """Per frame of a pose table (all videos): each signal's flag and strength, and a score."""
+    kp = posetable.keypoints(poses).astype(np.float64)
+    complete = np.isfinite(kp).all(axis=(1, 2))
+    out = pd.DataFrame(index=poses.index)
+    for name in SIGNALS:
+        out[name] = False
+    out["strength"] = 0.0
+    if complete.sum() > p.components:
+        shape = aligned(kp[complete]).reshape(int(complete.sum()), -1)
+        # the top components' scores, and what they leave out: the distance of the pose from
+        # their subspace (a single keypoint thrown off barely moves the top 5 scores)
+        scores = np.full((len(kp), p.components + 1), np.nan)
+        pca = PCA(p.components, random_state=0).fit(shape)
+        scores[complete, :-1] = pca.transform(shape)
+        residual = shape - pca.inverse_transform(scores[complete, :-1])
+        scores[complete, -1] = np.linalg.norm(residual, axis=1)
+        spread = np.nanstd(scores, axis=0)
+        for _, rows in poses.groupby(["video", "clip"], sort=False):
+            ordered = rows.sort_values("frame").index
+            position = poses.index.get_indexer(ordered)
+            for k in range(p.components + 1):
+                flags = persist_ad(scores[position, k], p.window, p.c, p.side, p.agg)
+                hit = np.nan_to_num(flags) > 0
+                out.loc[ordered[hit], "pca"] = True
+                jump = np.abs(np.diff(scores[position, k], prepend=np.nan)) / max(spread[k], 1e-9)
+                out.loc[ordered, "strength"] += np.where(hit, np.nan_to_num(jump), 0.0)
+    conf = posetable.confidences(poses)
+    if conf is not None:
+        mean_conf = np.nanmean(conf, axis=1)
+        low = mean_conf < p.min_confidence
+        out["confidence"] = low
+        out["strength"] += np.where(low, p.min_confidence - mean_conf, 0.0)
+    lengths = segment_lengths(kp)
+    for video, rows in poses.groupby("video", sort=False):
+        index = poses.index.get_indexer(rows.index)
+        own = np.nanmedian(lengths[index], axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            off = np.nanmax(np.abs(np.log(lengths[index] / own)), axis=1)
+        # a crawling larva's segments shorten to about half their length and 1 % jitter moves
+        # one by about 13 %, so no fixed tolerance fits: the larva's own spread decides, with
+        # PersistAD's rule (beyond Q3 + c IQR)
+        q1, q3 = np.nanquantile(off, [0.25, 0.75]) if np.isfinite(off).any() else (0.0, 0.0)
+        bad = (off > q3 + p.c * (q3 - q1)) | self_intersecting(np.nan_to_num(kp[index]))
+        out.loc[rows.index, "shape"] = bad & complete[index]
+        out.loc[rows.index, "strength"] += np.where(bad, np.nan_to_num(off), 0.0)
+        del video
+    for _, rows in poses.groupby(["video", "clip"], sort=False):
+        ordered = rows.sort_values("frame").index
+        index = poses.index.get_indexer(ordered)
+        head, tail = kp[index, HEAD], kp[index, TAIL]
+        flipped = []  # against the frame before, then the frame after (False at the clip's end)
+        for shift in (1, -1):
+            other_head, other_tail = np.roll(head, shift, axis=0), np.roll(tail, shift, axis=0)
+            away = np.linalg.norm(head - other_tail, axis=1) < np.linalg.norm(
+                head - other_head, axis=1
+            )
+            away[0 if shift == 1 else -1] = False
+            flipped.append(away)
+        # a frame flipped against both neighbours (or the one it has): the frame after a
+        # wrong one looks flipped against it too, but not against its own next frame
+        ends = np.zeros(len(index), bool)
+        ends[[0, -1]] = True
+        out.loc[ordered, "flip"] = np.where(ends, flipped[0] | flipped[1], flipped[0] & flipped[1])
+    out["count"] = out[list(SIGNALS)].sum(axis=1)
+    return out
+
+
+def choose(
+    poses: pd.DataFrame, flags: pd.DataFrame, p: Params, exclude: set, rng: np.random.Generator
+) -> pd.DataFrame:
+    """The queue: the top frames by (signals, strength), near-duplicates in time dropped; or, for
+    strategy random, as many frames drawn uniformly."""
+    eligible = [
+        (v, int(s)) not in exclude and v not in p.holdout_videos
+        for v, s in zip(poses["video"], poses[posetable.SOURCE_COLUMN], strict=True)
+    ]
+    eligible &= np.isfinite(posetable.keypoints(poses)).all(axis=(1, 2))
+    candidates = poses[eligible].join(flags)
+    if p.strategy == "random":
+        picks = rng.choice(len(candidates), size=min(p.queue_size, len(candidates)), replace=False)
+        chosen = candidates.iloc[np.sort(picks)]
+    else:
+        ranked = candidates[candidates["count"] > 0].sort_values(
+            ["count", "strength"], ascending=False, kind="stable"
+        )
+        taken: dict[tuple, list[int]] = {}
+        keep = []
+        for index, row in ranked.iterrows():
+            near = taken.setdefault((row["video"], row["clip"]), [])
+            if any(abs(row["frame"] - f) <= p.min_gap for f in near):
+                continue
+            near.append(row["frame"])
+            keep.append(index)
+            if len(keep) == p.queue_size:
+                break
+        chosen = ranked.loc[keep]
+    names = chosen[list(SIGNALS)].apply(lambda r: ",".join(s for s in SIGNALS if r[s]), axis=1)
+    out = chosen[["video", posetable.SOURCE_COLUMN, "frame", "clip"]].copy()
+    out["score"] = chosen["count"] + np.tanh(chosen["strength"])
+    out["signals"] = names if len(chosen) else pd.Series(dtype=str)
+    coords = chosen[list(posetable.COORD_COLUMNS)]
+    return pd.concat([out.reset_index(drop=True), coords.reset_index(drop=True)], axis=1)
+
+
+def run(ctx: Context) -> None:
+    p: Params = ctx.params
+    videos = videos_of(ctx.inputs["poses"])
+    poses = pd.concat([posetable.read(ctx.inputs["poses"] / v) for v in videos], ignore_index=True)
+    if posetable.SOURCE_COLUMN not in poses.columns:
+        raise InputError(ctx.inputs["poses"], "the poses name no source frame")
+    if not np.isfinite(posetable.keypoints(poses)).all(axis=(1, 2)).any():
+        raise InputError(ctx.inputs["poses"], "every pose is missing: nothing to rank")
+    table = label_table.read(ctx.inputs["labels"])
+    annotated = set(zip(table["video"], table["source_frame"].astype(int), strict=True))
+    flags = signals(poses, p)
+    queue = choose(poses, flags, p, annotated, np.random.default_rng([ctx.seed, 23]))
+    queue.to_csv(ctx.out / QUEUE_FILE, index=False)
+    counts = {name: int(flags[name].sum()) for name in SIGNALS}
+    info = {
+        "strategy": p.strategy,
+        "frames": len(poses),
+        "queued": len(queue),
+        "flagged": int((flags["count"] > 0).sum()),
+        "flagged_by": counts,
+        "model": json.loads((ctx.inputs["keypoint_model"] / "model.json").read_text())["model"],
+    }
+    (ctx.out / "queue.json").write_text(json.dumps(info, indent=1))
+    if len(queue) < p.queue_size:
+        ctx.warn(f"outliers.queue_size is {p.queue_size}; {len(queue)} frames could be queued")
+    ctx.metric("outliers.flagged", info["flagged"])
+
+
+STAGE = Stage(
+    name="outliers",
+    run=run,
+    inputs=("poses", "labels", "keypoint_model"),
+    outputs=("queue",),
+    params=Params,
+    doc="PCA(5) + PersistAD, confidence, shape and flips: the frames to annotate next",
+)

@@ -1,0 +1,161 @@
+"""Stage `crop`: a fixed-size picture of the larva in every frame, for the keypoint model.
+
+Each crop is an affine warp of the full-resolution frame: the body's main axis (from the mask's
+second moments) turned vertical, the mask's centre in the middle, at one scale per video (the
+median body length, times `margin`, fills the crop's height). Which end is up is not decided:
+the mask cannot tell the head from the tail, the keypoint model does. The exact 2 x 3 transform
+(frame px -> crop px) is stored per frame, so keypoints found in a crop map back exactly.
+
+Layout of `crops/<video>/`: crops.npy (n, height, width) uint8, row i for row i of crops.csv:
+frame, source_frame, status ("ok" or why there is no crop: "missing" when the segmenter found no
+larva), a00 a01 a02 a10 a11 a12 (the transform; NaN when missing); crop.json: size, scale,
+margin. Rows of missing frames hold zeros in crops.npy.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from pipeline.errors import InputError
+from pipeline.stage import Context, Stage
+
+CROPS_FILE, TABLE_FILE, META_FILE = "crops.npy", "crops.csv", "crop.json"
+AFFINE = ["a00", "a01", "a02", "a10", "a11", "a12"]
+
+
+@dataclass(frozen=True)
+class Params:
+    # HRNet's usual input is 256 x 192 (H x W); a larva is about 3.5 times longer than wide,
+    # so a 2:1 box wastes less. Height x width of the crop, in crop pixels.
+    size: tuple[int, int] = (256, 128)
+    margin: float = 1.3  # the median body length times this fills the crop's height
+
+    def __post_init__(self):
+        if len(self.size) != 2 or min(self.size) < 16:
+            raise ValueError(f"crop.size must be (height, width), each >= 16 px, got {self.size}")
+        if not self.margin >= 1:
+            raise ValueError(f"crop.margin must be at least 1, got {self.margin}")
+
+
+def body_axis(mask: np.ndarray) -> tuple[np.ndarray, float, float] | None:
+    """(centre (x, y), axis angle in degrees, length along the axis) of a mask; None if empty.
+
+    The axis is the principal direction of the mask's pixels; the length is their extent along
+    it. Used alike for the segmenter's masks and for the masks of annotated keypoints."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) < 3:
+        return None
+    points = np.stack([xs, ys], axis=1).astype(np.float64)
+    centre = points.mean(axis=0)
+    cov = np.cov((points - centre).T)
+    _, evecs = np.linalg.eigh(cov)
+    axis = evecs[:, -1]
+    along = (points - centre) @ axis
+    # The middle of the extent, so an asymmetric mask (head narrower than tail) stays centred.
+    centre = centre + axis * 0.5 * (along.max() + along.min())
+    angle = float(np.degrees(np.arctan2(axis[1], axis[0])))
+    return centre, angle, float(along.max() - along.min() + 1.0)
+
+
+def crop_transform(
+    centre: np.ndarray, angle_deg: float, scale: float, size: tuple[int, int]
+) -> np.ndarray:
+    """The 2 x 3 affine (frame px -> crop px) that turns the axis at `angle_deg` vertical,
+    scales by `scale` and puts `centre` in the middle of a crop of `size` (height, width)."""
+    height, width = size
+    # Rotating by (angle - 90) degrees maps the axis direction onto the vertical.
+    m = cv2.getRotationMatrix2D((float(centre[0]), float(centre[1])), angle_deg - 90.0, scale)
+    # getRotationMatrix2D rotates about the centre; then move the centre to the crop's middle
+    # (pixel centres at integer coordinates: the middle of W pixels is (W - 1) / 2).
+    m[:, 2] += np.array([(width - 1) / 2, (height - 1) / 2]) - np.asarray(centre, np.float64)
+    return m
+
+
+def to_crop(points: np.ndarray, affine: np.ndarray) -> np.ndarray:
+    """Points (..., 2) in frame pixels mapped into the crop."""
+    points = np.asarray(points, np.float64)
+    return points @ affine[:, :2].T + affine[:, 2]
+
+
+def to_frame(points: np.ndarray, affine: np.ndarray) -> np.ndarray:
+    """Points (..., 2) in crop pixels mapped back to the frame: the inverse of to_crop."""
+    inverse = cv2.invertAffineTransform(np.asarray(affine, np.float64))
+    return to_crop(points, inverse)
+
+
+def warp(image: np.ndarray, affine: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The crop (height, width) of a frame under `affine`; outside the frame is black."""
+    height, width = size
+    return cv2.warpAffine(
+        image, affine, (width, height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+    )
+
+
+def video_scale(lengths: np.ndarray, params: Params) -> float:
+    """One scale for a video: its median body length times the margin fills the height."""
+    lengths = lengths[np.isfinite(lengths)]
+    if not len(lengths):
+        return 1.0
+    return params.size[0] / (params.margin * float(np.median(lengths)))
+
+
+def run(ctx: Context) -> None:
+    from stages.segmentation.segment import SEGMENTS_FILE
+
+    params: Params = ctx.params
+    frames_dir, segments_dir = ctx.inputs["frames"], ctx.inputs["segments"]
+    segments = pd.read_csv(segments_dir / SEGMENTS_FILE)
+    frames = pd.read_csv(frames_dir / "frames.csv").set_index("frame")
+    found = segments["status"] == "ok"
+    if not found.any():
+        raise InputError(segments_dir / SEGMENTS_FILE, "the segmenter found the larva in no frame")
+    scale = video_scale(segments.loc[found, "length"].to_numpy(float), params)
+    height, width = params.size
+    stack = np.lib.format.open_memmap(
+        ctx.out / CROPS_FILE, mode="w+", dtype=np.uint8, shape=(len(segments), height, width)
+    )
+    rows = []
+    for i, seg in enumerate(ctx.progress(segments.itertuples(index=False), len(segments), "crops")):
+        affine = np.full((2, 3), np.nan)
+        if seg.status == "ok":
+            affine = crop_transform(np.array([seg.cx, seg.cy]), seg.angle, scale, params.size)
+            file = frames_dir / frames.loc[int(seg.frame), "file"]
+            image = cv2.imread(str(file), cv2.IMREAD_GRAYSCALE)
+            if image is None:
+                raise InputError(file, "cannot read the stored frame")
+            stack[i] = warp(image, affine, params.size)
+        rows.append((int(seg.frame), int(seg.source_frame), seg.status, *affine.ravel()))
+    stack.flush()
+    del stack
+    pd.DataFrame(rows, columns=["frame", "source_frame", "status", *AFFINE]).to_csv(
+        ctx.out / TABLE_FILE, index=False
+    )
+    meta = {"size": list(params.size), "scale": scale, "margin": params.margin}
+    (ctx.out / META_FILE).write_text(json.dumps(meta, indent=1))
+
+
+def read_crops(folder: Path) -> tuple[np.ndarray, pd.DataFrame, dict]:
+    """(crops (n, h, w) uint8 memory-mapped, table, meta) of one video's crops folder."""
+    folder = Path(folder)
+    for name in (CROPS_FILE, TABLE_FILE, META_FILE):
+        if not (folder / name).is_file():
+            raise InputError(folder / name, "missing (the `crops` artifact of a video)")
+    crops = np.load(folder / CROPS_FILE, mmap_mode="r", allow_pickle=False)
+    return crops, pd.read_csv(folder / TABLE_FILE), json.loads((folder / META_FILE).read_text())
+
+
+STAGE = Stage(
+    name="crop",
+    run=run,
+    inputs=("frames", "segments"),
+    outputs=("crops",),
+    params=Params,
+    scope="per_video",
+    doc="a fixed-size crop per frame, the body axis vertical, with its exact transform",
+)

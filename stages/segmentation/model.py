@@ -1,0 +1,158 @@
+"""The segmenter: torchvision's Mask R-CNN on a ResNet-FPN backbone, sized for one larva a frame.
+
+Defaults are the paper preset's (ResNet-50); the demo preset takes ResNet-18. What differs from
+torchvision's defaults, and why:
+- GroupNorm in the backbone and FPN instead of frozen BatchNorm: the model trains from
+  scratch (no download) on batches of a few frames, where BatchNorm's statistics are noise and
+  frozen BatchNorm without pretrained statistics is no normalization at all.
+- The detector runs on the frame reduced to `input_size` px on its long side (the demo's larva
+  is ~96 px long in 384 px frames, the paper's ~1,000 px in 2,000 px frames); boxes and masks
+  are mapped back to full resolution. Training feeds crops at the same scale, so the model
+  never sees a scale it is not used on.
+- One larva per dish: proposal counts cut from 2,000 / 1,000 to 300 / 100 (train / test RPN
+  pre-NMS), 64 RPN and 16 box samples per image (a quarter positive: 4 views of the one
+  larva for the mask head), a 256-wide box head (1,024 in torchvision: for two classes a
+  quarter is plenty), a mask head of four 128-wide convolutions (256: the mask head's
+  convolutions on every positive box were six times the backbone's cost in training), and 3
+  detections kept (the best is the larva; the others are reported as other bright objects).
+- Anchors from 16 px, since a reduced frame shows the larva small, and the frame's single gray
+  channel repeated three times (the backbone's first layer, and any ImageNet weights a user
+  names, expect RGB).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from pipeline.errors import InputError
+
+#: Gray level statistics of GCaMP frames (a dark field, a bright larva): the input normalization.
+IMAGE_MEAN = 0.05
+IMAGE_STD = 0.2
+
+
+@dataclass(frozen=True)
+class SegmenterConfig:
+    backbone: Literal["resnet18", "resnet34", "resnet50"] = "resnet50"
+    input_size: int = 512  # long side of the reduced frame the detector sees (px)
+    box_head: int = 256  # width of the box head's two fully connected layers
+    mask_head: int = 128  # width of the mask head's four convolutions
+    detections: int = 3  # kept per frame: the best is the larva
+    group_norm_groups: int = 8
+
+    def __post_init__(self):
+        if self.input_size < 64:
+            raise ValueError(f"input_size must be at least 64 px, got {self.input_size}")
+        if self.detections < 1:
+            raise ValueError(f"detections must be at least 1, got {self.detections}")
+
+
+def build_maskrcnn(cfg: SegmenterConfig) -> nn.Module:
+    """A Mask R-CNN (background + larva) as the module docstring describes, weights random."""
+    from torchvision.models.detection import MaskRCNN
+    from torchvision.models.detection.anchor_utils import AnchorGenerator
+    from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
+    from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
+    from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
+
+    groups = cfg.group_norm_groups
+    backbone = resnet_fpn_backbone(
+        backbone_name=cfg.backbone,
+        weights=None,
+        trainable_layers=5,
+        norm_layer=lambda channels: nn.GroupNorm(groups, channels),
+    )
+    anchors = AnchorGenerator(((16,), (32,), (64,), (128,), (256,)), ((0.5, 1.0, 2.0),) * 5)
+    box_head = TwoMLPHead(backbone.out_channels * 7 * 7, cfg.box_head)
+    model = MaskRCNN(
+        backbone,
+        num_classes=None,
+        min_size=cfg.input_size,
+        max_size=cfg.input_size,
+        image_mean=[IMAGE_MEAN] * 3,
+        image_std=[IMAGE_STD] * 3,
+        rpn_anchor_generator=anchors,
+        rpn_pre_nms_top_n_train=300,
+        rpn_post_nms_top_n_train=100,
+        rpn_pre_nms_top_n_test=100,
+        rpn_post_nms_top_n_test=10,
+        rpn_batch_size_per_image=64,
+        box_batch_size_per_image=16,
+        box_detections_per_img=cfg.detections,
+        box_head=box_head,
+        box_predictor=FastRCNNPredictor(cfg.box_head, 2),
+        mask_head=MaskRCNNHeads(backbone.out_channels, [cfg.mask_head] * 4, 1),
+        mask_predictor=MaskRCNNPredictor(cfg.mask_head, cfg.mask_head, 2),
+    )
+    # The frames are reduced to input_size by the caller (training feeds crops at that
+    # scale): torchvision's own resizing would undo the crops.
+    model.transform._skip_resize = True
+    return model
+
+
+def load_weights(model: nn.Module, path: str | Path) -> list[str]:
+    """Load a local weights file the user names: a whole dlpose/torchvision Mask R-CNN state
+    dict (a `model` entry of a checkpoint, or the bare dict), or an ImageNet ResNet of the same
+    depth for the backbone. Returns what stayed random; InputError when the file fits neither."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "weights file not found")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a foreign or corrupt file
+        raise InputError(path, f"not a readable weights file: {exc}") from None
+    if isinstance(state, dict) and isinstance(state.get("model"), dict):
+        state = state["model"]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise InputError(path, "not a state dict of tensors")
+    own = model.state_dict()
+    if any(k.startswith("backbone.") for k in state):
+        target, prefix = own, ""
+    else:  # a plain ResNet: its layers go into the backbone's body, its fc is not needed
+        target, prefix = own, "backbone.body."
+        state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+    matched = {prefix + k: v for k, v in state.items() if prefix + k in target}
+    wrong = [k for k, v in matched.items() if v.shape != target[k].shape]
+    if not matched or wrong or len(matched) < 0.5 * len(state):
+        detail = f"{len(wrong)} tensors of another shape" if wrong else "few names match"
+        raise InputError(
+            path,
+            f"weights of another architecture ({detail}); expected a Mask R-CNN or an ImageNet "
+            f"ResNet like this model's backbone",
+        )
+    model.load_state_dict(matched, strict=False)
+    return sorted(set(target) - set(matched))
+
+
+def reduce(image: np.ndarray, input_size: int) -> tuple[np.ndarray, float]:
+    """A gray frame reduced so its long side is `input_size` (never enlarged; OpenCV's area
+    interpolation), float32 in [0, 1], and the factor (reduced px per frame px)."""
+    factor = min(1.0, input_size / max(image.shape[:2]))
+    small = image.astype(np.float32)
+    if factor < 1:
+        small = cv2.resize(small, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA)
+    return small / 255.0, factor
+
+
+def as_input(image: np.ndarray, device) -> torch.Tensor:
+    """A gray frame (h, w) in [0, 1] as the 3-channel tensor the backbone takes."""
+    return torch.from_numpy(np.ascontiguousarray(image)).to(device)[None].expand(3, -1, -1)
+
+
+@torch.inference_mode()
+def detect(model: nn.Module, reduced: list[np.ndarray], full_sizes: list[tuple[int, int]], device):
+    """Detections of reduced frames, mapped to their full sizes: torchvision's detection dicts
+    (boxes, scores, masks) with boxes in full-resolution pixels and the mask head's output
+    pasted into the full-resolution frame directly (one interpolation, not two)."""
+    images, _ = model.transform([as_input(r, device) for r in reduced])
+    features = model.backbone(images.tensors)
+    proposals, _ = model.rpn(images, features)
+    detections, _ = model.roi_heads(features, proposals, images.image_sizes)
+    return model.transform.postprocess(detections, images.image_sizes, list(full_sizes))

@@ -1,0 +1,241 @@
+"""Stage `segment`: the larva's mask, box and score in every kept frame of the clips.
+
+With a Mask R-CNN segmenter (stages/segmentation/model.py) each frame is reduced to the
+detector's input size (OpenCV, area interpolation), frames go through the model in batches on
+the chosen device, and the best detection above `score_threshold` is the larva (one per dish);
+its mask is mapped back to full resolution. Other confident detections that do not overlap it
+are counted as other bright objects. With the classical segmenter (train-segmenter.method =
+classical: blur, Otsu, largest component) the mask comes from the full frame directly. A frame
+with no confident detection is recorded as missing, not an error, and counted.
+
+Layout of `segments/<video>/`: segments.csv, one row per kept frame in a clip: frame,
+source_frame, status ("ok" or "missing"), score, x0 y0 x1 y1 (box, full-res px), area, cx cy
+angle length (the body axis: stages/segmentation/crop.body_axis), others (other detected
+objects); masks/<frame>.png: the mask inside its box (0 / 255), to score it; segment.json:
+the method, the model, and counts.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from pipeline.errors import InputError
+from pipeline.stage import Context, Stage
+from stages.sample import clip_frames
+from stages.segmentation.classical import classical_mask
+from stages.segmentation.crop import body_axis
+from stages.segmentation.model import detect, reduce
+
+SEGMENTS_FILE, META_FILE, MASKS = "segments.csv", "segment.json", "masks"
+COLUMNS = [
+    "frame",
+    "source_frame",
+    "status",
+    "score",
+    "x0",
+    "y0",
+    "x1",
+    "y1",
+    "area",
+    "cx",
+    "cy",
+    "angle",
+    "length",
+    "others",
+]
+
+
+@dataclass(frozen=True)
+class Params:
+    batch_size: int = 4  # frames per forward pass
+    score_threshold: float = 0.5  # a detection below this is no larva
+
+    def __post_init__(self):
+        if self.batch_size < 1:
+            raise ValueError(f"segment.batch_size must be at least 1, got {self.batch_size}")
+        if not 0 <= self.score_threshold < 1:
+            raise ValueError(
+                f"segment.score_threshold must be in [0, 1), got {self.score_threshold}"
+            )
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two boxes x0, y0, x1, y1."""
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+class MaskRCNNSegmenter:
+    """A trained Mask R-CNN run on reduced frames in batches; masks back at full resolution."""
+
+    def __init__(self, checkpoint: Path, device: str, score_threshold: float):
+        from stages.segmentation.train import load_model
+
+        self.model, self.cfg = load_model(checkpoint, device)
+        self.device, self.threshold = device, score_threshold
+
+    def __call__(self, images: list[np.ndarray]):
+        """(mask, score, box, other objects) of each frame, or None where no larva is found."""
+        reduced = [reduce(image, self.cfg.input_size)[0] for image in images]
+        outputs = detect(self.model, reduced, [i.shape[:2] for i in images], self.device)
+        results = []
+        for out in outputs:
+            scores = out["scores"].cpu().numpy()
+            keep = np.flatnonzero(scores >= self.threshold)
+            if not len(keep):
+                results.append(None)
+                continue
+            boxes = out["boxes"].cpu().numpy()
+            best = keep[np.argmax(scores[keep])]
+            others = sum(box_iou(boxes[i], boxes[best]) < 0.5 for i in keep if i != best)
+            mask = out["masks"][best, 0].cpu().numpy() > 0.5
+            results.append((mask, float(scores[best]), boxes[best], int(others)))
+        return results
+
+
+class ClassicalSegmenter:
+    """The classical segmenter on full frames: blur, Otsu, largest component."""
+
+    def __call__(self, images: list[np.ndarray]):
+        results = []
+        for image in images:
+            mask = classical_mask(image)
+            if not mask.any():
+                results.append(None)
+                continue
+            ys, xs = np.nonzero(mask)
+            box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
+            results.append((mask, 1.0, box, 0))
+        return results
+
+
+def load_segmenter(folder: Path, device: str, params: Params):
+    """The segmenter a `segmenter` artifact holds (see train-segmenter)."""
+    from stages.segmentation.train import CHECKPOINT, MODEL_FILE
+
+    info_path = folder / MODEL_FILE
+    if not info_path.is_file():
+        raise InputError(info_path, "missing (the `segmenter` artifact of train-segmenter)")
+    info = json.loads(info_path.read_text())
+    if info["method"] == "classical":
+        return ClassicalSegmenter(), info
+    return MaskRCNNSegmenter(folder / CHECKPOINT, device, params.score_threshold), info
+
+
+def segment_video(
+    frames_dir: Path, clips_dir: Path, out: Path, segmenter, params: Params, progress
+):
+    """Segment one video's kept frames in clips; writes segments.csv and masks/."""
+    todo = clip_frames(frames_dir, clips_dir)
+    (out / MASKS).mkdir()
+    rows = []
+    for start in progress(range(0, len(todo), params.batch_size)):
+        chunk = todo.iloc[start : start + params.batch_size]
+        images = []
+        for file in chunk["file"]:
+            image = cv2.imread(str(frames_dir / file), cv2.IMREAD_GRAYSCALE)
+            if image is None:
+                raise InputError(frames_dir / file, "cannot read the stored frame")
+            images.append(image)
+        for row, found in zip(chunk.itertuples(index=False), segmenter(images), strict=True):
+            axis = body_axis(found[0]) if found is not None else None
+            if found is None or axis is None:
+                rows.append((row.frame, row.source_frame, "missing", *[np.nan] * 10, 0))
+                continue
+            mask, score, box, others = found
+            (cx, cy), angle, length = axis
+            x0, y0 = int(np.floor(box[0])), int(np.floor(box[1]))
+            x1, y1 = int(np.ceil(box[2])), int(np.ceil(box[3]))
+            cv2.imwrite(
+                str(out / MASKS / f"{int(row.frame):06d}.png"),
+                mask[max(y0, 0) : y1, max(x0, 0) : x1].astype(np.uint8) * 255,
+            )
+            rows.append(
+                (
+                    row.frame,
+                    row.source_frame,
+                    "ok",
+                    score,
+                    max(x0, 0),
+                    max(y0, 0),
+                    x1,
+                    y1,
+                    int(mask.sum()),
+                    cx,
+                    cy,
+                    angle,
+                    length,
+                    others,
+                )
+            )
+    table = pd.DataFrame(rows, columns=COLUMNS)
+    table.to_csv(out / SEGMENTS_FILE, index=False)
+    return table
+
+
+def read_mask(folder: Path, row, shape: tuple[int, int]) -> np.ndarray | None:
+    """The full-frame mask (H, W) bool of one segments.csv row; None for a missing frame."""
+    if row.status != "ok":
+        return None
+    patch = cv2.imread(
+        str(Path(folder) / MASKS / f"{int(row.frame):06d}.png"), cv2.IMREAD_GRAYSCALE
+    )
+    if patch is None:
+        raise InputError(Path(folder) / MASKS / f"{int(row.frame):06d}.png", "mask file missing")
+    mask = np.zeros(shape, bool)
+    y0, x0 = int(row.y0), int(row.x0)
+    mask[y0 : y0 + patch.shape[0], x0 : x0 + patch.shape[1]] = patch > 0
+    return mask
+
+
+def run(ctx: Context) -> None:
+    params: Params = ctx.params
+    segmenter, info = load_segmenter(ctx.inputs["segmenter"], ctx.device, params)
+    started = time.perf_counter()
+    table = segment_video(
+        ctx.inputs["frames"],
+        ctx.inputs["clips"],
+        ctx.out,
+        segmenter,
+        params,
+        lambda it: ctx.progress(it, desc="batches"),
+    )
+    seconds = time.perf_counter() - started
+    # the speed is logged, not stored: outputs repeat run to run
+    ctx.log.info("%s: %d frames in %.1f s", ctx.stage, len(table), seconds)
+    missing = int((table["status"] == "missing").sum())
+    meta = {
+        "method": info["method"],
+        "model": info.get("model"),
+        "frames": len(table),
+        "missing": missing,
+        "others": int((table["others"] > 0).sum()),
+    }
+    (ctx.out / META_FILE).write_text(json.dumps(meta, indent=1))
+    if missing:
+        ctx.warn(f"no larva found in {missing} of {len(table)} frames (recorded as missing)")
+    if meta["others"]:
+        ctx.warn(f"{meta['others']} frames hold another bright object beside the larva")
+    ctx.metric(f"segment.missing.{ctx.item}", missing)
+
+
+STAGE = Stage(
+    name="segment",
+    run=run,
+    inputs=("frames", "clips", "segmenter"),
+    outputs=("segments",),
+    params=Params,
+    scope="per_video",
+    code=("stages.segmentation.model", "stages.segmentation.train"),
+    doc="the larva's mask, box and score in every kept frame of the clips",
+)

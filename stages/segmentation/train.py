@@ -1,0 +1,376 @@
+"""train-segmenter: Mask R-CNN trained on the annotated frames, one model per annotation round.
+
+Data: the annotation table's frames (the latest annotation of each), their masks from the 22
+keypoints (or the polygon a person drew: stages/labels.py), the frames reduced to the
+detector's scale. A share of the frames, chosen by a hash of (video, source frame) so that a
+frame stays on its side as rounds are added, is held out: the mask IoU and box AP50 on them
+are measured after every epoch of `epoch_steps` steps (history.csv).
+
+Augmentation, because round 0 has only tens of frames: 90-degree turns, flips, a free rotation
+about the larva, scale, a crop of `crop` px at the detector's scale with the larva anywhere in
+it (one in `negative_every` crops shows the dish away from the larva: debris and food clumps
+are not larvae), gain (bleaching and a dimmer larva), and camera noise. Training on crops at
+the same scale as inference costs a fraction of full frames: the backbone is convolutional.
+
+Rounds: round r's model starts from round r - 1's (warm start) and trains `refine_steps`;
+round 0 starts from random weights (or `weights`, a local file) and trains `steps`. The output
+keeps the last round's checkpoint and the chain of round keys (stages/training.py): when only a
+new round of annotations arrived, the earlier rounds are not trained again.
+
+Output `segmenter/`: model.json (method, the model's config and key, the chain, validation
+figures per round), checkpoint.pt (model, optimizer, scheduler, step, config, params, RNG
+states, history; `resume` continues it), history.csv. With method `classical` only model.json.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, fields
+from functools import partial
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+import pandas as pd
+import torch
+
+from pipeline.errors import InputError, Waiting
+from pipeline.stage import Context, Stage
+from stages import labels as label_table
+from stages import training
+from stages.segmentation.classical import mask_iou
+from stages.segmentation.model import (
+    SegmenterConfig,
+    as_input,
+    build_maskrcnn,
+    detect,
+    load_weights,
+    reduce,
+)
+from stages.segmentation.segment import box_iou
+
+CHECKPOINT, MODEL_FILE = training.CHECKPOINT, training.MODEL_FILE
+FORMAT = "dlpose.segmenter/1"
+
+
+@dataclass(frozen=True)
+class Params(SegmenterConfig):
+    """Training settings on top of the model's (SegmenterConfig's fields)."""
+
+    method: Literal["maskrcnn", "classical"] = "maskrcnn"
+    steps: int = 4000  # round 0, from scratch (the paper preset, on a GPU)
+    refine_steps: int = 1000  # each later round, from the round before
+    epoch_steps: int = 100  # validation after every this many steps
+    batch_size: int = 8
+    crop: int = 384  # training crops at the detector's scale (<= input_size)
+    negative_every: int = 8  # one crop in this many shows no larva
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    val_fraction: float = 0.15  # annotated frames held out for validation
+    amp: bool = True  # mixed precision on CUDA
+    weights: str | None = None  # a local weights file to start round 0 from (never downloaded)
+    resume: str | None = None  # a checkpoint.pt to continue (same config)
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name in ("steps", "refine_steps", "epoch_steps", "batch_size", "negative_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(
+                    f"train-segmenter.{name} must be at least 1, got {getattr(self, name)}"
+                )
+        if not 32 <= self.crop <= self.input_size:
+            raise ValueError(f"train-segmenter.crop must be in [32, input_size], got {self.crop}")
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(
+                f"train-segmenter.val_fraction must be in (0, 1), got {self.val_fraction}"
+            )
+
+    def model_config(self) -> SegmenterConfig:
+        return SegmenterConfig(**{f.name: getattr(self, f.name) for f in fields(SegmenterConfig)})
+
+
+# --- data ---------------------------------------------------------------------------------
+@dataclass
+class Example:
+    video: str
+    source_frame: int
+    image: np.ndarray  # the frame at the detector's scale, float32 in [0, 1]
+    mask: np.ndarray  # bool, same shape
+    full_mask: np.ndarray  # bool, at full resolution (for validation)
+    factor: float
+
+
+def is_validation(video: str, source_frame: int, fraction: float) -> bool:
+    """A frame's side, fixed by a hash of its identity, so it keeps it as rounds are added."""
+    digest = hashlib.sha256(f"{video}/{int(source_frame)}".encode()).digest()
+    return int.from_bytes(digest[:4], "little") / 2**32 < fraction
+
+
+def load_examples(rows: pd.DataFrame, frames_root: Path, input_size: int) -> list[Example]:
+    """The annotated frames with a complete mask, at the detector's scale."""
+    files: dict[str, dict[int, str]] = {}
+    out = []
+    for _, row in rows.iterrows():
+        video = row["video"]
+        if video not in files:
+            table = pd.read_csv(frames_root / video / "frames.csv")
+            files[video] = dict(zip(table["frame"], table["file"], strict=True))
+        path = frames_root / video / files[video][int(row["frame"])]
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise InputError(path, "cannot read the stored frame")
+        mask = label_table.mask(row, *image.shape)
+        if mask is None:  # a keypoint not clicked and no polygon: no mask to learn from
+            continue
+        small, factor = reduce(image, input_size)
+        small_mask = cv2.resize(
+            mask.astype(np.float32), (small.shape[1], small.shape[0]), interpolation=cv2.INTER_AREA
+        )
+        out.append(Example(video, int(row["source_frame"]), small, small_mask > 0.5, mask, factor))
+    return out
+
+
+class Augment:
+    """Random training crops of examples (see the module docstring), at the detector's scale."""
+
+    def __init__(self, params: Params, rng: np.random.Generator):
+        self.p, self.rng = params, rng
+
+    def __call__(self, ex: Example) -> tuple[np.ndarray, np.ndarray]:
+        rng, size = self.rng, self.p.crop
+        image, mask = ex.image, ex.mask
+        k = int(rng.integers(4))
+        image, mask = np.rot90(image, k), np.rot90(mask, k)
+        if rng.uniform() < 0.5:
+            image, mask = image[:, ::-1], mask[:, ::-1]
+        image, mask = np.ascontiguousarray(image), np.ascontiguousarray(mask)
+        ys, xs = np.nonzero(mask)
+        centre = np.array([xs.mean(), ys.mean()])
+        if rng.integers(self.p.negative_every) == 0:  # a crop of the dish away from the larva
+            h, w = image.shape
+            centre = np.array([rng.uniform(0, w), rng.uniform(0, h)])
+        m = cv2.getRotationMatrix2D(
+            (float(centre[0]), float(centre[1])), rng.uniform(-180, 180), rng.uniform(0.85, 1.2)
+        )
+        m[:, 2] += size / 2 + rng.uniform(-0.3, 0.3, 2) * size - centre
+        image = cv2.warpAffine(
+            image, m, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101
+        )
+        mask = (
+            cv2.warpAffine(
+                mask.astype(np.float32),
+                m,
+                (size, size),
+                flags=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+            )
+            > 0.5
+        )
+        gain = rng.uniform(0.6, 1.4)  # bleaching, a dimmer or brighter larva and dish
+        noise = rng.normal(0.0, rng.uniform(0.0, 0.012), image.shape).astype(np.float32)
+        return np.clip(image * gain + noise, 0.0, 1.0), mask
+
+
+def target_of(mask: np.ndarray) -> dict:
+    """A torchvision detection target for one crop: one larva, or none."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) < 4:
+        return {
+            "boxes": torch.zeros((0, 4)),
+            "labels": torch.zeros(0, dtype=torch.int64),
+            "masks": torch.zeros((0, *mask.shape), dtype=torch.uint8),
+        }
+    box = torch.tensor([[xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]], dtype=torch.float32)
+    return {
+        "boxes": box,
+        "labels": torch.ones(1, dtype=torch.int64),
+        "masks": torch.from_numpy(mask.astype(np.uint8))[None],
+    }
+
+
+# --- validation ---------------------------------------------------------------------------
+@torch.inference_mode()
+def validate(model, examples: list[Example], device: torch.device) -> dict[str, float]:
+    """Mask IoU of the best detection (0 when none) and box AP50 over the held-out frames."""
+    model.eval()
+    ious, detections = [], []
+    for ex in examples:
+        out = detect(model, [ex.image], [ex.full_mask.shape], device)[0]
+        ys, xs = np.nonzero(ex.full_mask)
+        truth_box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
+        scores = out["scores"].cpu().numpy()
+        boxes = out["boxes"].cpu().numpy()
+        if len(scores) == 0:
+            ious.append(0.0)
+            continue
+        best = int(np.argmax(scores))
+        ious.append(mask_iou(out["masks"][best, 0].cpu().numpy() > 0.5, ex.full_mask))
+        detections += [
+            (float(s), box_iou(b, truth_box)) for s, b in zip(scores, boxes, strict=True)
+        ]
+    model.train()
+    return {"val_mask_iou": float(np.mean(ious)), "val_box_ap50": ap50(detections, len(examples))}
+
+
+def ap50(detections: list[tuple[float, float]], n_truth: int) -> float:
+    """Average precision at IoU 0.5 with one true larva per frame: detections (score, IoU with
+    its frame's larva) ranked by score; all-points interpolation (as VOC 2010 and COCO)."""
+    if n_truth == 0:
+        return float("nan")
+    # A frame's second detection on the same larva is a false positive: keep the first match.
+    ranked = sorted(detections, key=lambda d: -d[0])
+    hits = np.array([iou >= 0.5 for _, iou in ranked], dtype=float)
+    tp = np.cumsum(hits)
+    precision = tp / np.arange(1, len(ranked) + 1)
+    recall = tp / n_truth
+    precision = np.maximum.accumulate(precision[::-1])[::-1] if len(ranked) else precision
+    recall = np.concatenate([[0.0], recall])
+    return float(np.sum((recall[1:] - recall[:-1]) * precision)) if len(ranked) else 0.0
+
+
+# --- training -----------------------------------------------------------------------------
+class Trainer:
+    def __init__(self, params: Params, device: str, total_steps: int):
+        self.params, self.device = params, torch.device(device)
+        self.model = build_maskrcnn(params.model_config()).to(self.device)
+        self.opt = torch.optim.AdamW(
+            self.model.parameters(), lr=params.lr, weight_decay=params.weight_decay
+        )
+        self.reset_schedule(total_steps)
+        self.autocast, self.scaler = training.autocast(self.device, params.amp)
+
+    def reset_schedule(self, total_steps: int) -> None:
+        """One cycle per round: warm up over the first tenth, then cosine down."""
+        for group in self.opt.param_groups:
+            group["lr"] = self.params.lr
+        self.sched = training.one_cycle(self.opt, total_steps)
+
+    def step(self, images: list[np.ndarray], masks: list[np.ndarray]) -> dict[str, float]:
+        batch = [as_input(i, self.device) for i in images]
+        targets = [{k: v.to(self.device) for k, v in target_of(m).items()} for m in masks]
+        with self.autocast:
+            losses = self.model(batch, targets)
+            loss = sum(losses.values())
+        self.opt.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        self.scaler.step(self.opt)
+        self.scaler.update()
+        self.sched.step()
+        return {k: float(v) for k, v in losses.items()}
+
+    def state(self) -> dict:
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": self.opt.state_dict(),
+            "scheduler": self.sched.state_dict(),
+            "scaler": self.scaler.state_dict(),
+        }
+
+    def load_weights(self, path) -> list[str]:
+        return load_weights(self.model, path)
+
+    def load_state(self, ckpt: dict, weights_only: bool = False) -> None:
+        self.model.load_state_dict(ckpt["model"])
+        if not weights_only:
+            self.opt.load_state_dict(ckpt["optimizer"])
+            self.sched.load_state_dict(ckpt["scheduler"])
+            self.scaler.load_state_dict(ckpt["scaler"])
+
+
+def load_model(path: Path, device: str):
+    """The trained model of a checkpoint, in eval mode, and its config."""
+    ckpt = training.load_checkpoint(path, FORMAT, "segmenter")
+    cfg = SegmenterConfig(**ckpt["config"])
+    model = build_maskrcnn(cfg)
+    model.load_state_dict(ckpt["model"])
+    return model.to(device).eval(), cfg
+
+
+def fit_round(
+    trainer, rows, steps, round_, first_step, rng, history, save, *, frames_root, progress
+) -> dict:
+    """Train one round on its annotated rows; returns the round's figures."""
+    p = trainer.params
+    examples = load_examples(rows, frames_root, p.input_size)
+    held = [is_validation(e.video, e.source_frame, p.val_fraction) for e in examples]
+    val_set = [e for e, h in zip(examples, held, strict=True) if h]
+    train_set = [e for e, h in zip(examples, held, strict=True) if not h]
+    if not val_set or not train_set:
+        raise InputError(
+            frames_root,
+            f"round {round_} has {len(examples)} annotated frames with a complete mask: "
+            f"{len(train_set)} to train on and {len(val_set)} held out; "
+            "train-segmenter.val_fraction cannot split them: annotate more frames, or change it",
+        )
+    augment = Augment(p, rng)
+    for step in progress(range(first_step, steps), f"round {round_} steps"):
+        picks = rng.integers(len(train_set), size=p.batch_size)
+        crops = [augment(train_set[i]) for i in picks]
+        losses = trainer.step([c[0] for c in crops], [c[1] for c in crops])
+        if (step + 1) % p.epoch_steps == 0 or step + 1 == steps:
+            scores = validate(trainer.model, val_set, trainer.device)
+            history.append(
+                {
+                    "round": round_,
+                    "step": step + 1,
+                    **losses,
+                    **scores,
+                    "lr": trainer.opt.param_groups[0]["lr"],
+                }
+            )
+            save(step + 1)
+    last = history[-1]
+    return {
+        "frames": len(train_set),
+        "held_out": len(val_set),
+        "val_mask_iou": last["val_mask_iou"],
+        "val_box_ap50": last["val_box_ap50"],
+    }
+
+
+def run(ctx: Context) -> None:
+    params: Params = ctx.params
+    if params.method == "classical":
+        info = {"method": "classical", "model": "classical"}
+        (ctx.out / training.MODEL_FILE).write_text(json.dumps(info, indent=1))
+        return
+    table = label_table.read(ctx.inputs["labels"])
+    if table.empty:
+        raise Waiting(
+            "no annotated frame yet: annotate the exported round (dlpose annotate status shows "
+            "it and the labelme command), then run again"
+        )
+    frames_root = ctx.inputs["frames"]
+    info = training.train_rounds(
+        ctx,
+        artifact="segmenter",
+        table=table,
+        params=params,
+        fmt=FORMAT,
+        what="segmenter",
+        frames_root=frames_root,
+        new_trainer=lambda: Trainer(params, ctx.device, params.steps),
+        fit=partial(
+            fit_round,
+            frames_root=frames_root,
+            progress=lambda it, desc: ctx.progress(it, desc=desc),
+        ),
+    )
+    info = {"method": "maskrcnn", **info}
+    (ctx.out / training.MODEL_FILE).write_text(json.dumps(info, indent=1))
+    last = info["rounds"][str(info["round"])]
+    ctx.metric(f"segmenter.val_mask_iou.round{info['round']}", last["val_mask_iou"])
+    ctx.metric(f"segmenter.val_box_ap50.round{info['round']}", last["val_box_ap50"])
+
+
+STAGE = Stage(
+    name="train-segmenter",
+    run=run,
+    inputs=("labels", "frames"),
+    outputs=("segmenter",),
+    params=Params,
+    code=("stages.segmentation.model", "stages.training"),
+    doc="Mask R-CNN on the annotated frames' masks, one model per annotation round",
+)

@@ -1,0 +1,284 @@
+"""What the vision trainers share: checkpoints, random states, mixed precision, and the chain of
+refinement rounds (a model per round, each warm-started from the one before).
+
+Checkpoints are torch.save'd dicts of tensors and plain values, read back with
+weights_only=True (no pickle), written atomically, and tagged with a `format` string so a file
+of another kind is a clear error. A round chain is the list of keys of the models trained so
+far, one per annotation round: round r's key digests its training data, the params and round
+r-1's key, so a model is reused exactly when everything it was made from is unchanged.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from contextlib import nullcontext
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from pipeline.errors import InputError
+
+
+def save_checkpoint(path: Path, ckpt: dict) -> None:
+    """Write atomically: an interrupted write never leaves a truncated checkpoint behind."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(ckpt, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path, fmt: str, what: str) -> dict:
+    """A checkpoint dict of format `fmt`, read without pickle; InputError naming the file when
+    it is missing, unreadable or of another kind (`what` says which kind was expected)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "checkpoint file not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a corrupt or foreign file
+        raise InputError(path, f"not a readable checkpoint: {exc}") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != fmt:
+        found = ckpt.get("format") if isinstance(ckpt, dict) else None
+        raise InputError(
+            path, f"not a dlpose {what} checkpoint (format {fmt}; this file: {found or 'none'})"
+        )
+    return ckpt
+
+
+def rng_state(device: torch.device, numpy_rng: np.random.Generator) -> dict:
+    state = {"torch": torch.get_rng_state(), "numpy": json.dumps(numpy_rng.bit_generator.state)}
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def set_rng_state(state: dict, device: torch.device, numpy_rng: np.random.Generator) -> None:
+    torch.set_rng_state(state["torch"])
+    numpy_rng.bit_generator.state = json.loads(state["numpy"])
+    if device.type == "cuda" and "cuda" in state:
+        torch.cuda.set_rng_state(state["cuda"], device)
+
+
+def autocast(device: torch.device, amp: bool):
+    """Mixed precision on CUDA (bfloat16 where supported, else float16), nothing on the CPU.
+    Returns (context manager, GradScaler): the scaler scales losses for float16 only."""
+    if device.type != "cuda" or not amp:
+        return nullcontext(), torch.amp.GradScaler("cuda", enabled=False)
+    dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    context = torch.autocast(device_type="cuda", dtype=dtype)
+    return context, torch.amp.GradScaler("cuda", enabled=dtype == torch.float16)
+
+
+def one_cycle(optimizer: torch.optim.Optimizer, total_steps: int):
+    """The learning rate of a round: a linear warm-up over its first tenth, then a cosine down
+    to zero (as OneCycleLR, which fails on rounds of a few steps)."""
+    warm = max(1, round(0.1 * total_steps))
+
+    def factor(step: int) -> float:
+        if step < warm:
+            return (step + 1) / warm
+        return float(
+            0.5 * (1.0 + np.cos(np.pi * min(1.0, (step - warm) / max(1, total_steps - warm))))
+        )
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+
+
+# --- the chain of refinement rounds ---------------------------------------------------------
+def rows_of_round(table: pd.DataFrame, round_: int) -> pd.DataFrame:
+    """The annotations a model of round `round_` learns from: of each frame, its latest
+    annotation among rounds 0..round_."""
+    upto = table[table["round"] <= round_]
+    latest = upto.groupby(["video", "source_frame"])["round"].transform("max")
+    return (
+        upto[upto["round"] == latest].sort_values(["video", "source_frame"]).reset_index(drop=True)
+    )
+
+
+def data_digest(rows: pd.DataFrame, frames_root: Path) -> str:
+    """What a round's model is made from: the labels (frame ids, points, outline; not when or
+    from which file they were imported) and the bytes of their frames."""
+    from stages.labels import ID_COLUMNS
+    from stages.posetable import COORD_COLUMNS
+
+    content = rows[[*ID_COLUMNS, *COORD_COLUMNS, "polygon"]].reset_index(drop=True)
+    digest = hashlib.sha256(pd.util.hash_pandas_object(content, index=False).values.tobytes())
+    files: dict[str, dict[int, str]] = {}
+    for video, frame in zip(rows["video"], rows["frame"], strict=True):
+        if video not in files:
+            table = pd.read_csv(frames_root / video / "frames.csv")
+            files[video] = dict(zip(table["frame"], table["file"], strict=True))
+        digest.update((frames_root / video / files[video][int(frame)]).read_bytes())
+    return digest.hexdigest()
+
+
+def chain_keys(
+    table: pd.DataFrame, params: dict, start: str, frames_root: Path
+) -> list[tuple[int, str]]:
+    """(round, key) of every round that has annotations, in order. `start` digests where round
+    0 starts from (random weights of a seed, or a weights file)."""
+    keys, previous = [], start
+    for round_ in sorted({int(r) for r in table["round"]}):
+        digest = hashlib.sha256()
+        digest.update(previous.encode())
+        digest.update(json.dumps(params, sort_keys=True, default=str).encode())
+        digest.update(data_digest(rows_of_round(table, round_), frames_root).encode())
+        previous = digest.hexdigest()[:16]
+        keys.append((round_, previous))
+    return keys
+
+
+def reusable(previous_chain: list, chain: list) -> int:
+    """How many leading rounds of `chain` the previous output already trained (same keys)."""
+    count = 0
+    for old, new in zip(previous_chain, chain, strict=False):
+        if list(old) != list(new):
+            break
+        count += 1
+    return count
+
+
+CHECKPOINT, MODEL_FILE, HISTORY = "checkpoint.pt", "model.json", "history.csv"
+
+
+def round_file(round_: int) -> str:
+    """The weights of one round's model, kept beside the last checkpoint (a baseline or a
+    report may need an earlier round's model)."""
+    return f"round_{int(round_):02d}.pt"
+
+
+def train_rounds(
+    ctx,
+    *,
+    artifact: str,
+    table: pd.DataFrame,
+    params,
+    fmt: str,
+    what: str,
+    frames_root: Path,
+    new_trainer,
+    fit,
+) -> dict:
+    """Train (or reuse) one model per annotation round into ctx.outputs[artifact].
+
+    `params` is the stage's Params (with `steps`, `refine_steps`, `weights`, `resume` and
+    `model_config()`); `new_trainer()` builds a trainer with state(), load_state(ckpt,
+    weights_only), reset_schedule(steps), load_weights(path) and `device`; `fit(trainer, rows,
+    steps, round_, first_step, rng, history, save)` trains one round on its rows and returns the
+    round's figures. Round 0 starts from random weights of the seed (or `weights`) and trains
+    `steps`; each later round starts from the round before and trains `refine_steps`. The
+    output keeps the last round's checkpoint, model.json (the chain of round keys, figures per
+    round) and history.csv; rounds whose key is unchanged since the previous output are reused,
+    so a new round of annotations trains only itself.
+    """
+    from dataclasses import asdict
+
+    out = ctx.outputs[artifact]
+    plain = {k: v for k, v in asdict(params).items() if k != "resume"}
+    start = f"weights:{params.weights}" if params.weights else f"seed:{ctx.seed}"
+    chain = chain_keys(table, plain, start, frames_root)
+    previous = ctx.previous.get(artifact)
+    done, info = 0, {}
+    if previous is not None and (previous / MODEL_FILE).is_file():
+        info = json.loads((previous / MODEL_FILE).read_text())
+        done = reusable(info.get("chain", []), chain)
+    for round_, _ in chain[:done]:  # the weights of the rounds reused
+        shutil.copyfile(previous / round_file(round_), out / round_file(round_))
+    if done == len(chain):
+        for name in (CHECKPOINT, MODEL_FILE, HISTORY):
+            if (previous / name).is_file():
+                shutil.copyfile(previous / name, out / name)
+        ctx.log.info("%s: every round's model is up to date; reused", ctx.stage)
+        return json.loads((out / MODEL_FILE).read_text())
+    kept = chain[done - 1][0] if done else -1
+    rounds_info = {k: v for k, v in info.get("rounds", {}).items() if int(k) <= kept}
+    history: list[dict] = []
+    if done and (previous / HISTORY).is_file():
+        old = pd.read_csv(previous / HISTORY)
+        history = plain_records(old[old["round"] <= kept])
+
+    rng = np.random.default_rng([ctx.seed, 17])
+    trainer = new_trainer()
+    device = trainer.device
+    first_step = 0
+    if params.resume:
+        ckpt = load_checkpoint(params.resume, fmt, what)
+        check_config(ckpt, asdict(params.model_config()), params.resume)
+        trainer.load_state(ckpt, weights_only=False)
+        set_rng_state(ckpt["rng"], device, rng)
+        history, first_step = list(ckpt["history"]), int(ckpt["step"])
+        done = next(i for i, c in enumerate(chain) if c[0] == ckpt["round"])
+    elif done:
+        trainer.load_state(load_checkpoint(previous / CHECKPOINT, fmt, what), weights_only=True)
+    elif params.weights:
+        missing = trainer.load_weights(params.weights)
+        ctx.log.info(
+            "%s: %s loaded, %d tensors stay random", ctx.stage, params.weights, len(missing)
+        )
+
+    for index in range(done, len(chain)):
+        round_, key = chain[index]
+        steps = params.steps if index == 0 else params.refine_steps
+        if not (params.resume and index == done):
+            trainer.reset_schedule(steps)
+            first_step = 0
+
+        def save(step, round_=round_, upto=chain[: index + 1]):
+            ckpt = {
+                "format": fmt,
+                "round": round_,
+                "step": step,
+                "config": asdict(params.model_config()),
+                "params": asdict(params),
+                **trainer.state(),
+                "rng": rng_state(device, rng),
+                "history": history,
+                "chain": [list(c) for c in upto],
+            }
+            save_checkpoint(out / CHECKPOINT, ckpt)
+            pd.DataFrame(history).to_csv(out / HISTORY, index=False)
+
+        rows = rows_of_round(table, round_)
+        figures = fit(trainer, rows, steps, round_, first_step, rng, history, save)
+        rounds_info[str(round_)] = {"key": key, **figures}
+        weights = {
+            "format": fmt,
+            "round": round_,
+            "config": asdict(params.model_config()),
+            "model": trainer.state()["model"],
+        }
+        save_checkpoint(out / round_file(round_), weights)
+    info = {
+        "model": chain[-1][1],
+        "round": chain[-1][0],
+        "config": asdict(params.model_config()),
+        "params": {k: v for k, v in asdict(params).items() if k != "resume"},
+        "chain": [list(c) for c in chain],
+        "rounds": rounds_info,
+    }
+    (out / MODEL_FILE).write_text(json.dumps(info, indent=1))
+    return info
+
+
+def plain_records(table: pd.DataFrame) -> list[dict]:
+    """A table's rows as dicts of plain Python values (a checkpoint holds no numpy scalars:
+    torch.load(weights_only=True) refuses them)."""
+    return json.loads(table.to_json(orient="records"))
+
+
+def check_config(ckpt: dict, wanted: dict, path) -> None:
+    """InputError naming every model field in which a checkpoint differs from `wanted`."""
+    diffs = []
+    for name, value in wanted.items():
+        stored = ckpt["config"].get(name)
+        if isinstance(stored, list | tuple) and isinstance(value, list | tuple):
+            stored, value = tuple(stored), tuple(value)
+        if stored != value:
+            diffs.append(f"{name} (checkpoint {stored!r}, requested {value!r})")
+    if diffs:
+        raise InputError(path, "model config does not match the checkpoint: " + "; ".join(diffs))

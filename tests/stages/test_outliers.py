@@ -1,0 +1,101 @@
+"""The outlier detector: PersistAD's semantics on hand-computed series, and the whole detector
+on gross errors injected into a crawling larva."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from stages import outliers, posetable, score_outliers
+from stages.outliers import persist_ad
+from tests.stages.peristalsis import crawl
+
+NAN = np.nan
+
+
+def test_persist_ad_flags_a_spike_on_each_side():
+    # alternating 0, 1 with a spike of 10 at t = 6: d = x(t) - x(t - 1) is +-1 everywhere but
+    # d(6) = 9 and d(7) = -9; |d| has Q1 = Q3 = 1, so the threshold is 1 for any c
+    x = np.array([0, 1, 0, 1, 0, 1, 10, 1, 0, 1, 0, 1], float)
+    both = [NAN, 0, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0]
+    np.testing.assert_array_equal(persist_ad(x), both)
+    np.testing.assert_array_equal(persist_ad(x, side="positive"), [NAN] + [0] * 5 + [1] + [0] * 5)
+    np.testing.assert_array_equal(persist_ad(x, side="negative"), [NAN] + [0] * 6 + [1] + [0] * 4)
+
+
+def test_persist_ad_window_median_and_mean():
+    # a step from 0 to 5 at t = 6; window 3. Median of the 3 before: d(6) = 5, d(7) = 5 -
+    # median(0, 0, 5) = 5, d(8) = 5 - median(0, 5, 5) = 0. Mean: 5, 5 - 5/3, 5 - 10/3, 0.
+    # |d| is 0 on 10 of its 13 defined values, so Q1 = Q3 = 0 and every nonzero d is flagged.
+    x = np.array([0] * 6 + [5] * 10, float)
+    undefined = [NAN] * 3
+    np.testing.assert_array_equal(persist_ad(x, window=3), undefined + [0, 0, 0, 1, 1] + [0] * 8)
+    np.testing.assert_array_equal(
+        persist_ad(x, window=3, agg="mean"), undefined + [0, 0, 0, 1, 1, 1] + [0] * 7
+    )
+    # c scales the IQR: with |d| = 0, 0, 0, 5, 3.3, 1.7, 0, 0, 0 (the 12-value series), Q3 =
+    # 1.67 and Q1 = 0, so c = 3 puts the threshold at 6.67 (nothing), c = 0 at 1.67
+    short = x[:12]
+    assert np.nansum(persist_ad(short, window=3, agg="mean")) == 0
+    np.testing.assert_array_equal(persist_ad(short, window=3, agg="mean", c=0)[6:9], [1, 1, 0])
+
+
+def test_persist_ad_min_periods_and_nan_gaps():
+    x = np.array([0, 0, 0, 0, 0, 0, 5, 5, 5, 5, 5, 5], float)
+    # one value before is enough: defined from t = 1
+    assert np.isnan(persist_ad(x, window=3, min_periods=1)[0])
+    assert not np.isnan(persist_ad(x, window=3, min_periods=1)[1:]).any()
+    # a missing value is undefined itself and leaves the next one without a past (window 1)
+    y = np.array([0, 1, 0, 1, NAN, 1, 10, 1, 0, 1, 0, 1], float)
+    out = persist_ad(y)
+    assert np.isnan(out[[0, 4, 5]]).all()
+    np.testing.assert_array_equal(out[6:8], [1, 1])
+    # with a window of 3 and min_periods 2, the value after the gap still has two before it
+    assert not np.isnan(persist_ad(y, window=3, min_periods=2)[5])
+    assert np.isnan(persist_ad(np.full(5, NAN))).all()
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [({"window": 0}, "window"), ({"side": "up"}, "side"), ({"agg": "max"}, "agg")],
+)
+def test_persist_ad_refuses_bad_settings(bad, match):
+    with pytest.raises(ValueError, match=match):
+        persist_ad(np.zeros(5), **bad)
+
+
+def crawling_table(rng) -> pd.DataFrame:
+    """Two videos of a crawling larva with 1 % estimation jitter, 3 clips each."""
+    parts = []
+    for v in range(2):
+        for c in range(3):
+            kp = crawl(150, stride_hz=0.4, phase=c + v, start=(400.0 + 50 * c, 500.0))
+            kp = kp + rng.normal(0, 0.01 * 200 / np.sqrt(np.pi / 2), kp.shape)
+            frames = np.arange(150) + 200 * c
+            parts.append(
+                posetable.make_table(
+                    f"larva_0{v}",
+                    f"larva_0{v}_c{c:02d}",
+                    frames,
+                    frames / 3,
+                    kp,
+                    source_frame=frames * 33,
+                )
+            )
+    return pd.concat(parts, ignore_index=True)
+
+
+def test_injected_gross_errors_are_found():
+    rng = np.random.default_rng(0)
+    poses = crawling_table(rng)
+    params = score_outliers.Params(share=0.05)
+    injected, kind = score_outliers.inject(poses, params, rng)
+    assert set(kind[kind >= 0]) == {0, 1, 2, 3} and (kind >= 0).sum() == round(0.05 * 900)
+    moved = ~np.isclose(posetable.keypoints(injected), posetable.keypoints(poses)).all(axis=(1, 2))
+    np.testing.assert_array_equal(moved, kind >= 0)  # every injected pose changed, no other
+    flags = outliers.signals(injected, outliers.Params())
+    figures = score_outliers.score((flags["count"] > 0).to_numpy(), kind, np.zeros(len(kind), bool))
+    assert figures["outliers.recall"] >= 0.8, figures
+    assert figures["outliers.precision"] >= 0.5, figures
+    assert figures["outliers.recall_head_tail"] == 1.0, figures
