@@ -149,6 +149,10 @@ class InferenceGenerator(nn.Module):
 
     def __init__(self, G: Generator, dtype: torch.dtype = torch.float32):
         super().__init__()
+        if G.cfg.decoder != "attn":
+            raise ValueError(
+                f"InferenceGenerator folds the AttnCnNet decoder, not {G.cfg.decoder!r}"
+            )
         self.cfg = cfg = G.cfg
         self.dtype = dtype
         with torch.no_grad():
@@ -218,3 +222,14 @@ class InferenceGenerator(nn.Module):
         for block in self.blocks:
             x = block(x)
         return self.head(x).to(out_dtype)
+
+
+def inference_model(G: nn.Module, dtype: torch.dtype = torch.float32) -> nn.Module:
+    """The fastest eval-mode function of a trained generator, built from a copy of it: an
+    InferenceGenerator for Path2Pose with its AttnCnNet decoder; an eval-mode copy for the
+    decoder variants and the baselines (small, and never on the latency path)."""
+    if isinstance(G, Generator) and G.cfg.decoder == "attn":
+        return InferenceGenerator(G, dtype)
+    if dtype != torch.float32:
+        raise ValueError("only Path2Pose with the AttnCnNet decoder has a bf16 inference path")
+    return copy.deepcopy(G).eval().requires_grad_(False)

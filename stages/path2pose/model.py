@@ -21,13 +21,19 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.parametrizations import spectral_norm
 
-from stages.skeleton import GRID_INDEX, HEAD, N_KEYPOINTS
+from stages.skeleton import GRID_INDEX, HEAD, N_KEYPOINTS, PAIRS
+
+#: The decoder of the generator: the paper's AttnCnNet ("attn"), or one of its two variants
+#: (paper Table 2): "gcn" (STGCN: a graph convolution over the skeleton instead of the spatial
+#: attention) and "lstm" (an LSTM over time per keypoint instead of the whole AttnCnNet).
+Decoder = Literal["attn", "gcn", "lstm"]
 
 
 @dataclass(frozen=True)
@@ -73,6 +79,7 @@ class Path2PoseConfig:
     head_hidden: int = 64
     # Discriminator: widths of its five hidden Conv3d layers.
     disc_channels: tuple[int, int, int, int, int] = (128, 256, 256, 256, 512)
+    decoder: Decoder = "attn"  # the paper's AttnCnNet; "gcn" / "lstm": the Table 2 variants
 
     def __post_init__(self):
         for name in ("n_init", "n_synth", "pose_hidden", "pose_out", "mix_hidden", "mix_out",
@@ -88,6 +95,10 @@ class Path2PoseConfig:
         if len(self.disc_channels) != 5 or min(self.disc_channels) < 1:
             raise ValueError(
                 f"Path2PoseConfig.disc_channels must be 5 positive widths, got {self.disc_channels}"
+            )
+        if self.decoder not in ("attn", "gcn", "lstm"):
+            raise ValueError(
+                f"Path2PoseConfig.decoder must be attn, gcn or lstm, got {self.decoder!r}"
             )
         if self.n_init + self.n_synth != 40:
             # The discriminator's kernel/stride stack reduces exactly 40 frames to one score.
@@ -233,14 +244,65 @@ class TemporalConv(nn.Conv2d):
         return super().forward(padded).permute(0, 2, 3, 1)
 
 
+def skeleton_adjacency(n_keypoints: int) -> torch.Tensor:
+    """D^-1/2 (A + I) D^-1/2 of the larva's keypoint graph: each contour point joined to its two
+    contour neighbours (a ring, tail -> one side -> head -> other side -> tail) and to the point
+    across the body (i, 22 - i). The symmetric normalization of Kipf & Welling's GCN, as STGCN."""
+    a = torch.eye(n_keypoints)
+    ring = torch.arange(n_keypoints)
+    a[ring, (ring + 1) % n_keypoints] = a[(ring + 1) % n_keypoints, ring] = 1
+    if n_keypoints == N_KEYPOINTS:
+        pairs = torch.as_tensor(PAIRS)
+        a[pairs[:, 0], pairs[:, 1]] = a[pairs[:, 1], pairs[:, 0]] = 1
+    d = a.sum(1).rsqrt()
+    return d[:, None] * a * d[None, :]
+
+
+class GraphConv(nn.Module):
+    """The GCN variant's spatial layer: X' = LeakyReLU(A_hat X W + b) over the keypoints of each
+    frame, (rows, V, d_in) -> (rows, V, d_out); STGCN's spatial graph convolution, one partition."""
+
+    def __init__(self, n_keypoints: int, d_in: int, d_out: int):
+        super().__init__()
+        self.linear = nn.Linear(d_in, d_out)
+        self.register_buffer("adjacency", skeleton_adjacency(n_keypoints), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.leaky_relu(torch.matmul(self.adjacency, self.linear(x)))
+
+
+class LSTMDecoder(nn.Module):
+    """The LSTM variant's decoder: for each keypoint (weights shared), LSTMs over the 35 frames,
+    one per width of dec_widths, each followed by BatchNorm and LeakyReLU; (B, T, V, C) in and
+    (B, T, V, dec_widths[-1]) out, like the AttnCnNet blocks it replaces."""
+
+    def __init__(self, cfg: Path2PoseConfig):
+        super().__init__()
+        widths = (cfg.dec_embed, *cfg.dec_widths)
+        self.lstms = nn.ModuleList(nn.LSTM(a, b, batch_first=True)
+                                   for a, b in itertools.pairwise(widths))  # fmt: skip
+        self.norms = nn.ModuleList(nn.BatchNorm1d(b) for b in cfg.dec_widths)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, t, v, _ = x.shape
+        h = x.permute(0, 2, 1, 3).reshape(b * v, t, -1)  # one sequence per keypoint
+        for lstm, norm in zip(self.lstms, self.norms, strict=True):
+            h = F.leaky_relu(batch_norm_rows(norm, lstm(h)[0]))
+        return h.view(b, v, t, -1).permute(0, 2, 1, 3)
+
+
 class AttnCnBlock(nn.Module):
-    """STGCN-style block with the spatial graph conv replaced by self-attention over keypoints."""
+    """STGCN-style block with the spatial graph conv replaced by self-attention over keypoints
+    (cfg.decoder "attn"; with "gcn" the spatial layer is STGCN's graph convolution again)."""
 
     def __init__(self, cfg: Path2PoseConfig, d_in: int, d_out: int):
         super().__init__()
-        self.spatial = Encoder(cfg.n_keypoints, d_in, cfg.dec_d_model, cfg.dec_d_k,
-                               cfg.dec_d_v, cfg.dec_d_inner, cfg.dec_heads, 1,
-                               cfg.dec_dropout, cfg.dec_dropout)  # fmt: skip
+        if cfg.decoder == "gcn":
+            self.spatial = GraphConv(cfg.n_keypoints, d_in, cfg.dec_d_model)
+        else:
+            self.spatial = Encoder(cfg.n_keypoints, d_in, cfg.dec_d_model, cfg.dec_d_k,
+                                   cfg.dec_d_v, cfg.dec_d_inner, cfg.dec_heads, 1,
+                                   cfg.dec_dropout, cfg.dec_dropout)  # fmt: skip
         self.temporal1 = TemporalConv(cfg.dec_d_model, cfg.dec_t_hidden, cfg.dec_t_kernel)
         self.norm1 = nn.BatchNorm1d(cfg.dec_t_hidden)
         self.temporal2 = TemporalConv(cfg.dec_t_hidden, cfg.dec_t_hidden, cfg.dec_t_kernel)
@@ -274,7 +336,11 @@ class Generator(nn.Module):
         self.embed = nn.Linear(cfg.enc_d_model + cfg.pose_out + 2, cfg.dec_embed)
         self.embed_norm = nn.BatchNorm1d(cfg.dec_embed)
         widths = (cfg.dec_embed, *cfg.dec_widths)
-        self.blocks = nn.ModuleList(AttnCnBlock(cfg, a, b) for a, b in itertools.pairwise(widths))
+        if cfg.decoder == "lstm":
+            self.blocks = nn.ModuleList([LSTMDecoder(cfg)])
+        else:
+            pairs = itertools.pairwise(widths)
+            self.blocks = nn.ModuleList(AttnCnBlock(cfg, a, b) for a, b in pairs)
         self.head = nn.Sequential(
             nn.Linear(widths[-1], cfg.head_hidden), nn.Tanh(), nn.Linear(cfg.head_hidden, 2)
         )

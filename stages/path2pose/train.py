@@ -37,7 +37,9 @@ from pipeline.command import Command
 from pipeline.config import build_params, parse_set
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
-from stages.path2pose.inference import InferenceGenerator
+from stages.path2pose import baselines
+from stages.path2pose.baselines import BaselineConfig
+from stages.path2pose.inference import inference_model
 from stages.path2pose.metrics import path_cc, path_nmpjpe
 from stages.path2pose.model import Discriminator, Generator, Path2PoseConfig
 from stages.skeleton import HEAD, N_KEYPOINTS, body_length
@@ -174,22 +176,30 @@ def lr_factor(epoch: int, decay: float, floor: float) -> float:
 
 
 class Trainer:
-    """Both networks, their optimizers, schedulers and AMP scalers, and one training step."""
+    """Both networks, their optimizers, schedulers and AMP scalers, and one training step.
 
-    def __init__(self, params: Params, device: str):
+    `generator` replaces the Path2Pose generator by another model of the same interface (a
+    decoder variant or a baseline, stages/path2pose/baselines.py); `adversarial=False` trains it
+    with the MSE pose loss alone (the paper's baselines), with no discriminator.
+    """
+
+    def __init__(self, params: Params, device: str, generator: torch.nn.Module | None = None,
+                 adversarial: bool = True):  # fmt: skip
         self.params, self.device = params, torch.device(device)
         self.cfg = params.model_config()
-        self.G = Generator(self.cfg).to(self.device)
-        self.D = Discriminator(self.cfg).to(self.device)
+        self.G = (generator if generator is not None else Generator(self.cfg)).to(self.device)
+        self.D = Discriminator(self.cfg).to(self.device) if adversarial else None
         betas = tuple(params.adam_betas)
-        self.opt_g = torch.optim.Adam(self.G.parameters(), lr=params.lr_g, betas=betas)
-        self.opt_d = torch.optim.Adam(self.D.parameters(), lr=params.lr_d, betas=betas)
 
         def factor(epoch: int) -> float:
             return lr_factor(epoch, params.lr_decay, params.lr_floor)
 
+        self.opt_g = torch.optim.Adam(self.G.parameters(), lr=params.lr_g, betas=betas)
         self.sched_g = torch.optim.lr_scheduler.LambdaLR(self.opt_g, factor)
-        self.sched_d = torch.optim.lr_scheduler.LambdaLR(self.opt_d, factor)
+        self.opt_d = self.sched_d = None
+        if self.D is not None:
+            self.opt_d = torch.optim.Adam(self.D.parameters(), lr=params.lr_d, betas=betas)
+            self.sched_d = torch.optim.lr_scheduler.LambdaLR(self.opt_d, factor)
         cuda = self.device.type == "cuda"
         self.amp_dtype = None
         if cuda and params.amp:
@@ -208,7 +218,11 @@ class Trainer:
         return torch.autocast(device_type=self.device.type, dtype=self.amp_dtype)
 
     def step(self, real: torch.Tensor) -> tuple[float, float, float]:
-        """One D update then one G update on a batch of real windows (B, 40, 22, 2)."""
+        """One D update then one G update on a batch of real windows (B, 40, 22, 2); without a
+        discriminator, one MSE pose-loss update. Returns (D loss, G adversarial loss, path MSE);
+        the MSE step returns its pose loss in place of the adversarial one, D loss NaN."""
+        if self.D is None:
+            return self.mse_step(real)
         p, k = self.params, self.cfg.n_init
         init, path = real[:, :k], real[:, :, HEAD]
         with self.autocast():
@@ -240,13 +254,28 @@ class Trainer:
         self.D.requires_grad_(True)
         return loss_d.item(), loss_adv.item(), loss_path.item()
 
+    def mse_step(self, real: torch.Tensor) -> tuple[float, float, float]:
+        """The baselines' update: MSE between synthesized and real poses of the 35 frames."""
+        k = self.cfg.n_init
+        init, path = real[:, :k], real[:, :, HEAD]
+        with self.autocast():
+            fake = self.G(path[:, k:], init).float()
+            loss = F.mse_loss(fake, real[:, k:])
+        self.opt_g.zero_grad(set_to_none=True)
+        self.scaler_g.scale(loss).backward()
+        self.scaler_g.step(self.opt_g)
+        self.scaler_g.update()
+        with torch.no_grad():
+            loss_path = F.mse_loss(fake[:, :, HEAD], path[:, k:])
+        return math.nan, loss.item(), loss_path.item()
+
     @torch.inference_mode()
     def synthesize(self, windows: np.ndarray, batch_size: int) -> np.ndarray:
         """Poses (m, 35, 22, 2) from the real first 5 frames and real head path of windows.
 
-        Runs G's eval-mode function through InferenceGenerator (built anew from the current
-        weights), under the training precision."""
-        G = InferenceGenerator(self.G)
+        Runs G's eval-mode function (an InferenceGenerator for Path2Pose, an eval-mode copy
+        otherwise, built anew from the current weights), under the training precision."""
+        G = inference_model(self.G)
         out = []
         for start in range(0, len(windows), batch_size):
             real = torch.from_numpy(windows[start : start + batch_size]).to(self.device)
@@ -255,27 +284,20 @@ class Trainer:
                 out.append(G(real[:, k:, HEAD], real[:, :k]).float().cpu().numpy())
         return np.concatenate(out)
 
+    def _parts(self) -> dict:
+        parts = {"generator": self.G, "opt_g": self.opt_g, "sched_g": self.sched_g,
+                 "scaler_g": self.scaler_g}  # fmt: skip
+        if self.D is not None:
+            parts.update(discriminator=self.D, opt_d=self.opt_d, sched_d=self.sched_d,
+                         scaler_d=self.scaler_d)  # fmt: skip
+        return parts
+
     def state(self) -> dict:
-        return {
-            "generator": self.G.state_dict(),
-            "discriminator": self.D.state_dict(),
-            "opt_g": self.opt_g.state_dict(),
-            "opt_d": self.opt_d.state_dict(),
-            "sched_g": self.sched_g.state_dict(),
-            "sched_d": self.sched_d.state_dict(),
-            "scaler_g": self.scaler_g.state_dict(),
-            "scaler_d": self.scaler_d.state_dict(),
-        }
+        return {name: part.state_dict() for name, part in self._parts().items()}
 
     def load_state(self, state: dict) -> None:
-        self.G.load_state_dict(state["generator"])
-        self.D.load_state_dict(state["discriminator"])
-        self.opt_g.load_state_dict(state["opt_g"])
-        self.opt_d.load_state_dict(state["opt_d"])
-        self.sched_g.load_state_dict(state["sched_g"])
-        self.sched_d.load_state_dict(state["sched_d"])
-        self.scaler_g.load_state_dict(state["scaler_g"])
-        self.scaler_d.load_state_dict(state["scaler_d"])
+        for name, part in self._parts().items():
+            part.load_state_dict(state[name])
 
 
 def evaluate_windows(trainer: Trainer, windows: np.ndarray, batch_size: int) -> dict[str, float]:
@@ -331,6 +353,22 @@ def config_of(ckpt: dict) -> Path2PoseConfig:
     return Path2PoseConfig(**values)
 
 
+def model_of(ckpt: dict) -> str:
+    """The checkpoint's model name (checkpoints from before the comparison models: path2pose)."""
+    return ckpt.get("model", "path2pose")
+
+
+def generator_of(ckpt: dict, path: str | Path = "checkpoint") -> torch.nn.Module:
+    """The trained generator (Path2Pose, a variant or a baseline) of a checkpoint, eval mode."""
+    name = model_of(ckpt)
+    try:
+        G = baselines.build(name, ckpt["config"])
+        G.load_state_dict(ckpt["generator"])
+    except (ValueError, TypeError, RuntimeError, KeyError) as exc:
+        raise InputError(path, f"cannot build its {name} model: {exc}") from None
+    return G.eval()
+
+
 def save_checkpoint(path: Path, ckpt: dict) -> None:
     """Write atomically: an interrupted write never leaves a truncated checkpoint behind."""
     tmp = path.with_name(path.name + ".tmp")
@@ -366,16 +404,20 @@ def train(
     data: dict | None = None,
     progress: Callable[[Iterable, int, str], Iterable] | None = None,
     warn: Callable[[str], None] = lambda message: None,
+    model: str = "path2pose",
+    model_cfg: Path2PoseConfig | BaselineConfig | None = None,
 ) -> tuple[Trainer, list[dict]]:
     """Train (or resume) to params.epochs; write out/checkpoint.pt and out/history.csv.
 
+    `model` names the model of the comparison (stages/path2pose/baselines.py) and `model_cfg`
+    its sizes (default: Path2Pose at params' sizes); the baselines train with the MSE pose loss.
     All randomness (weights, noise, dropout, batch order) comes from `seed` through torch
     generators whose states are checkpointed, so a resumed run continues bit-identically on
     the CPU. The caller's global torch RNG state is left as it was.
     """
     out = Path(out)
     dev = torch.device(device)
-    cfg = params.model_config()
+    cfg = model_cfg if model_cfg is not None else params.model_config()
     batch = params.batch_size
     if len(train_windows) < batch:
         warn(f"only {len(train_windows)} train windows: batch size {batch} -> {len(train_windows)}")
@@ -389,7 +431,10 @@ def train(
     with torch.random.fork_rng(devices=forked):
         torch.manual_seed(seed)
         shuffle = torch.Generator().manual_seed(seed)
-        trainer = Trainer(params, device)
+        generator = baselines.build(model, cfg)
+        if hasattr(generator, "fit"):  # the MANN's gating features, from the training frames
+            generator.fit(train_windows)
+        trainer = Trainer(params, device, generator, baselines.is_adversarial(model))
         history: list[dict] = []
         first_epoch = 1
         if ckpt is not None:
@@ -410,9 +455,11 @@ def train(
             for i in range(steps_per_epoch):
                 real = train_tensor[order[i * batch : (i + 1) * batch]].to(dev)
                 losses.append(trainer.step(real))
-            lr_g, lr_d = trainer.opt_g.param_groups[0]["lr"], trainer.opt_d.param_groups[0]["lr"]
+            lr_g = trainer.opt_g.param_groups[0]["lr"]
+            lr_d = trainer.opt_d.param_groups[0]["lr"] if trainer.opt_d else math.nan
             trainer.sched_g.step()
-            trainer.sched_d.step()
+            if trainer.sched_d:
+                trainer.sched_d.step()
             d_loss, g_adv, g_path = np.mean(losses, axis=0)
             scores = evaluate_windows(trainer, val, batch)
             history.append({
@@ -426,6 +473,7 @@ def train(
             if epoch % params.checkpoint_every == 0 or epoch == params.epochs:
                 ckpt = {
                     "format": CHECKPOINT_FORMAT,
+                    "model": model,
                     "epoch": epoch,
                     "config": asdict(cfg),
                     "params": asdict(params),

@@ -76,3 +76,25 @@ def make_dataset(folder: Path, n_train_clips: int = 2, n_test_clips: int = 1,
     )
     (folder / "card.json").write_text(json.dumps({"fps": 3.0, "scale": scale, "units": "px"}))
     return folder
+
+
+#: Evaluation params that run in about a second on the tiny fixtures.
+FAST_EVALUATION = dict(
+    folds=2, classifier_epochs=2, classifier_channels=(4, 8, 8, 8, 8), classifier_batch=16,
+    classifier_lr=1e-3, n_pieces=2, long_stride=20,
+)  # fmt: skip
+
+
+def train_tiny(dataset: Path, out: Path, model: str = "path2pose") -> Path:
+    """One epoch of a tiny model of the comparison on 16 train windows; its checkpoint path."""
+    from stages.path2pose import train as tr
+    from stages.path2pose.baselines import BaselineConfig
+
+    train, test, facts = tr.load_windows(dataset)
+    params = tr.Params(batch_size=8, epochs=1, val_windows=4, **TINY)
+    out.mkdir(parents=True)
+    cfg = None if model == "path2pose" else BaselineConfig(hidden=16, layers=1, experts=2,
+                                                           gate_hidden=8)  # fmt: skip
+    tr.train(train[:16], test, params, out, model=model, model_cfg=cfg,
+             data=tr.data_summary(train, facts, np.random.default_rng(0)))  # fmt: skip
+    return out / tr.CHECKPOINT
