@@ -5,8 +5,9 @@ each piece the current 5 initial poses and the piece's path are shifted so that 
 the first initial frame is at the origin (the frame the windows were trained in), the piece
 is synthesized and shifted back, and its last 5 frames become the next initial poses. The
 result is the 5 initial frames followed by 35 x k synthesized ones (4 pieces: 145 frames).
-A path that is not a whole number of pieces is cut to whole pieces (the dropped tail is
-reported); a path shorter than one piece is an error.
+A path that is not a whole number of pieces is still walked to its end: its last piece's
+guide is extended along the path's last direction, and the output is cut where the path ends
+(said in a warning for a drawn path).
 
 Two sources of paths:
 (a) the dataset's test set: consecutive test windows of one clip are stitched back into long
@@ -21,7 +22,9 @@ Output artifact `synthesis` (all coordinates in the dataset's units, scale.json,
 `dataset_synth.npy` / `dataset_real.npy` (n, 5 + 35 k, 22, 2), `dataset_guide.npy`
 (n, 35 k, 2), `dataset_sequences.csv` (sequence, video, clip, first_frame), `pieces.csv`
 (sequence, piece, path_nmpjpe, path_cc), `dataset_NNN.gif`; with a drawn path also
-`drawn_synth.npy` (1, 5 + 35 k, 22, 2), `drawn_guide.npy` (1, 35 k, 2), `drawn.gif`.
+`drawn_synth.npy` (1, 5 + N, 22, 2), `drawn_guide.npy` (1, N, 2), `drawn.gif`. The GIFs
+draw the larva as stages/drawing.py does (real and synthesized side by side where a real
+sequence exists), in the dataset's units.
 """
 
 from __future__ import annotations
@@ -36,13 +39,13 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 import torch
-from PIL import Image, ImageDraw
 from scipy.ndimage import gaussian_filter1d
 from torch import nn
 
 from pipeline.command import Command
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
+from stages import drawing
 from stages.path2pose.inference import InferenceGenerator
 from stages.path2pose.metrics import path_cc, path_nmpjpe
 from stages.path2pose.model import Generator, check_shape
@@ -84,24 +87,39 @@ class Params:
 # ------------------------------------------------------------------------ the recursion
 
 
+def extend_path(path: torch.Tensor, start: torch.Tensor, extra: int) -> torch.Tensor:
+    """The path (B, N, 2) continued by `extra` frames along its last direction at its recent
+    speed (the mean step of its last 5 frames; `start` (B, 2), the head before the path's first
+    frame, stands in for a path of one frame), so a last, partial piece sees a guide that goes
+    on as the drawn one went, not one that stops dead."""
+    if extra == 0:
+        return path
+    before = torch.cat([start[:, None], path], dim=1)[:, -6:]
+    step = (before[:, -1] - before[:, 0]) / (before.shape[1] - 1)
+    ahead = torch.arange(1, extra + 1, device=path.device, dtype=path.dtype)
+    return torch.cat([path, path[:, -1:] + ahead[None, :, None] * step[:, None]], dim=1)
+
+
 @torch.inference_mode()
 def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> torch.Tensor:
-    """Poses (B, 5 + 35 k, 22, 2) for initial poses (B, 5, 22, 2) and a path (B, N, 2).
+    """Poses (B, 5 + N, 22, 2) for initial poses (B, 5, 22, 2) and a path (B, N, 2), N >= 1.
 
-    G is a Generator or an InferenceGenerator (the same function, faster).
-    k = N // 35 pieces; trailing path frames that do not fill a piece are not used. Each piece
-    is synthesized in the frame of its first initial head; the initial frames of piece k + 1
-    are exactly the last 5 output frames of piece k.
+    G is a Generator or an InferenceGenerator (the same function, faster). The path is walked
+    in ceil(N / 35) whole pieces; when N is not a multiple of 35 the last piece's guide is
+    extended along the path's last direction (extend_path) and its output is cut where the
+    path ends, so every path frame is synthesized. Each piece is synthesized in the frame of
+    its first initial head; the initial frames of piece k + 1 are exactly the last 5 output
+    frames of piece k.
     """
     cfg = G.cfg
     check_shape("init", init, (cfg.n_init, cfg.n_keypoints, 2))
     if path.ndim != 3 or path.shape[-1] != 2 or path.shape[0] != init.shape[0]:
         raise ValueError(f"path must have shape ({init.shape[0]}, N, 2), got {tuple(path.shape)}")
-    n_pieces = path.shape[1] // cfg.n_synth
-    if n_pieces == 0:
-        raise ValueError(
-            f"path has {path.shape[1]} frames; one piece needs {cfg.n_synth} (draw a longer path)"
-        )
+    n_frames = path.shape[1]
+    if n_frames == 0:
+        raise ValueError("path has 0 frames: nothing to synthesize")
+    n_pieces = -(-n_frames // cfg.n_synth)
+    path = extend_path(path, init[:, -1, HEAD], n_pieces * cfg.n_synth - n_frames)
     G.eval()
     frames = [init]
     for k in range(n_pieces):
@@ -110,7 +128,7 @@ def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> tor
         local = G(piece - offset[:, None], init - offset[:, None, None])
         frames.append(local + offset[:, None, None])
         init = frames[-1][:, -cfg.n_init :]
-    return torch.cat(frames, dim=1)
+    return torch.cat(frames, dim=1)[:, : cfg.n_init + n_frames]
 
 
 def piece_scores(synth: np.ndarray, real: np.ndarray, n_init: int, n_synth: int) -> pd.DataFrame:
@@ -148,9 +166,10 @@ def stitch(windows: np.ndarray, step: int) -> np.ndarray:
 
 
 def long_test_sequences(
-    test: np.ndarray, table: pd.DataFrame, n_frames: int
+    test: np.ndarray, table: pd.DataFrame, n_frames: int, stride: int | None = None
 ) -> tuple[np.ndarray, pd.DataFrame]:
-    """Non-overlapping real sequences of n_frames frames stitched from consecutive test windows.
+    """Real sequences of n_frames frames stitched from consecutive test windows, starting every
+    `stride` frames (rounded up to the windows' step; default n_frames: no overlap).
 
     Returns (n, n_frames, 22, 2) and their (video, clip, first_frame) rows; n may be 0.
     """
@@ -169,8 +188,8 @@ def long_test_sequences(
         breaks = np.flatnonzero(steps != step) + 1
         for run in np.split(np.arange(len(first)), breaks):
             need = 1 + max(0, -(-(n_frames - window) // step))  # windows covering n_frames
-            stride = -(-n_frames // step)  # the next sequence starts after this one's frames
-            for start in range(0, len(run) - need + 1, stride):
+            hop = -(-(stride or n_frames) // step)  # windows from one sequence to the next
+            for start in range(0, len(run) - need + 1, hop):
                 idx = group.index.to_numpy()[run[start : start + need]]
                 sequences.append(stitch(test[idx], step)[:n_frames])
                 rows.append({"video": video, "clip": clip, "first_frame": int(first[run[start]])})
@@ -265,35 +284,16 @@ def drawn_path_inputs(
 # ----------------------------------------------------------------------------- outputs
 
 
-def write_gif(
-    path: Path, poses: np.ndarray, guide: np.ndarray, fps: float, real: np.ndarray | None = None
-) -> None:
-    """An animation of a pose sequence (T, 22, 2): body outline, guiding path, head trail."""
-    size, margin = 360, 16
-    everything = [poses.reshape(-1, 2), guide]
+def write_gif(path: Path, poses: np.ndarray, guide: np.ndarray, fps: float,
+              real: np.ndarray | None = None) -> None:  # fmt: skip
+    """An animation of a synthesized sequence (T, 22, 2) along its guide (the larva drawn as in
+    stages/drawing.py: contour, segment lines, head, guide, head trace, time, scale bar); with
+    `real`, its real counterpart on the left, side by side on one scale."""
+    n_given = len(poses) - len(guide)
+    panels = [drawing.Panel("synthesized", poses, guide, n_given)]
     if real is not None:
-        everything.append(real.reshape(-1, 2))
-    lo, hi = np.min([a.min(0) for a in everything], 0), np.max([a.max(0) for a in everything], 0)
-    zoom = (size - 2 * margin) / max(float((hi - lo).max()), 1e-9)
-
-    def px(xy: np.ndarray) -> list[tuple[float, float]]:
-        return [tuple(p) for p in ((xy - lo) * zoom + margin).tolist()]
-
-    n_init = len(poses) - len(guide)
-    frames = []
-    for t, pose in enumerate(poses):
-        image = Image.new("RGB", (size, size), "white")
-        draw = ImageDraw.Draw(image)
-        draw.line(px(guide), fill=(170, 170, 170), width=2)
-        if real is not None:
-            draw.polygon(px(real[t]), outline=(60, 160, 60))
-        draw.line(px(poses[: t + 1, HEAD]), fill=(220, 80, 60), width=1)
-        colour = (90, 90, 200) if t < n_init else (30, 30, 120)
-        draw.polygon(px(pose), fill=colour)
-        draw.text((4, 4), f"frame {t}", fill="black")
-        frames.append(image)
-    frames[0].save(path, save_all=True, append_images=frames[1:],
-                   duration=max(int(1000 / fps), 20), loop=0)  # fmt: skip
+        panels.insert(0, drawing.Panel("real", real, guide, n_given))
+    drawing.write_animation(path, panels, fps)
 
 
 def load_generator(
@@ -311,24 +311,20 @@ def synthesize_drawn(
     G: nn.Module, data: dict, points: np.ndarray, units: Units, rng: np.random.Generator,
     smoothing: float, warn=lambda message: None,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """(poses (5 + 35 k, 22, 2), guide (35 k, 2)) in model units for a hand-drawn polyline."""
+    """(poses (5 + N, 22, 2), guide (N, 2)) in model units for a hand-drawn polyline: every
+    frame of the walked path is synthesized (see synthesize_long for a partial last piece)."""
     init, guide = drawn_path_inputs(points, units, data, rng, smoothing)
     n_synth = G.cfg.n_synth
-    if len(guide) < n_synth:
-        raise ValueError(
-            f"the drawn path lasts {len(guide)} frames at the data's head speeds; one piece "
-            f"needs {n_synth}: draw a longer path"
-        )
-    usable = len(guide) // n_synth * n_synth
-    if usable < len(guide):
-        warn(f"drawn path: last {len(guide) - usable} frames dropped (not a whole 35-frame piece)")
+    whole, rest = divmod(len(guide), n_synth)
+    if rest:
+        warn(f"drawn path: {len(guide)} frames = {whole} whole {n_synth}-frame piece(s) + "
+             f"{rest}; the last piece's guide is extended by {n_synth - rest} frames along the "
+             "path's last direction and its output cut where the path ends")  # fmt: skip
     device = next(G.parameters()).device
     poses = synthesize_long(
-        G,
-        torch.from_numpy(init)[None].to(device),
-        torch.from_numpy(guide[:usable])[None].to(device),
+        G, torch.from_numpy(init)[None].to(device), torch.from_numpy(guide)[None].to(device)
     )
-    return poses[0].cpu().numpy(), guide[:usable]
+    return poses[0].cpu().numpy(), guide
 
 
 def run(ctx: Context) -> None:
@@ -362,7 +358,8 @@ def run(ctx: Context) -> None:
     rows.rename_axis("sequence").to_csv(out / "dataset_sequences.csv")
     scores.to_csv(out / "pieces.csv", index=False)
     for i in range(min(p.n_animations, len(synth))):
-        write_gif(out / f"dataset_{i:03d}.gif", synth[i], real[i, cfg.n_init :, HEAD], fps, real[i])
+        guide_i = real[i, cfg.n_init :, HEAD] * scale
+        write_gif(out / f"dataset_{i:03d}.gif", synth[i] * scale, guide_i, fps, real[i] * scale)
     ctx.metric("synthesize.long_path_nmpjpe", scores["path_nmpjpe"].mean())
     ctx.metric("synthesize.long_path_cc", scores["path_cc"].mean())
     for piece, group in scores.groupby("piece"):
@@ -378,7 +375,7 @@ def run(ctx: Context) -> None:
             raise InputError(p.path_file, str(exc)) from None
         np.save(out / "drawn_synth.npy", poses[None] * scale)
         np.save(out / "drawn_guide.npy", drawn[None] * scale)
-        write_gif(out / "drawn.gif", poses, drawn, fps)
+        write_gif(out / "drawn.gif", poses * scale, drawn * scale, fps)
 
 
 STAGE = Stage(
@@ -427,7 +424,8 @@ def _run_command(args: argparse.Namespace) -> int:
     scale = data["scale"]
     np.save(args.out / "poses.npy", poses * scale)
     np.save(args.out / "guide.npy", guide * scale)
-    write_gif(args.out / "animation.gif", poses, guide, args.fps or data.get("fps") or Params.fps)
+    fps = args.fps or data.get("fps") or Params.fps
+    write_gif(args.out / "animation.gif", poses * scale, guide * scale, fps)
     print(f"wrote {len(poses)} frames ({data['units']}) to {args.out}")
     return 0
 

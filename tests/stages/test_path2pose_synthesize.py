@@ -51,9 +51,9 @@ class Spy(torch.nn.Module):
 def test_recursion_is_continuous_and_recentred():
     G = Spy()
     init = torch.randn(2, 5, 22, 2) + torch.tensor([3.0, -2.0])
-    path = torch.cumsum(torch.full((2, 150, 2), 0.05), dim=1) + init[:, -1:, HEAD]
+    path = torch.cumsum(torch.full((2, 140, 2), 0.05), dim=1) + init[:, -1:, HEAD]
     poses = sy.synthesize_long(G, init, path)
-    assert poses.shape == (2, 5 + 4 * 35, 22, 2)  # 150 frames: 4 whole pieces, 10 unused
+    assert poses.shape == (2, 5 + 4 * 35, 22, 2)  # 140 frames: 4 whole pieces
     assert torch.equal(poses[:, :5], init)
     assert len(G.calls) == 4
     for k, (piece_path, piece_init, local_out) in enumerate(G.calls):
@@ -68,14 +68,34 @@ def test_recursion_is_continuous_and_recentred():
                            local_out + offset[:, None, None])  # fmt: skip
 
 
-def test_a_path_shorter_than_one_piece_is_a_clear_error():
+def test_a_path_of_36_frames_is_walked_to_its_end():
+    G = Spy()
+    init = torch.randn(1, 5, 22, 2)
+    step = torch.tensor([0.05, -0.02])
+    path = init[:, -1:, HEAD] + torch.arange(1, 37)[None, :, None] * step
+    poses = sy.synthesize_long(G, init, path)
+    assert poses.shape == (1, 5 + 36, 22, 2)  # every path frame, nothing beyond its end
+    assert len(G.calls) == 2
+    second_path, _, second_out = G.calls[1]
+    offset = poses[:, 35, HEAD]  # the head of the second piece's first initial frame
+    # The second piece's guide: the path's last frame, then 34 frames further along its line.
+    expected = path[0, 35] + torch.arange(0, 35)[:, None] * step
+    torch.testing.assert_close(second_path[0] + offset[0], expected)
+    assert torch.equal(poses[0, 40], second_out[0, 0] + offset[0])
+    # Shorter than one piece works the same way; an empty path is an error.
+    assert sy.synthesize_long(G, init, path[:, :3]).shape == (1, 8, 22, 2)
+    with pytest.raises(ValueError, match="path has 0 frames"):
+        sy.synthesize_long(G, init, path[:, :0])
+
+
+def test_bad_shapes_are_clear_errors():
     G = Generator(TINY_CONFIG)
-    with pytest.raises(ValueError, match="path has 34 frames; one piece needs 35"):
-        sy.synthesize_long(G, torch.zeros(1, 5, 22, 2), torch.zeros(1, 34, 2))
     with pytest.raises(
         ValueError, match=r"init must have shape \(B, 5, 22, 2\), got \(1, 4, 22, 2\)"
     ):
         sy.synthesize_long(G, torch.zeros(1, 4, 22, 2), torch.zeros(1, 35, 2))
+    with pytest.raises(ValueError, match=r"path must have shape \(1, N, 2\)"):
+        sy.synthesize_long(G, torch.zeros(1, 5, 22, 2), torch.zeros(1, 35, 3))
 
 
 def test_stitching_consecutive_windows_restores_the_sequence():
@@ -156,20 +176,33 @@ def test_stage_run_writes_sequences_scores_and_animations(trained, tmp_path):
     assert "synthesize.piece4_path_nmpjpe" in ctx.metrics
     with Image.open(out / "dataset_000.gif") as gif:
         assert gif.n_frames == 145
-    drawn = np.load(out / "drawn_synth.npy")
-    assert drawn.shape[0] == 1 and (drawn.shape[1] - 5) % 35 == 0
+    drawn, drawn_guide = np.load(out / "drawn_synth.npy"), np.load(out / "drawn_guide.npy")
+    assert drawn.shape[0] == 1 and drawn.shape[1] == 5 + drawn_guide.shape[1]
     assert (out / "drawn.gif").is_file()
 
 
-def test_a_drawn_path_too_short_for_one_piece_is_an_input_error(trained, tmp_path):
+def test_a_drawn_path_of_36_frames_is_synthesized_to_its_last_point(trained, tmp_path):
     _, path2pose = trained
-    (tmp_path / "short.json").write_text(json.dumps([[0, 0], [0.1, 0]]))
-    parser = argparse.ArgumentParser()
-    sy.COMMAND.configure(parser)
-    args = parser.parse_args(["--checkpoint", str(path2pose / tr.CHECKPOINT), "--path",
-                              str(tmp_path / "short.json"), "--out", str(tmp_path)])  # fmt: skip
-    with pytest.raises(InputError, match="one piece needs 35: draw a longer path"):
-        sy.COMMAND.run(args)
+    G, data = sy.load_generator(path2pose / tr.CHECKPOINT)
+    # One real speed series of 0.1 body lengths per frame: 3.6 body lengths take 36 frames.
+    speed = 0.1 * data["body_length"]
+    data = {**data, "head_speeds": torch.full((1, 39), speed)}
+    warnings = []
+    poses, guide = sy.synthesize_drawn(G, data, np.array([[0.0, 0.0], [3.6, 0.0]]),
+                                       "body_lengths", np.random.default_rng(0), 0.0,
+                                       warnings.append)  # fmt: skip
+    assert len(guide) == 36 and poses.shape == (5 + 36, 22, 2)
+    np.testing.assert_allclose(guide[-1], [3.6 * data["body_length"], 0], atol=1e-4)
+    assert warnings == [
+        "drawn path: 36 frames = 1 whole 35-frame piece(s) + 1; the last piece's guide is "
+        "extended by 34 frames along the path's last direction and its output cut where the "
+        "path ends"
+    ]
+    # A path shorter than one piece is walked too.
+    short, short_guide = sy.synthesize_drawn(
+        G, data, np.array([[0.0, 0.0], [0.5, 0.0]]), "body_lengths", np.random.default_rng(0), 0.0
+    )
+    assert len(short) == 5 + len(short_guide) == 10
 
 
 def test_command_synthesizes_a_drawn_path_in_pixels(trained, tmp_path):
