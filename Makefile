@@ -27,6 +27,7 @@ test: install
 demo: install
 	$(DLPOSE) run --preset demo --workdir work/demo --jobs $(JOBS)
 	$(DLPOSE) metrics --preset demo --workdir work/demo
+	@echo "report: work/demo/report/index.html"
 
 reproduce: install
 	$(DLPOSE) run --preset paper --workdir work/paper --jobs $(JOBS)

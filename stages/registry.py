@@ -11,6 +11,7 @@ from stages import (
     downsample,
     ingest,
     path2pose,
+    report,
     score_clips,
     score_smooth,
     simulate,
@@ -33,12 +34,16 @@ STAGES = [
     windows.STAGE,
     path2pose.train.STAGE,
     path2pose.synthesize.STAGE,
+    path2pose.train_baselines.STAGE,
+    path2pose.evaluate.STAGE,
+    report.STAGE,
 ]
 COMMANDS = [
     simulate.COMMAND,
     windows.COMMAND,
     path2pose.train.COMMAND,
     path2pose.synthesize.COMMAND,
+    path2pose.evaluate.COMMAND,
 ]
 BENCHMARKS = [
     simulate.benchmark,

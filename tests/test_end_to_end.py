@@ -37,6 +37,13 @@ train-path2pose:
   head_hidden: 16
   disc_channels: [8, 16, 16, 16, 32]
 synthesize: {n_pieces: 1, n_sequences: 2, n_animations: 1}
+train-baselines: {models: [cnn], epochs: 1, variant_epochs: 1, hidden: 8, layers: 1}
+evaluate:
+  folds: 2
+  classifier_epochs: 1
+  classifier_channels: [4, 8, 8, 8, 8]
+  n_pieces: 1
+report: {n_labelled: 1, labelled_frames: 6, labelled_size: 64, animation_size: 64}
 """
 
 
@@ -65,6 +72,8 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
         "dataset.windows_test",
         "path2pose.path_nmpjpe",
         "path2pose.path_cc",
+        "eval.path2pose.accuracy",
+        "eval.cnn.fdd",
     ):
         assert np.isfinite(metrics[key]), key
     # what the truth lets us check already on a 50 s video
@@ -73,6 +82,7 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
     train = np.load(work / "dataset" / "train.npy", allow_pickle=False)
     assert train.shape[1:] == (40, 22, 2) and len(train) == metrics["dataset.windows_train"]
     assert np.abs(train).max() <= 1.0
+    assert "Tables 1 and 2" in (work / "report" / "index.html").read_text()
 
 
 def test_second_run_is_a_no_op(demo_run, capsys):
@@ -81,6 +91,6 @@ def test_second_run_is_a_no_op(demo_run, capsys):
     capsys.readouterr()
     assert main(["run", "--config", str(config), "--workdir", str(work)]) == 0
     out = capsys.readouterr().out
-    assert "> " not in out and "= synthesize: up to date" in out
+    assert "> " not in out and "= report: up to date" in out
     main(["status", "--config", str(config), "--workdir", str(work)])
     assert "stale" not in capsys.readouterr().out

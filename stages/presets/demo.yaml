@@ -40,3 +40,20 @@ train-path2pose:
   dec_t_hidden: 32
   head_hidden: 32
   disc_channels: [32, 64, 64, 64, 128]
+
+# The comparison models at demo length: the baselines (MSE, cheap) get the epochs the demo's
+# Path2Pose gets; the two GAN variants (each epoch costs about one of Path2Pose) 8 epochs.
+train-baselines:
+  hidden: 64
+  epochs: 60
+  variant_epochs: 8
+  lr: 1.0e-3
+
+# A small classifier, briefly trained; the test larva's windows in all four turns.
+evaluate:
+  folds: 5
+  classifier_epochs: 10
+  classifier_channels: [16, 32, 32, 32, 32]
+  classifier_lr: 1.0e-3
+  rotations: [0, 90, 180, 270]
+  long_stride: 10

@@ -1,0 +1,107 @@
+"""report: the page's sections on a tiny evaluation, and the page in headless Chromium."""
+
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from pipeline.stage import Context
+from stages import posetable, report
+from stages.path2pose import evaluate as ev
+from stages.simulate import body_mask
+from tests.stages.path2pose_fixtures import FAST_EVALUATION, crawl, make_dataset, train_tiny
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+#: The flags the project runs Chromium with: headless, no sandbox (as root), nothing online.
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                  "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync"]  # fmt: skip
+
+
+def frames_and_poses(root: Path, video: str, n: int = 30) -> None:
+    """A `frames` and a `smoothed` artifact for one video: a bright larva on a dark frame."""
+    poses = crawl(n, np.random.default_rng(5), body=40.0) + np.array([60.0, 60.0])
+    frames = root / "frames" / video
+    frames.mkdir(parents=True)
+    rows = []
+    for i, pose in enumerate(poses):
+        image = np.full((160, 160), 30, np.uint8)
+        image[body_mask(pose, 160, 160)] = 200
+        Image.fromarray(image).save(frames / f"{i:06d}.png")
+        rows.append(f"{i},{i * 33},{i / 3:.2f},{i / 3},{i:06d}.png")
+    (frames / "frames.csv").write_text(
+        "frame,source_frame,time_s,target_s,file\n" + "\n".join(rows)
+    )
+    smoothed = root / "smoothed" / video
+    smoothed.mkdir(parents=True)
+    table = posetable.make_table(video, f"{video}_c00", np.arange(n), np.arange(n) / 3, poses)
+    posetable.write(table, smoothed / posetable.FILE_NAME)
+
+
+@pytest.fixture(scope="module")
+def page(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("report")
+    dataset = make_dataset(root / "dataset", n_test_clips=2, frames_per_clip=120)
+    checkpoint = train_tiny(dataset, root / "path2pose")
+    train_tiny(dataset, root / "baselines" / "mann", "mann")
+    evaluation = root / "evaluation"
+    evaluation.mkdir()
+    ev.evaluate(dataset, ev.checkpoints_in(checkpoint, root / "baselines"),
+                ev.Params(**FAST_EVALUATION), evaluation)  # fmt: skip
+    frames_and_poses(root, "larva_a")
+    frames_and_poses(root, "larva_b")
+    out = root / "report"
+    out.mkdir()
+    inputs = {"dataset": dataset, "evaluation": evaluation, "frames": root / "frames",
+              "smoothed": root / "smoothed"}  # fmt: skip
+    ctx = Context(stage="report", params=report.Params(n_labelled=2, labelled_frames=12),
+                  inputs=inputs, outputs={"report": out}, device="cpu", seed=0,
+                  show_progress=False)  # fmt: skip
+    report.run(ctx)
+    return out / report.PAGE
+
+
+def test_the_page_holds_every_section_and_embeds_every_figure(page):
+    text = page.read_text()
+    for section in report.SECTIONS:
+        assert f'id="{section.key}"' in text, section.key
+    # Self-contained: every image is a data URI; nothing is fetched from anywhere.
+    sources = re.findall(r'<img [^>]*src="([^"]{0,30})', text)
+    assert len(sources) == 8 and all(s.startswith("data:image/") for s in sources)
+    assert "http://" not in text and "https://" not in text
+    assert "74.81" in text and "MANN (Zhang H et al., 2018)" in text  # Table 1 beside the paper
+    assert text.count("image/gif") == 5  # 3 animations + 2 labelled videos; 3 PNG figures
+
+
+def test_a_section_without_its_inputs_is_left_out(page):
+    inputs = {"dataset": page.parent.parent / "dataset"}
+    html = report.render(inputs, report.Params())
+    assert 'id="dataset"' in html and 'id="tables"' not in html and 'id="labelled"' not in html
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (.ci/run installs it)")
+def test_the_page_opens_in_headless_chromium_with_every_image_loaded(page, tmp_path):
+    shot = tmp_path / "screenshot.png"
+    common = [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'profile'}",
+              "--enable-logging=stderr", "--v=0"]  # fmt: skip
+    env = {**os.environ, "HOME": str(tmp_path)}
+    dom = subprocess.run([*common, "--dump-dom", page.as_uri()], capture_output=True, text=True,
+                         timeout=120, env=env, check=True)  # fmt: skip
+    n_images = page.read_text().count("<img ")
+    assert f'data-images="{n_images}"' in dom.stdout and 'data-broken="0"' in dom.stdout
+    assert f"All {n_images} figures and animations loaded." in dom.stdout
+    # The page logs nothing when all is well: any console line is an error or a warning.
+    assert "CONSOLE" not in dom.stderr, [ln for ln in dom.stderr.splitlines() if "CONSOLE" in ln]
+    subprocess.run([*common, f"--screenshot={shot}", "--window-size=1280,2400",
+                    "--hide-scrollbars", page.as_uri()], capture_output=True, timeout=120,
+                   env=env, check=True)  # fmt: skip
+    with Image.open(shot) as image:
+        pixels = np.asarray(image.convert("L"), np.float64)
+    assert pixels.shape == (2400, 1280)
+    assert pixels.std() > 20  # text, tables and figures, not a blank page
+    assert (pixels < 128).mean() > 0.01  # dark ink (text, lines) on the page
