@@ -11,8 +11,9 @@ are compared with the real ones:
   the 35 frames, and the share with p < 0.05 (Fig. 5);
 - realism: the 3D-CNN classifier (classifier.py) trained on real vs this model's windows:
   accuracy and FP rate, mean and spread over `folds` grouped folds (Tables 1, 2);
-- FDD: one classifier per fold trained on real vs the pooled windows of all models; the
-  Fréchet distance of its penultimate features, real vs each model's held-out windows.
+- FDD: one classifier per fold trained on real vs the pooled windows of all models (one
+  counterpart per real window, from the models in turn); the Fréchet distance of its
+  penultimate features, held-out real windows vs each model's counterparts of them.
 Long sequences (3.5, Fig. 7): real test sequences of 5 + 35 x n_pieces frames, every
 `long_stride` frames, synthesized recursively by Path2Pose; per piece the path NMPJPE, the body
 length over the real one, and the classifier's accuracy and FP rate on that piece's 40-frame
@@ -371,18 +372,21 @@ def evaluate(
     per_window = pd.concat(per_window, ignore_index=True)
     classifier = pd.DataFrame(classifier_rows)
 
-    # FDD: real vs the pooled synthesized windows of all models, features of held-out folds.
+    # FDD: one classifier per fold on real vs the pooled synthesized windows of all models.
+    # The pooled class holds one counterpart per real window, taken from the models in turn
+    # (balanced classes, and the cost of one model's classifier); the features are then those
+    # of the held-out real windows and of every model's counterparts of them.
     names = list(models)
-    pooled = np.concatenate([synth[n] for n in names])
-    fdd_rows = []
     n = len(real)
+    pooled = np.stack([synth[name] for name in names])[np.arange(n) % len(names), np.arange(n)]
+    fdd_rows = []
 
     def fold_fdd(fold: int, model, test_idx: np.ndarray) -> None:
-        _, features = predict(model, np.concatenate([real, pooled])[test_idx])
-        source = np.where(test_idx < n, -1, (test_idx - n) // n)  # -1 real, else model index
-        real_features = features[source == -1]
-        for i, name in enumerate(names):
-            value = feature_frechet(real_features, features[source == i])
+        held_out = np.unique(test_idx % n)
+        _, real_features = predict(model, real[held_out])
+        for name in names:
+            _, features = predict(model, synth[name][held_out])
+            value = feature_frechet(real_features, features)
             fdd_rows.append({"model": name, "fold": fold, "fdd": value})
 
     cross_validate(real, pooled, real_groups, clf, p.folds, seed, device, on_fold=fold_fdd)

@@ -24,7 +24,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from stages.path2pose.model import AttnCnBlock, Encoder, EncoderLayer, Generator, check_shape
+from stages.path2pose.model import (
+    AttnCnBlock,
+    Encoder,
+    EncoderLayer,
+    Generator,
+    check_shape,
+    length_unit,
+)
 
 
 def bn_affine(norm: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor]:
@@ -200,10 +207,19 @@ class InferenceGenerator(nn.Module):
         # 7. output head.
         self.head = copy.deepcopy(G.head).to(dtype)
 
-    def forward(self, path: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, path: torch.Tensor, init: torch.Tensor, unit: torch.Tensor | None = None
+    ) -> torch.Tensor:
         cfg = self.cfg
         check_shape("path", path, (cfg.n_synth, 2))
         check_shape("init", init, (cfg.n_init, cfg.n_keypoints, 2))
+        if cfg.body_units:
+            scale = length_unit(init, unit)
+            return self._forward(path / scale[:, :, 0], init / scale) * scale
+        return self._forward(path, init)
+
+    def _forward(self, path: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
         b, t = path.shape[:2]
         # The same draw as Generator.forward, in the caller's dtype: the same noise per seed.
         noise = torch.randn(b, t, cfg.noise_dim, device=path.device, dtype=path.dtype)

@@ -80,6 +80,13 @@ class Path2PoseConfig:
     # Discriminator: widths of its five hidden Conv3d layers.
     disc_channels: tuple[int, int, int, int, int] = (128, 256, 256, 256, 512)
     decoder: Decoder = "attn"  # the paper's AttnCnNet; "gcn" / "lstm": the Table 2 variants
+    # The paper feeds windows in one global scale (larvae of every size at once). With
+    # body_units the generator works in units of the larva's own body length: it divides its
+    # inputs by the body length of the initial poses (or by the `unit` it is given: a long
+    # sequence passes its first piece's, for every piece) and multiplies its output back. The
+    # right body length is then the same constant, 1, in every training window, and a
+    # recursion is pulled back to the animal's length instead of drifting (issue 15).
+    body_units: bool = False
 
     def __post_init__(self):
         for name in ("n_init", "n_synth", "pose_hidden", "pose_out", "mix_hidden", "mix_out",
@@ -345,10 +352,19 @@ class Generator(nn.Module):
             nn.Linear(widths[-1], cfg.head_hidden), nn.Tanh(), nn.Linear(cfg.head_hidden, 2)
         )
 
-    def forward(self, path: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, path: torch.Tensor, init: torch.Tensor, unit: torch.Tensor | None = None
+    ) -> torch.Tensor:
         cfg = self.cfg
         check_shape("path", path, (cfg.n_synth, 2))
         check_shape("init", init, (cfg.n_init, cfg.n_keypoints, 2))
+        if cfg.body_units:
+            scale = length_unit(init, unit)
+            return self._forward(path / scale[:, :, 0], init / scale) * scale
+        return self._forward(path, init)
+
+    def _forward(self, path: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
         b, t = path.shape[:2]
         c_pose = self.pose_encoder(init.reshape(b, cfg.n_init, -1))  # (B, 100)
         noise = torch.randn(b, t, cfg.noise_dim, device=path.device, dtype=path.dtype)
@@ -411,6 +427,22 @@ def conv3d_as_2d(conv: nn.Conv3d, x: torch.Tensor) -> torch.Tensor:
     applies, through conv.weight)."""
     weight = conv.weight.squeeze(-1)
     return F.conv2d(x, weight, conv.bias, conv.stride[:2], conv.padding[:2], conv.dilation[:2])
+
+
+def body_lengths(poses: torch.Tensor) -> torch.Tensor:
+    """Body length (...) of poses (..., 22, 2): stages.skeleton.body_length, in torch."""
+    pairs = torch.as_tensor(PAIRS, device=poses.device)
+    mids = 0.5 * (poses[..., pairs[:, 0], :] + poses[..., pairs[:, 1], :])
+    nodes = torch.cat([poses[..., :1, :], mids, poses[..., HEAD : HEAD + 1, :]], dim=-2)
+    return nodes.diff(dim=-2).norm(dim=-1).sum(-1)
+
+
+def length_unit(init: torch.Tensor, unit: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, 1, 1, 1): the unit of body_units, `unit` (B,) or the initial poses' mean body
+    length; kept away from 0 so a degenerate (collapsed) pose cannot divide by zero."""
+    if unit is None:
+        unit = body_lengths(init).mean(dim=1)
+    return unit.to(init.dtype).clamp_min(1e-6).view(-1, 1, 1, 1)
 
 
 def check_shape(name: str, x: torch.Tensor, tail: tuple[int, ...]) -> None:

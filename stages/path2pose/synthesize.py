@@ -46,10 +46,16 @@ from pipeline.command import Command
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
 from stages import drawing
-from stages.path2pose.inference import InferenceGenerator
+from stages.path2pose.inference import inference_model
 from stages.path2pose.metrics import path_cc, path_nmpjpe
-from stages.path2pose.model import Generator, check_shape
-from stages.path2pose.train import CHECKPOINT, config_of, load_checkpoint, load_windows
+from stages.path2pose.model import Generator, body_lengths, check_shape
+from stages.path2pose.train import (
+    CHECKPOINT,
+    generator_of,
+    load_checkpoint,
+    load_windows,
+    model_of,
+)
 from stages.skeleton import HEAD, body_length, centerline
 
 Units = Literal["body_lengths", "px"]
@@ -63,6 +69,9 @@ class Params:
     n_sequences: int = 10  # long test sequences synthesized in mode (a)
     n_animations: int = 3  # of which this many are also drawn as GIFs
     path_file: str | None = None  # mode (b): a polyline CSV / JSON
+    # A built-in drawn meander of this many pieces (0: none): its per-piece body length over
+    # the real initial poses' shows whether long recursions hold the larva's shape.
+    test_path_pieces: int = 10
     path_units: Units = "body_lengths"
     path_smoothing: float = 1.5  # Gaussian sigma (frames) applied to the walked path
     fps: float = 3.0  # GIF frame rate when the dataset card gives none (DLPose: 3 FPS)
@@ -74,6 +83,8 @@ class Params:
         for name in ("n_pieces", "n_sequences"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.test_path_pieces < 0:
+            raise ValueError(f"test_path_pieces must be >= 0, got {self.test_path_pieces}")
         if self.n_animations < 0:
             raise ValueError(f"n_animations must be >= 0, got {self.n_animations}")
         if self.path_smoothing < 0:
@@ -121,11 +132,14 @@ def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> tor
     n_pieces = -(-n_frames // cfg.n_synth)
     path = extend_path(path, init[:, -1, HEAD], n_pieces * cfg.n_synth - n_frames)
     G.eval()
+    # A model in body units keeps the first initial poses' body length as its unit for every
+    # piece: the animal's length, not that of the last synthesized frames.
+    unit = {"unit": body_lengths(init).mean(dim=1)} if cfg.body_units else {}
     frames = [init]
     for k in range(n_pieces):
         offset = init[:, 0, HEAD]  # (B, 2): the head of the first initial frame
         piece = path[:, k * cfg.n_synth : (k + 1) * cfg.n_synth]
-        local = G(piece - offset[:, None], init - offset[:, None, None])
+        local = G(piece - offset[:, None], init - offset[:, None, None], **unit)
         frames.append(local + offset[:, None, None])
         init = frames[-1][:, -cfg.n_init :]
     return torch.cat(frames, dim=1)[:, : cfg.n_init + n_frames]
@@ -200,31 +214,58 @@ def long_test_sequences(
 # ----------------------------------------------------------------- (b) hand-drawn paths
 
 
-def read_polyline(path: str | Path) -> np.ndarray:
-    """Points (P, 2) of a polyline: CSV with columns x, y (or two unnamed columns), or JSON."""
+@dataclass(frozen=True)
+class Polyline:
+    """A hand-drawn path: points (P, 2) and, when the drawing gives them, their times (P,) in
+    seconds (column t); without times the path is walked at the data's speeds."""
+
+    points: np.ndarray
+    times: np.ndarray | None = None
+    name: str = "path"
+
+
+def read_polyline(path: str | Path) -> Polyline:
+    """A polyline from a CSV with columns x, y and optionally t (seconds), or two or three
+    unnamed columns, or JSON (a list of [x, y] or [x, y, t], or {"points": [...]})."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "path file not found")
     try:
         if path.suffix.lower() == ".json":
             doc = json.loads(path.read_text())
-            points = np.asarray(doc["points"] if isinstance(doc, dict) else doc, dtype=np.float64)
+            rows = np.asarray(doc["points"] if isinstance(doc, dict) else doc, dtype=np.float64)
         else:
             table = pd.read_csv(path)
             if not {"x", "y"} <= set(table.columns):
                 table = pd.read_csv(path, header=None)
-                table.columns = ["x", "y", *table.columns[2:]]
-            points = table[["x", "y"]].to_numpy(dtype=np.float64)
+                table.columns = ["x", "y", "t", *table.columns[3:]][: len(table.columns)]
+            columns = ["x", "y", "t"] if "t" in table.columns else ["x", "y"]
+            rows = table[columns].to_numpy(dtype=np.float64)
     except (ValueError, KeyError, TypeError) as exc:
-        raise InputError(path, f"not a polyline (CSV x,y or JSON list of [x, y]): {exc}") from None
-    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2:
-        raise InputError(path, f"a polyline needs at least 2 points (x, y), got {points.shape}")
-    if not np.isfinite(points).all():
+        raise InputError(
+            path, f"not a polyline (CSV x,y[,t] or JSON list of [x, y]): {exc}"
+        ) from None
+    if rows.ndim != 2 or rows.shape[1] not in (2, 3) or len(rows) < 2:
+        raise InputError(path, f"a polyline needs at least 2 points (x, y), got {rows.shape}")
+    if not np.isfinite(rows).all():
         raise InputError(path, "polyline holds NaN or infinite coordinates")
-    keep = np.r_[True, np.linalg.norm(np.diff(points, axis=0), axis=1) > 0]
-    if keep.sum() < 2:
-        raise InputError(path, "polyline has zero length")
-    return points[keep]
+    points, times = rows[:, :2], rows[:, 2] if rows.shape[1] == 3 else None
+    steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    if steps.sum() == 0:
+        raise InputError(path, f"polyline has zero length (all {len(points)} points are equal)")
+    if times is None:
+        # Repeated points carry nothing without times: dropped.
+        keep = np.r_[True, steps > 0]
+        return Polyline(points[keep], None, path.stem)
+    if np.any(np.diff(times) <= 0):
+        bad = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
+        raise InputError(
+            path,
+            f"times (column t) must increase; point {bad} has t = "
+            f"{times[bad]:g} after {times[bad - 1]:g}",
+        )
+    # With times, a repeated point is a pause: kept.
+    return Polyline(points, times - times[0], path.stem)
 
 
 def walk_polyline(
@@ -232,7 +273,7 @@ def walk_polyline(
 ) -> np.ndarray:
     """Head positions (N, 2) walking the polyline from points[0] at a real speed profile.
 
-    Real per-frame head-speed series (n, T) are drawn at random and joined until they cover
+    Real per-frame path-speed series (n, T) are drawn at random and joined until they cover
     the polyline's length; the positions at the cumulative distances are interpolated along
     it, then smoothed with a Gaussian of `smoothing` frames. Position i is frame i + 1 after
     the start (the start is the last initial frame's head).
@@ -249,6 +290,28 @@ def walk_polyline(
         covered += float(chosen.sum())
     distance = np.cumsum(np.concatenate(speeds))
     distance = distance[: int(np.searchsorted(distance, arc[-1])) + 1].clip(max=arc[-1])
+    return _positions(points, arc, distance, smoothing)
+
+
+def walk_timed(
+    points: np.ndarray, times: np.ndarray, fps: float, max_speed: float, smoothing: float
+) -> tuple[np.ndarray, int]:
+    """Head positions (N, 2) at frames 1/fps apart following a polyline drawn with times, and
+    the number of frames whose speed was clipped to max_speed (per frame): a drawn speed above
+    any the data hold is walked at that speed instead, so the walk ends later."""
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+    frame_times = np.arange(1, int(np.ceil(times[-1] * fps)) + 1) / fps
+    wanted = np.diff(np.r_[0.0, np.interp(frame_times, times, arc)])
+    clipped = int((wanted > max_speed).sum())
+    steps = list(np.minimum(wanted, max_speed))
+    distance = np.cumsum(steps)
+    if distance[-1] < arc[-1]:  # clipping left a rest of the path: walk it at max_speed
+        extra = int(np.ceil((arc[-1] - distance[-1]) / max_speed))
+        distance = np.r_[distance, distance[-1] + max_speed * np.arange(1, extra + 1)]
+    return _positions(points, arc, distance.clip(max=arc[-1]), smoothing), clipped
+
+
+def _positions(points, arc, distance, smoothing: float) -> np.ndarray:
     walked = np.stack([np.interp(distance, arc, points[:, i]) for i in range(2)], axis=1)
     if smoothing > 0:
         # Smooth with the start point in front, so that the path leaves it continuously.
@@ -269,23 +332,65 @@ def face_path(init: np.ndarray, start: np.ndarray, direction: np.ndarray) -> np.
     return ((init - pivot) @ rotation.T + start).astype(np.float32)
 
 
+def speeds_of(data: dict, warn=lambda message: None) -> np.ndarray:
+    """The checkpoint's per-frame path-speed series; an older checkpoint holds the raw head
+    speeds instead, about twice the larva's progress: used, with a warning."""
+    if "path_speeds" in data:
+        return data["path_speeds"].numpy().astype(np.float64)
+    warn(
+        "checkpoint from an older dlpose: it holds raw head speeds (about twice a larva's "
+        "progress along its path); a drawn path is walked too fast. Retrain to fix."
+    )
+    return data["head_speeds"].numpy().astype(np.float64)
+
+
 def drawn_path_inputs(
-    points: np.ndarray, units: Units, data: dict, rng: np.random.Generator, smoothing: float
+    line: Polyline,
+    units: Units,
+    data: dict,
+    rng: np.random.Generator,
+    smoothing: float,
+    fps: float,
+    warn=lambda message: None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(init (5, 22, 2), guide (N, 2)) in model units for a polyline in body lengths or px."""
-    points = points * data["body_length"] if units == "body_lengths" else points / data["scale"]
-    guide = walk_polyline(points, data["head_speeds"].numpy().astype(np.float64), rng, smoothing)
+    unit = data["body_length"] if units == "body_lengths" else 1 / data["scale"]
+    points = line.points * unit
+    speeds = speeds_of(data, warn)
+    if line.times is None:
+        guide = walk_polyline(points, speeds, rng, smoothing)
+    else:
+        fastest = float(data.get("max_path_speed", np.quantile(speeds, 0.995)))
+        guide, clipped = walk_timed(points, line.times, fps, fastest, smoothing)
+        if clipped:
+            per_s = fastest * fps / data["body_length"]
+            warn(
+                f"{line.name}: {clipped} of its frames are drawn faster than any larva of the "
+                f"data crawls ({per_s:.3g} body lengths/s); walked at that speed instead, so "
+                f"the walk lasts {len(guide) / fps:.1f} s, not {line.times[-1]:.1f} s"
+            )
     init_poses = data["init_poses"].numpy()
     init = init_poses[rng.integers(len(init_poses))]
     direction = points[1] - points[0]
     return face_path(init, points[0], direction), guide.astype(np.float32)
 
 
+def test_polyline(pieces: int, data: dict, n_synth: int) -> Polyline:
+    """A built-in drawn path for the morphology check: a meander in body lengths (turns of
+    about 60 degrees every 3 body lengths), long enough for `pieces` pieces at the data's
+    typical progress speed."""
+    speed = float(np.median(speeds_of(data).mean(axis=1))) / data["body_length"]
+    length = 1.5 * pieces * n_synth * speed  # body lengths; the walk is cut to `pieces`
+    x = np.linspace(0, length, 200)
+    return Polyline(np.stack([x, 1.2 * np.sin(2 * np.pi * x / 6)], axis=1), None, "test_path")
+
+
 # ----------------------------------------------------------------------------- outputs
 
 
-def write_gif(path: Path, poses: np.ndarray, guide: np.ndarray, fps: float,
-              real: np.ndarray | None = None) -> None:  # fmt: skip
+def write_gif(
+    path: Path, poses: np.ndarray, guide: np.ndarray, fps: float, real: np.ndarray | None = None
+) -> None:
     """An animation of a synthesized sequence (T, 22, 2) along its guide (the larva drawn as in
     stages/drawing.py: contour, segment lines, head, guide, head trace, time, scale bar); with
     `real`, its real counterpart on the left, side by side on one scale."""
@@ -297,34 +402,74 @@ def write_gif(path: Path, poses: np.ndarray, guide: np.ndarray, fps: float,
 
 
 def load_generator(
-    checkpoint: str | Path, device: str = "cpu", precision: Precision = "fp32"
-) -> tuple[InferenceGenerator, dict]:
-    """The trained generator of a checkpoint (its own config) as an InferenceGenerator in the
-    given precision, and the checkpoint's data facts."""
+    checkpoint: str | Path,
+    device: str = "cpu",
+    precision: Precision = "fp32",
+    warn=lambda message: None,
+) -> tuple[nn.Module, dict]:
+    """The trained generator of a checkpoint (its own config) as its fastest eval function in
+    the given precision (inference_model), and the checkpoint's data facts."""
     ckpt = load_checkpoint(checkpoint)
-    G = Generator(config_of(ckpt))
-    G.load_state_dict(ckpt["generator"])
-    return InferenceGenerator(G.to(device).eval(), DTYPES[precision]), ckpt["data"]
+    G = generator_of(ckpt, checkpoint, warn)
+    if not isinstance(G, Generator):
+        raise InputError(
+            checkpoint, f"holds a {model_of(ckpt)} baseline; synthesis needs a Path2Pose generator"
+        )
+    return inference_model(G.to(device), DTYPES[precision]), ckpt["data"]
+
+
+def pad_guides(guides: list[np.ndarray], start: np.ndarray) -> np.ndarray:
+    """Guides of several lengths (N_i, 2) as one batch (B, max N, 2): each shorter one is
+    extended along its own last direction (extend_path), to be cut again after synthesis."""
+    longest = max(len(g) for g in guides)
+    out = []
+    for guide, first in zip(guides, start, strict=True):
+        path = torch.from_numpy(guide.astype(np.float32))[None]
+        out.append(extend_path(path, torch.from_numpy(first)[None], longest - len(guide))[0])
+    return torch.stack(out).numpy()
 
 
 def synthesize_drawn(
-    G: nn.Module, data: dict, points: np.ndarray, units: Units, rng: np.random.Generator,
-    smoothing: float, warn=lambda message: None,
-) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """(poses (5 + N, 22, 2), guide (N, 2)) in model units for a hand-drawn polyline: every
-    frame of the walked path is synthesized (see synthesize_long for a partial last piece)."""
-    init, guide = drawn_path_inputs(points, units, data, rng, smoothing)
+    G: nn.Module,
+    data: dict,
+    lines: list[Polyline],
+    units: Units,
+    rng: np.random.Generator,
+    smoothing: float,
+    fps: float,
+    warn=lambda message: None,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """[(poses (5 + N, 22, 2), guide (N, 2))] in model units for hand-drawn polylines, all in
+    one batched recursion: every frame of each walked path is synthesized (see
+    synthesize_long for a partial last piece; paths shorter than the longest are extended
+    and cut the same way)."""
+    inputs = [drawn_path_inputs(line, units, data, rng, smoothing, fps, warn) for line in lines]
     n_synth = G.cfg.n_synth
-    whole, rest = divmod(len(guide), n_synth)
-    if rest:
-        warn(f"drawn path: {len(guide)} frames = {whole} whole {n_synth}-frame piece(s) + "
-             f"{rest}; the last piece's guide is extended by {n_synth - rest} frames along the "
-             "path's last direction and its output cut where the path ends")  # fmt: skip
+    for line, (_, guide) in zip(lines, inputs, strict=True):
+        whole, rest = divmod(len(guide), n_synth)
+        if rest:
+            warn(
+                f"{line.name}: {len(guide)} frames = {whole} whole {n_synth}-frame piece(s) + "
+                f"{rest}; the last piece's guide is extended by {n_synth - rest} frames along "
+                "the path's last direction and its output cut where the path ends"
+            )
     device = next(G.parameters()).device
-    poses = synthesize_long(
-        G, torch.from_numpy(init)[None].to(device), torch.from_numpy(guide)[None].to(device)
+    init = np.stack([i for i, _ in inputs])
+    guides = pad_guides([g for _, g in inputs], init[:, -1, HEAD])
+    poses = (
+        synthesize_long(G, torch.from_numpy(init).to(device), torch.from_numpy(guides).to(device))
+        .cpu()
+        .numpy()
     )
-    return poses[0].cpu().numpy(), guide
+    return [(poses[i, : G.cfg.n_init + len(g)], g) for i, (_, g) in enumerate(inputs)]
+
+
+def drawn_length_ratios(poses: np.ndarray, n_init: int, n_synth: int) -> np.ndarray:
+    """Per piece: the synthesized body length over the initial poses' (the real larva's)."""
+    reference = float(body_length(poses[:n_init]).mean())
+    n_pieces = -(-(len(poses) - n_init) // n_synth)
+    pieces = [poses[n_init + k * n_synth : n_init + (k + 1) * n_synth] for k in range(n_pieces)]
+    return np.array([body_length(piece).mean() / reference for piece in pieces])
 
 
 def run(ctx: Context) -> None:
@@ -365,12 +510,32 @@ def run(ctx: Context) -> None:
     for piece, group in scores.groupby("piece"):
         ctx.metric(f"synthesize.piece{piece}_path_nmpjpe", group["path_nmpjpe"].mean())
         ctx.metric(f"synthesize.piece{piece}_body_length_ratio", group["body_length_ratio"].mean())
-    # (b) a hand-drawn path.
+    # (b) the built-in test path (morphology over many pieces) and a hand-drawn path.
+    if p.test_path_pieces:
+        line = test_polyline(p.test_path_pieces, data, cfg.n_synth)
+        [(poses, drawn)] = synthesize_drawn(
+            G, data, [line], "body_lengths", ctx.rng, p.path_smoothing, fps
+        )
+        frames = cfg.n_init + p.test_path_pieces * cfg.n_synth
+        if len(poses) < frames:
+            raise InputError(
+                table_file,
+                f"the built-in test path came out shorter than {p.test_path_pieces} pieces",
+            )
+        poses, drawn = poses[:frames], drawn[: frames - cfg.n_init]
+        ratios = drawn_length_ratios(poses, cfg.n_init, cfg.n_synth)
+        np.save(out / "test_path_synth.npy", poses[None] * scale)
+        np.save(out / "test_path_guide.npy", drawn[None] * scale)
+        write_gif(out / "test_path.gif", poses * scale, drawn * scale, fps)
+        k = p.test_path_pieces
+        ctx.metric(f"synthesize.drawn{k}_body_length_ratio_min", ratios.min())
+        ctx.metric(f"synthesize.drawn{k}_body_length_ratio_max", ratios.max())
     if p.path_file:
-        points = read_polyline(p.path_file)
+        line = read_polyline(p.path_file)
         try:
-            poses, drawn = synthesize_drawn(G, data, points, p.path_units, ctx.rng,
-                                            p.path_smoothing, ctx.warn)  # fmt: skip
+            [(poses, drawn)] = synthesize_drawn(
+                G, data, [line], p.path_units, ctx.rng, p.path_smoothing, fps, ctx.warn
+            )
         except ValueError as exc:
             raise InputError(p.path_file, str(exc)) from None
         np.save(out / "drawn_synth.npy", poses[None] * scale)
@@ -400,11 +565,17 @@ STAGE = Stage(
 
 def _configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", type=Path, required=True, help="a path2pose checkpoint.pt")
-    parser.add_argument("--path", type=Path, required=True, help="polyline CSV (x,y) or JSON")
+    parser.add_argument(
+        "--path",
+        type=Path,
+        required=True,
+        action="append",
+        help="polyline CSV (x,y[,t]) or JSON; repeat it to synthesize several paths in one batch",
+    )
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--units", choices=["body_lengths", "px"], default="body_lengths")
     parser.add_argument("--smoothing", type=float, default=Params.path_smoothing)
-    parser.add_argument("--fps", type=float, default=None, help="GIF rate (default: the data's)")
+    parser.add_argument("--fps", type=float, default=None, help="frame rate (default: the data's)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--precision", choices=sorted(DTYPES), default=Params.precision)
@@ -412,21 +583,30 @@ def _configure(parser: argparse.ArgumentParser) -> None:
 
 def _run_command(args: argparse.Namespace) -> int:
     torch.manual_seed(args.seed)
-    G, data = load_generator(args.checkpoint, args.device, args.precision)
-    points = read_polyline(args.path)
-    try:
-        poses, guide = synthesize_drawn(G, data, points, args.units,
-                                        np.random.default_rng(args.seed), args.smoothing,
-                                        print)  # fmt: skip
-    except ValueError as exc:
-        raise InputError(args.path, str(exc)) from None
-    args.out.mkdir(parents=True, exist_ok=True)
-    scale = data["scale"]
-    np.save(args.out / "poses.npy", poses * scale)
-    np.save(args.out / "guide.npy", guide * scale)
+    G, data = load_generator(args.checkpoint, args.device, args.precision, warn=print)
+    lines = [read_polyline(path) for path in args.path]
+    names = [line.name for line in lines]
+    if len(set(names)) < len(names):
+        raise InputError(
+            args.path[0],
+            f"two path files share the name {sorted(n for n in names if names.count(n) > 1)[0]!r}",
+        )
     fps = args.fps or data.get("fps") or Params.fps
-    write_gif(args.out / "animation.gif", poses * scale, guide * scale, fps)
-    print(f"wrote {len(poses)} frames ({data['units']}) to {args.out}")
+    try:
+        results = synthesize_drawn(
+            G, data, lines, args.units, np.random.default_rng(args.seed), args.smoothing, fps, print
+        )
+    except ValueError as exc:
+        raise InputError(args.path[0], str(exc)) from None
+    scale = data["scale"]
+    for line, (poses, guide) in zip(lines, results, strict=True):
+        # One path: its files in --out; several: one folder per path, named after its file.
+        out = args.out if len(lines) == 1 else args.out / line.name
+        out.mkdir(parents=True, exist_ok=True)
+        np.save(out / "poses.npy", poses * scale)
+        np.save(out / "guide.npy", guide * scale)
+        write_gif(out / "animation.gif", poses * scale, guide * scale, fps)
+        print(f"wrote {len(poses)} frames ({data['units']}) to {out}")
     return 0
 
 

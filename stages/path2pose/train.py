@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 import torch
 import torch.nn.functional as F
+from scipy.ndimage import gaussian_filter1d
 
 from pipeline.command import Command
 from pipeline.config import build_params, parse_set
@@ -50,9 +51,13 @@ SECTION = "train-path2pose"
 CHECKPOINT = "checkpoint.pt"
 HISTORY = "history.csv"
 CHECKPOINT_FORMAT = "dlpose.path2pose/1"
-#: Real head-speed series and initial pose sequences kept in the checkpoint for synthesis.
+#: Real path-speed series and initial pose sequences kept in the checkpoint for synthesis.
 N_SPEED_SERIES = 2048
 N_INIT_POSES = 64
+#: Smoothing of the head path before its speed is taken as the larva's progress (seconds;
+#: at DLPose's 3 FPS 3 frames, about half a stride: the head's sideways sweeps average out).
+PROGRESS_SMOOTHING_S = 1.0
+DEFAULT_FPS = 3.0  # DLPose's rate, for a dataset whose card gives none
 
 
 @dataclass(frozen=True)
@@ -134,10 +139,20 @@ def load_windows(folder: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     return arrays[0], arrays[1], facts
 
 
+def path_speeds(windows: np.ndarray, fps: float | None) -> np.ndarray:
+    """Per-frame speed (n, T - 1) at which a larva progresses along its path: the speed of its
+    head path smoothed over PROGRESS_SMOOTHING_S. The raw head speed is about twice as high
+    (0.042 against 0.024 body lengths per frame on the demo's data): most of it is the head's
+    sideways sweeps and jitter, not progress, and a drawn path walked at it is crawled at twice
+    a larva's pace; the model answers such a guide by collapsing the body (issue 15)."""
+    sigma = PROGRESS_SMOOTHING_S * (fps or DEFAULT_FPS)
+    heads = gaussian_filter1d(windows[:, :, HEAD].astype(np.float64), sigma, axis=1, mode="nearest")
+    return np.linalg.norm(np.diff(heads, axis=1), axis=-1)
+
+
 def data_summary(train: np.ndarray, facts: dict, rng: np.random.Generator) -> dict:
     """What synthesis needs from the data, stored in the checkpoint so that it stands alone."""
-    heads = train[:, :, HEAD]
-    speeds = np.linalg.norm(np.diff(heads, axis=1), axis=-1)  # (n, 39) per-frame head speed
+    speeds = path_speeds(train, facts.get("fps"))
     pick = rng.choice(len(train), size=min(N_SPEED_SERIES, len(train)), replace=False)
     init_pick = rng.choice(len(train), size=min(N_INIT_POSES, len(train)), replace=False)
     return {
@@ -145,7 +160,10 @@ def data_summary(train: np.ndarray, facts: dict, rng: np.random.Generator) -> di
         "units": str(facts.get("units", "px")),
         "fps": None if facts.get("fps") is None else float(facts["fps"]),
         "body_length": float(np.median(body_length(train[:, ::8]))),
-        "head_speeds": torch.from_numpy(speeds[np.sort(pick)].astype(np.float32)),
+        "path_speeds": torch.from_numpy(speeds[np.sort(pick)].astype(np.float32)),
+        # The fastest progress seen in the data (99.5th percentile of per-frame speeds): a
+        # drawn path with its own timing is clipped to it.
+        "max_path_speed": float(np.quantile(speeds, 0.995)),
         "init_poses": torch.from_numpy(train[np.sort(init_pick), :5].copy()),
     }
 
@@ -183,8 +201,13 @@ class Trainer:
     with the MSE pose loss alone (the paper's baselines), with no discriminator.
     """
 
-    def __init__(self, params: Params, device: str, generator: torch.nn.Module | None = None,
-                 adversarial: bool = True):  # fmt: skip
+    def __init__(
+        self,
+        params: Params,
+        device: str,
+        generator: torch.nn.Module | None = None,
+        adversarial: bool = True,
+    ):
         self.params, self.device = params, torch.device(device)
         self.cfg = params.model_config()
         self.G = (generator if generator is not None else Generator(self.cfg)).to(self.device)
@@ -285,11 +308,16 @@ class Trainer:
         return np.concatenate(out)
 
     def _parts(self) -> dict:
-        parts = {"generator": self.G, "opt_g": self.opt_g, "sched_g": self.sched_g,
-                 "scaler_g": self.scaler_g}  # fmt: skip
+        parts = {
+            "generator": self.G,
+            "opt_g": self.opt_g,
+            "sched_g": self.sched_g,
+            "scaler_g": self.scaler_g,
+        }
         if self.D is not None:
-            parts.update(discriminator=self.D, opt_d=self.opt_d, sched_d=self.sched_d,
-                         scaler_d=self.scaler_d)  # fmt: skip
+            parts.update(
+                discriminator=self.D, opt_d=self.opt_d, sched_d=self.sched_d, scaler_d=self.scaler_d
+            )
         return parts
 
     def state(self) -> dict:
@@ -333,9 +361,17 @@ def load_checkpoint(path: str | Path) -> dict:
     return ckpt
 
 
+def missing_fields(ckpt: dict, cls: type = Path2PoseConfig) -> dict:
+    """Model fields an older checkpoint does not store, with the defaults they are taken as
+    (the behaviour it was trained with: each new field's default is the old behaviour)."""
+    known = {f.name: f.default for f in fields(cls)}
+    return {name: value for name, value in known.items() if name not in ckpt["config"]}
+
+
 def check_config(ckpt: dict, cfg: Path2PoseConfig, path: str | Path) -> None:
-    """InputError naming every model field in which the checkpoint differs from cfg."""
-    stored = ckpt["config"]
+    """InputError naming every model field in which the checkpoint differs from cfg (a field
+    an older checkpoint lacks counts as its default)."""
+    stored = {**missing_fields(ckpt, type(cfg)), **ckpt["config"]}
     wanted = asdict(cfg)
     diffs = []
     for name in sorted(set(stored) | set(wanted)):
@@ -348,8 +384,15 @@ def check_config(ckpt: dict, cfg: Path2PoseConfig, path: str | Path) -> None:
         raise InputError(path, "model config does not match the checkpoint: " + "; ".join(diffs))
 
 
-def config_of(ckpt: dict) -> Path2PoseConfig:
+def config_of(ckpt: dict, path: str | Path = "checkpoint") -> Path2PoseConfig:
+    """The checkpoint's Path2Pose config; InputError for fields this dlpose does not know."""
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["config"].items()}
+    unknown = sorted(set(values) - {f.name for f in fields(Path2PoseConfig)})
+    if unknown:
+        raise InputError(
+            path,
+            f"model fields unknown to this dlpose: {', '.join(unknown)} (made by a newer version?)",
+        )
     return Path2PoseConfig(**values)
 
 
@@ -358,9 +401,19 @@ def model_of(ckpt: dict) -> str:
     return ckpt.get("model", "path2pose")
 
 
-def generator_of(ckpt: dict, path: str | Path = "checkpoint") -> torch.nn.Module:
-    """The trained generator (Path2Pose, a variant or a baseline) of a checkpoint, eval mode."""
+def generator_of(
+    ckpt: dict, path: str | Path = "checkpoint", warn: Callable[[str], None] = lambda m: None
+) -> torch.nn.Module:
+    """The trained generator (Path2Pose, a variant or a baseline) of a checkpoint, eval mode;
+    a checkpoint from an older dlpose is loaded with the fields it lacks named in a warning."""
     name = model_of(ckpt)
+    cls = Path2PoseConfig if name in baselines.VARIANTS else BaselineConfig
+    missing = missing_fields(ckpt, cls)
+    if missing:
+        taken = ", ".join(f"{k} = {v!r}" for k, v in missing.items())
+        warn(f"{path}: a checkpoint from an older dlpose; its model lacks {taken} (taken so)")
+    if name in baselines.VARIANTS:
+        config_of(ckpt, path)  # unknown fields: a clear error
     try:
         G = baselines.build(name, ckpt["config"])
         G.load_state_dict(ckpt["generator"])
@@ -406,11 +459,14 @@ def train(
     warn: Callable[[str], None] = lambda message: None,
     model: str = "path2pose",
     model_cfg: Path2PoseConfig | BaselineConfig | None = None,
+    warm_start: dict | None = None,
 ) -> tuple[Trainer, list[dict]]:
     """Train (or resume) to params.epochs; write out/checkpoint.pt and out/history.csv.
 
     `model` names the model of the comparison (stages/path2pose/baselines.py) and `model_cfg`
     its sizes (default: Path2Pose at params' sizes); the baselines train with the MSE pose loss.
+    `warm_start` (a Path2Pose checkpoint) starts a fresh run from its discriminator and from
+    every generator weight outside the decoder (a decoder variant keeps Path2Pose's encoders).
     All randomness (weights, noise, dropout, batch order) comes from `seed` through torch
     generators whose states are checkpointed, so a resumed run continues bit-identically on
     the CPU. The caller's global torch RNG state is left as it was.
@@ -435,6 +491,16 @@ def train(
         if hasattr(generator, "fit"):  # the MANN's gating features, from the training frames
             generator.fit(train_windows)
         trainer = Trainer(params, device, generator, baselines.is_adversarial(model))
+        if warm_start is not None and ckpt is None:
+            own = trainer.G.state_dict()
+            shared = {
+                k: v
+                for k, v in warm_start["generator"].items()
+                if not k.startswith("blocks.") and k in own and own[k].shape == v.shape
+            }
+            trainer.G.load_state_dict(shared, strict=False)
+            if trainer.D is not None:
+                trainer.D.load_state_dict(warm_start["discriminator"])
         history: list[dict] = []
         first_epoch = 1
         if ckpt is not None:
@@ -462,13 +528,20 @@ def train(
                 trainer.sched_d.step()
             d_loss, g_adv, g_path = np.mean(losses, axis=0)
             scores = evaluate_windows(trainer, val, batch)
-            history.append({
-                "epoch": epoch, "d_loss": float(d_loss), "g_loss_adv": float(g_adv),
-                "g_loss_path": float(g_path),
-                "val_path_mse": scores["path_mse"], "val_path_nmpjpe": scores["path_nmpjpe"],
-                "val_path_cc": scores["path_cc"], "lr_g": lr_g, "lr_d": lr_d,
-                "seconds": time.perf_counter() - started,
-            })  # fmt: skip
+            history.append(
+                {
+                    "epoch": epoch,
+                    "d_loss": float(d_loss),
+                    "g_loss_adv": float(g_adv),
+                    "g_loss_path": float(g_path),
+                    "val_path_mse": scores["path_mse"],
+                    "val_path_nmpjpe": scores["path_nmpjpe"],
+                    "val_path_cc": scores["path_cc"],
+                    "lr_g": lr_g,
+                    "lr_d": lr_d,
+                    "seconds": time.perf_counter() - started,
+                }
+            )
             pd.DataFrame(history).to_csv(out / HISTORY, index=False)
             if epoch % params.checkpoint_every == 0 or epoch == params.epochs:
                 ckpt = {
@@ -494,13 +567,23 @@ def run(ctx: Context) -> None:
     torch.set_num_threads(min(torch.get_num_threads(), os.cpu_count() or 1))
     train_windows, test_windows, facts = load_windows(ctx.inputs["dataset"])
     data = data_summary(train_windows, facts, ctx.rng)
-    ctx.log.info("train-path2pose: %d train / %d test windows on %s",
-                 len(train_windows), len(test_windows), ctx.device)  # fmt: skip
+    ctx.log.info(
+        "train-path2pose: %d train / %d test windows on %s",
+        len(train_windows),
+        len(test_windows),
+        ctx.device,
+    )
     trainer, history = train(
-        train_windows, test_windows, params, ctx.out, device=ctx.device, seed=ctx.seed,
-        data=data, progress=lambda it, n, desc: ctx.progress(it, total=n, desc=desc),
+        train_windows,
+        test_windows,
+        params,
+        ctx.out,
+        device=ctx.device,
+        seed=ctx.seed,
+        data=data,
+        progress=lambda it, n, desc: ctx.progress(it, total=n, desc=desc),
         warn=ctx.warn,
-    )  # fmt: skip
+    )
     # The paper's path figures, on all test windows: real first 5 frames + real head path.
     scores = evaluate_windows(trainer, test_windows, params.batch_size)
     ctx.metric("path2pose.path_nmpjpe", scores["path_nmpjpe"])
@@ -531,8 +614,13 @@ def _configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=None)
     parser.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                        help="any Params field, as YAML (dec_widths=[16,8])")  # fmt: skip
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="any Params field, as YAML (dec_widths=[16,8])",
+    )
 
 
 def _command_params(args: argparse.Namespace) -> Params:
@@ -562,8 +650,16 @@ def _run_command(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     train_windows, test_windows, facts = load_windows(args.dataset)
     data = data_summary(train_windows, facts, np.random.default_rng(args.seed))
-    train(train_windows, test_windows, params, args.out, device=args.device, seed=args.seed,
-          data=data, warn=print)  # fmt: skip
+    train(
+        train_windows,
+        test_windows,
+        params,
+        args.out,
+        device=args.device,
+        seed=args.seed,
+        data=data,
+        warn=print,
+    )
     print(f"wrote {args.out / CHECKPOINT}")
     return 0
 

@@ -2,7 +2,8 @@
 
 The decoder variants (LSTM, GCN; paper Table 2) take the trained Path2Pose's sizes and
 training settings from its checkpoint, with only the decoder replaced, and train as it did
-(LSGAN + path loss) for `variant_epochs`; the baselines (CNN, RNN, MANN; Table 1) train with
+(LSGAN + path loss) for `variant_epochs` (from scratch, or with `variant_warm_start` from its
+encoders and discriminator); the baselines (CNN, RNN, MANN; Table 1) train with
 the MSE pose loss for `epochs` at learning rate `lr`, Path2Pose's batch size and schedule.
 All through the one trainer of stages/path2pose/train.py.
 
@@ -43,6 +44,10 @@ class Params(BaselineConfig):
     epochs: int = 20000  # the baselines; the paper trains every model 20,000 epochs
     variant_epochs: int = 20000  # the decoder variants (GAN training, as Path2Pose)
     lr: float = 1e-4  # the baselines' Adam learning rate (the variants use Path2Pose's)
+    # The paper trains the variants from scratch. A warm start takes the trained Path2Pose's
+    # discriminator and every generator weight outside the decoder, so that a short training
+    # compares decoders on equal encoders instead of measuring training length.
+    variant_warm_start: bool = False
 
     def __post_init__(self):
         super().__post_init__()
@@ -81,6 +86,7 @@ def run(ctx: Context) -> None:
         else:
             params = replace(trained, epochs=p.epochs, lr_g=p.lr, resume=None)
         cfg = baselines.model_config(name, path2pose_cfg, p.baseline_config())
+        warm = ckpt if adversarial and p.variant_warm_start else None
         out = ctx.out / name
         out.mkdir()
         started = time.perf_counter()
@@ -96,6 +102,7 @@ def run(ctx: Context) -> None:
             warn=ctx.warn,
             model=name,
             model_cfg=cfg,
+            warm_start=warm,
         )
         seconds = time.perf_counter() - started
         scores = evaluate_windows(trainer, test_windows, params.batch_size)

@@ -77,3 +77,9 @@ def test_inference_path_is_a_copy_and_checks_shapes():
     assert torch.equal(torch.get_rng_state(), state)  # building it draws no random numbers
     with pytest.raises(ValueError, match=r"init must have shape \(B, 5, 22, 2\)"):
         fast(torch.zeros(1, 35, 2), torch.zeros(1, 4, 22, 2))
+
+
+def test_fast_path_in_body_units_is_the_eval_generator():
+    G = trained_looking(Path2PoseConfig(**{**TINY, "body_units": True}))
+    fast = InferenceGenerator(G)
+    torch.testing.assert_close(outputs(fast, seed=3), outputs(G, seed=3), rtol=1e-4, atol=1e-5)

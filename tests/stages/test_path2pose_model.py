@@ -12,12 +12,13 @@ from stages.path2pose.model import (
     Generator,
     Path2PoseConfig,
     TemporalConv,
+    body_lengths,
     count_parameters,
     sinusoid_table,
 )
 from stages.path2pose.train import Params
-from stages.skeleton import to_grid
-from tests.stages.path2pose_fixtures import TINY_CONFIG
+from stages.skeleton import body_length, to_grid
+from tests.stages.path2pose_fixtures import TINY, TINY_CONFIG, crawl, windows_of
 
 
 def test_paper_sizes_have_the_published_parameter_counts():
@@ -153,3 +154,25 @@ def test_discriminator_2d_evaluation_is_its_3d_conv_stack():
         score = D(poses, path)
         expected = D.net(seen["x"]).reshape(-1)
     torch.testing.assert_close(score, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_body_units_make_the_generator_scale_equivariant():
+    """In body units the model sees every larva at length 1: a larva twice as long, on a path
+    twice as long, gets exactly twice the poses (same noise)."""
+    torch.manual_seed(0)
+    G = Generator(Path2PoseConfig(**{**TINY, "body_units": True})).eval()
+    rng = np.random.default_rng(0)
+    window = torch.from_numpy(windows_of(crawl(60, rng))[:2].astype(np.float32))
+    path, init = window[:, 5:, 11], window[:, :5]
+    torch.manual_seed(1)
+    once = G(path, init)
+    torch.manual_seed(1)
+    twice = G(2 * path, 2 * init)
+    torch.testing.assert_close(twice, 2 * once, rtol=1e-5, atol=1e-5)
+    # An explicit unit replaces the initial poses' own body length.
+    length = body_lengths(init).mean(dim=1)
+    torch.manual_seed(1)
+    torch.testing.assert_close(G(path, init, unit=length), once)
+    assert torch.allclose(
+        body_lengths(init[:, 0]), torch.from_numpy(body_length(init[:, 0].numpy()))
+    )

@@ -14,7 +14,7 @@ from pipeline.errors import InputError
 from pipeline.stage import Context
 from stages.path2pose import synthesize as sy
 from stages.path2pose import train as tr
-from stages.path2pose.model import Generator
+from stages.path2pose.model import Generator, Path2PoseConfig, body_lengths
 from stages.skeleton import HEAD
 from tests.stages.path2pose_fixtures import TINY, TINY_CONFIG, crawl, make_dataset, windows_of
 
@@ -35,16 +35,17 @@ def trained(tmp_path_factory) -> tuple[Path, Path]:
 class Spy(torch.nn.Module):
     """A generator that records what it is given (and answers with a real tiny generator)."""
 
-    def __init__(self):
+    def __init__(self, body_units: bool = False):
         super().__init__()
         torch.manual_seed(0)
-        self.inner = Generator(TINY_CONFIG)
+        self.inner = Generator(Path2PoseConfig(**{**TINY, "body_units": body_units}))
         self.cfg = self.inner.cfg
-        self.calls = []
+        self.calls, self.units = [], []
 
-    def forward(self, path, init):
-        out = self.inner(path, init)
+    def forward(self, path, init, unit=None):
+        out = self.inner(path, init, unit)
         self.calls.append((path.clone(), init.clone(), out.clone()))
+        self.units.append(unit)
         return out
 
 
@@ -88,6 +89,17 @@ def test_a_path_of_36_frames_is_walked_to_its_end():
         sy.synthesize_long(G, init, path[:, :0])
 
 
+def test_a_body_unit_model_keeps_the_first_pieces_length_for_every_piece():
+    G = Spy(body_units=True)
+    init = torch.from_numpy(
+        windows_of(crawl(60, np.random.default_rng(0)))[:1, :5].astype(np.float32)
+    )
+    path = init[:, -1:, HEAD] + torch.arange(1, 71)[None, :, None] * torch.tensor([0.05, 0.0])
+    sy.synthesize_long(G, init, path)
+    first = body_lengths(init).mean(dim=1)
+    assert len(G.units) == 2 and all(torch.equal(u, first) for u in G.units)
+
+
 def test_bad_shapes_are_clear_errors():
     G = Generator(TINY_CONFIG)
     with pytest.raises(
@@ -123,16 +135,50 @@ def test_long_test_sequences_come_from_one_clip_and_do_not_overlap():
 
 def test_read_polyline_csv_json_and_bad_files(tmp_path):
     (tmp_path / "a.csv").write_text("x,y\n0,0\n3,4\n3,4\n6,8\n")
-    np.testing.assert_array_equal(sy.read_polyline(tmp_path / "a.csv"), [[0, 0], [3, 4], [6, 8]])
+    line = sy.read_polyline(tmp_path / "a.csv")
+    np.testing.assert_array_equal(line.points, [[0, 0], [3, 4], [6, 8]])  # repeat dropped
+    assert line.times is None and line.name == "a"
     (tmp_path / "b.csv").write_text("0,0\n1,1\n")
-    np.testing.assert_array_equal(sy.read_polyline(tmp_path / "b.csv"), [[0, 0], [1, 1]])
+    np.testing.assert_array_equal(sy.read_polyline(tmp_path / "b.csv").points, [[0, 0], [1, 1]])
     (tmp_path / "c.json").write_text(json.dumps({"points": [[0, 0], [2, 0]]}))
-    np.testing.assert_array_equal(sy.read_polyline(tmp_path / "c.json"), [[0, 0], [2, 0]])
+    np.testing.assert_array_equal(sy.read_polyline(tmp_path / "c.json").points, [[0, 0], [2, 0]])
+    # With times a repeated point is a pause, and kept.
+    (tmp_path / "t.csv").write_text("x,y,t\n0,0,1\n2,0,3\n2,0,5\n")
+    timed = sy.read_polyline(tmp_path / "t.csv")
+    np.testing.assert_array_equal(timed.times, [0, 2, 4])
+    assert len(timed.points) == 3
     (tmp_path / "d.json").write_text(json.dumps([[1, 1]]))
     with pytest.raises(InputError, match="at least 2 points"):
         sy.read_polyline(tmp_path / "d.json")
     with pytest.raises(InputError, match="not found"):
         sy.read_polyline(tmp_path / "none.csv")
+    (tmp_path / "z.csv").write_text("x,y\n1,1\n1,1\n1,1\n")
+    with pytest.raises(InputError, match=r"zero length \(all 3 points are equal\)"):
+        sy.read_polyline(tmp_path / "z.csv")
+    (tmp_path / "back.csv").write_text("x,y,t\n0,0,0\n1,0,2\n2,0,1\n")
+    with pytest.raises(InputError, match="times \\(column t\\) must increase; point 2 has t = 1"):
+        sy.read_polyline(tmp_path / "back.csv")
+
+
+def test_a_timed_path_faster_than_the_data_is_clipped_and_said(trained):
+    _, path2pose = trained
+    _, data = sy.load_generator(path2pose / tr.CHECKPOINT)
+    fastest = data["max_path_speed"]
+    # 20 body lengths in 10 s at 3 FPS: far faster than any larva of the data.
+    line = sy.Polyline(np.array([[0.0, 0.0], [20.0, 0.0]]), np.array([0.0, 10.0]), "dash")
+    warnings = []
+    _, guide = sy.drawn_path_inputs(
+        line, "body_lengths", data, np.random.default_rng(0), 0.0, 3.0, warnings.append
+    )
+    steps = np.linalg.norm(np.diff(guide, axis=0), axis=1)
+    assert steps.max() <= fastest * (1 + 1e-4)  # float32 rounding
+    np.testing.assert_allclose(guide[-1], [20 * data["body_length"], 0], atol=1e-4)
+    assert len(warnings) == 1 and warnings[0].startswith("dash: 30 of its frames are drawn faster")
+    assert f"so the walk lasts {len(guide) / 3:.1f} s, not 10.0 s" in warnings[0]
+    # A slow timed path keeps its own timing: 1 body length in 20 s is 60 frames.
+    slow = sy.Polyline(np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([0.0, 20.0]), "slow")
+    _, guide = sy.drawn_path_inputs(slow, "body_lengths", data, np.random.default_rng(0), 0.0, 3.0)
+    assert len(guide) == 60
 
 
 def test_walked_polyline_follows_it_at_the_real_speeds():
@@ -181,28 +227,40 @@ def test_stage_run_writes_sequences_scores_and_animations(trained, tmp_path):
     assert (out / "drawn.gif").is_file()
 
 
-def test_a_drawn_path_of_36_frames_is_synthesized_to_its_last_point(trained, tmp_path):
+def test_a_drawn_path_of_36_frames_is_synthesized_to_its_last_point(trained):
     _, path2pose = trained
     G, data = sy.load_generator(path2pose / tr.CHECKPOINT)
     # One real speed series of 0.1 body lengths per frame: 3.6 body lengths take 36 frames.
     speed = 0.1 * data["body_length"]
-    data = {**data, "head_speeds": torch.full((1, 39), speed)}
+    data = {**data, "path_speeds": torch.full((1, 39), speed)}
     warnings = []
-    poses, guide = sy.synthesize_drawn(G, data, np.array([[0.0, 0.0], [3.6, 0.0]]),
-                                       "body_lengths", np.random.default_rng(0), 0.0,
-                                       warnings.append)  # fmt: skip
+    line = sy.Polyline(np.array([[0.0, 0.0], [3.6, 0.0]]), name="drawn")
+    [(poses, guide)] = sy.synthesize_drawn(
+        G, data, [line], "body_lengths", np.random.default_rng(0), 0.0, 3.0, warnings.append
+    )
     assert len(guide) == 36 and poses.shape == (5 + 36, 22, 2)
     np.testing.assert_allclose(guide[-1], [3.6 * data["body_length"], 0], atol=1e-4)
     assert warnings == [
-        "drawn path: 36 frames = 1 whole 35-frame piece(s) + 1; the last piece's guide is "
+        "drawn: 36 frames = 1 whole 35-frame piece(s) + 1; the last piece's guide is "
         "extended by 34 frames along the path's last direction and its output cut where the "
         "path ends"
     ]
-    # A path shorter than one piece is walked too.
-    short, short_guide = sy.synthesize_drawn(
-        G, data, np.array([[0.0, 0.0], [0.5, 0.0]]), "body_lengths", np.random.default_rng(0), 0.0
+
+
+def test_many_drawn_paths_are_synthesized_in_one_batch(trained):
+    _, path2pose = trained
+    G, data = sy.load_generator(path2pose / tr.CHECKPOINT)
+    data = {**data, "path_speeds": torch.full((1, 39), 0.1 * data["body_length"])}
+    lines = [sy.Polyline(np.array([[0.0, 0.0], [d, 0.0]]), name=f"p{d}") for d in (0.5, 3.6, 8.0)]
+    calls = []
+    original = G.forward
+    G.forward = lambda path, init, **kw: calls.append(len(path)) or original(path, init, **kw)
+    results = sy.synthesize_drawn(
+        G, data, lines, "body_lengths", np.random.default_rng(0), 0.0, 3.0
     )
-    assert len(short) == 5 + len(short_guide) == 10
+    assert [len(guide) for _, guide in results] == [5, 36, 80]
+    assert [len(poses) for poses, _ in results] == [10, 41, 85]  # each cut at its own end
+    assert calls == [3, 3, 3]  # 3 pieces for the longest path, all paths in every call
 
 
 def test_command_synthesizes_a_drawn_path_in_pixels(trained, tmp_path):

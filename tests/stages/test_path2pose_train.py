@@ -152,6 +152,28 @@ def test_a_checkpoint_from_before_cpu_precision_resumes(dataset, tmp_path):
     assert load_checkpoint(tmp_path / "new" / CHECKPOINT)["params"]["cpu_precision"] == "fp32"
 
 
+def test_a_checkpoint_from_before_decoder_and_body_units_loads_with_them_named(dataset, tmp_path):
+    train, test, _ = load_windows(dataset)
+    tr.train(train[:8], test, tiny(epochs=1), tmp_path, seed=0)
+    ckpt = load_checkpoint(tmp_path / CHECKPOINT)
+    for key in ("decoder", "body_units"):
+        del ckpt["config"][key], ckpt["params"][key]
+    del ckpt["model"]
+    warnings = []
+    G = tr.generator_of(ckpt, "old.pt", warnings.append)
+    assert G.cfg.decoder == "attn" and G.cfg.body_units is False  # as it was trained
+    assert warnings == [
+        "old.pt: a checkpoint from an older dlpose; its model lacks decoder = 'attn', "
+        "body_units = False (taken so)"
+    ]
+    tr.check_config(ckpt, tiny().model_config(), "old.pt")  # resumable: no difference
+    with pytest.raises(InputError, match=r"body_units \(checkpoint False, requested True\)"):
+        tr.check_config(ckpt, tiny(body_units=True).model_config(), "old.pt")
+    ckpt["config"]["attention_kind"] = "linear"
+    with pytest.raises(InputError, match="model fields unknown to this dlpose: attention_kind"):
+        tr.generator_of(ckpt, "new.pt")
+
+
 def test_stage_run_writes_the_artifact_and_the_path_metrics(dataset, tmp_path):
     out = tmp_path / "path2pose"
     out.mkdir()
