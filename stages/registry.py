@@ -7,11 +7,13 @@ anyway); COMMANDS the extra `dlpose` subcommands; BENCHMARKS what `make bench` r
 from pathlib import Path
 
 from stages import (
+    annotate,
     clips,
     downsample,
     ingest,
     path2pose,
     report,
+    sample,
     score_clips,
     score_smooth,
     simulate,
@@ -21,6 +23,8 @@ from stages import (
 )
 
 PRESETS_DIR = Path(__file__).parent / "presets"
+#: Folders people fill: the labelme annotation rounds (<workdir>/annotations unless bound).
+SOURCES = ("annotations",)
 
 STAGES = [
     simulate.STAGE,
@@ -28,6 +32,10 @@ STAGES = [
     downsample.STAGE,
     clips.STAGE,
     score_clips.STAGE,
+    annotate.IMPORT_STAGE,
+    sample.STAGE,
+    annotate.EXPORT_STAGE,
+    annotate.SCORE_STAGE,
     truth_poses.STAGE,
     smooth.STAGE,
     score_smooth.STAGE,
@@ -40,6 +48,8 @@ STAGES = [
 ]
 COMMANDS = [
     simulate.COMMAND,
+    annotate.ANNOTATE_COMMAND,
+    annotate.CLEAN_COMMAND,
     windows.COMMAND,
     path2pose.train.COMMAND,
     path2pose.synthesize.COMMAND,
