@@ -11,7 +11,7 @@ JOBS ?= 2
 # each one on every lookup. The filter keeps those lines out of the log and nothing else.
 PIP_NOISE := is ignored: it is neither a file nor a directory
 
-.PHONY: install test demo reproduce bench lint format clean
+.PHONY: install test demo quality reproduce bench lint format clean gpu-check
 
 install: $(STAMP)
 
@@ -29,12 +29,23 @@ demo: install
 	$(DLPOSE) metrics --preset demo --workdir work/demo
 	@echo "report: work/demo/report/index.html"
 
+# The demo's data and a Path2Pose close to the paper's size, trained for under an hour on a
+# 2-core CPU (issue 15's figures); niced, as the machine may be shared.
+quality: install
+	nice -n 19 $(DLPOSE) run --preset quality --workdir work/quality --jobs $(JOBS)
+	$(DLPOSE) metrics --preset quality --workdir work/quality
+
 reproduce: install
 	$(DLPOSE) run --preset paper --workdir work/paper --jobs $(JOBS)
 	$(DLPOSE) metrics --preset paper --workdir work/paper
 
 bench: install
 	$(DLPOSE) bench --workdir work
+
+# On a machine with a CUDA GPU: one epoch of Path2Pose at the paper's settings with AMP,
+# checked (autocast, finite losses, AMP ~ float32, resume) and timed; exit code 0 = passed.
+gpu-check: install
+	$(DLPOSE) gpu-check --out work/gpu-check $(if $(wildcard work/demo/dataset/train.npy),--dataset work/demo/dataset)
 
 lint: install
 	$(BIN)/ruff check .

@@ -54,6 +54,7 @@ COMMANDS = [
     path2pose.train.COMMAND,
     path2pose.synthesize.COMMAND,
     path2pose.evaluate.COMMAND,
+    path2pose.gpu_check.COMMAND,
 ]
 BENCHMARKS = [
     simulate.benchmark,

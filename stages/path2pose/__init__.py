@@ -2,6 +2,6 @@
 comparison models (baselines.py, train_baselines.py) and the evaluation (classifier.py,
 evaluate.py)."""
 
-from stages.path2pose import bench, evaluate, synthesize, train, train_baselines
+from stages.path2pose import bench, evaluate, gpu_check, synthesize, train, train_baselines
 
-__all__ = ["bench", "evaluate", "synthesize", "train", "train_baselines"]
+__all__ = ["bench", "evaluate", "gpu_check", "synthesize", "train", "train_baselines"]

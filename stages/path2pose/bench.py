@@ -4,6 +4,8 @@ path2pose.train_step_b256_s: one G + D training step (a D update, then a G updat
 batch 256; the public implementation takes 17.5 s here. path2pose.piece_latency_ms: one
 35-frame piece at batch 1 in eval mode under inference_mode (public: 12.8 ms).
 path2pose.long145_latency_ms: a 145-frame sequence (4 pieces, recursive).
+path2pose.paths_per_s_b64: 35-frame pieces per second with 64 paths in one call (the
+throughput of `dlpose synthesize` with many --path files, and of evaluate).
 These three keys are for the default precisions (train: Params.cpu_precision; synthesis:
 synthesize.Params.precision); the `_fp32` and `_bf16` keys give both precisions, and
 `path2pose.piece_latency_ms_eager` the plain Generator.eval() (no InferenceGenerator).
@@ -54,6 +56,17 @@ def _latencies_ms(G: torch.nn.Module, real: torch.Tensor) -> tuple[float, float]
     return piece_s * 1e3, long_s * 1e3
 
 
+def _pieces_per_s(G: torch.nn.Module, real: torch.Tensor, batch: int = 64) -> float:
+    """35-frame pieces per second when `batch` paths are synthesized in one call."""
+    init, path = real[:batch, :5], real[:batch, 5:, HEAD]
+
+    def pieces():
+        with torch.inference_mode():
+            G(path, init)
+
+    return batch / _median_seconds(pieces, 5)
+
+
 def benchmark(train_repeats: int = 3) -> dict[str, float]:
     keep_freed_memory()
     threads = torch.get_num_threads()
@@ -72,6 +85,7 @@ def benchmark(train_repeats: int = 3) -> dict[str, float]:
                 piece_ms, long_ms = _latencies_ms(generator, real)
                 results[f"path2pose.piece_latency_ms_{name}"] = piece_ms
                 results[f"path2pose.long145_latency_ms_{name}"] = long_ms
+                results[f"path2pose.paths_per_s_b64_{name}"] = _pieces_per_s(generator, real)
     finally:
         torch.set_num_threads(threads)
     train_default, synth_default = Params().cpu_precision, synthesize.Params().precision
@@ -79,6 +93,7 @@ def benchmark(train_repeats: int = 3) -> dict[str, float]:
         "path2pose.train_step_b256_s": results[f"path2pose.train_step_b256_s_{train_default}"],
         "path2pose.piece_latency_ms": results[f"path2pose.piece_latency_ms_{synth_default}"],
         "path2pose.long145_latency_ms": results[f"path2pose.long145_latency_ms_{synth_default}"],
+        "path2pose.paths_per_s_b64": results[f"path2pose.paths_per_s_b64_{synth_default}"],
         **results,
     }
 

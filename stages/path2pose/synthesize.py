@@ -273,10 +273,10 @@ def walk_polyline(
 ) -> np.ndarray:
     """Head positions (N, 2) walking the polyline from points[0] at a real speed profile.
 
-    Real per-frame path-speed series (n, T) are drawn at random and joined until they cover
-    the polyline's length; the positions at the cumulative distances are interpolated along
-    it, then smoothed with a Gaussian of `smoothing` frames. Position i is frame i + 1 after
-    the start (the start is the last initial frame's head).
+    Real per-frame progress-speed series (n, T) are drawn at random and joined until they
+    cover the polyline's length; the positions at the cumulative distances are interpolated
+    along it, then smoothed with a Gaussian of `smoothing` frames. Position i is frame i + 1
+    after the start (the start is the last initial frame's head).
     """
     arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
     series = speed_series[speed_series.sum(axis=1) > 0]

@@ -140,14 +140,17 @@ def load_windows(folder: Path) -> tuple[np.ndarray, np.ndarray, dict]:
 
 
 def path_speeds(windows: np.ndarray, fps: float | None) -> np.ndarray:
-    """Per-frame speed (n, T - 1) at which a larva progresses along its path: the speed of its
-    head path smoothed over PROGRESS_SMOOTHING_S. The raw head speed is about twice as high
-    (0.042 against 0.024 body lengths per frame on the demo's data): most of it is the head's
-    sideways sweeps and jitter, not progress, and a drawn path walked at it is crawled at twice
-    a larva's pace; the model answers such a guide by collapsing the body (issue 15)."""
+    """Per-frame speed (n, T - 1) at which a larva progresses along its path: the head's step
+    along its path smoothed over PROGRESS_SMOOTHING_S (backward steps count 0). The raw head
+    speed is about twice as high (0.042 against 0.022 body lengths per frame on the demo's
+    data): most of it is the head's sideways sweeps and jitter, not progress, and a drawn path
+    walked at it is crawled at twice a larva's pace; the model answers such a guide by
+    collapsing the body (issue 15). The projection keeps the peristaltic pulses."""
     sigma = PROGRESS_SMOOTHING_S * (fps or DEFAULT_FPS)
-    heads = gaussian_filter1d(windows[:, :, HEAD].astype(np.float64), sigma, axis=1, mode="nearest")
-    return np.linalg.norm(np.diff(heads, axis=1), axis=-1)
+    heads = windows[:, :, HEAD].astype(np.float64)
+    tangent = np.gradient(gaussian_filter1d(heads, sigma, axis=1, mode="nearest"), axis=1)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=-1, keepdims=True), 1e-12)
+    return (np.diff(heads, axis=1) * tangent[:, 1:]).sum(-1).clip(min=0)
 
 
 def data_summary(train: np.ndarray, facts: dict, rng: np.random.Generator) -> dict:

@@ -41,20 +41,26 @@ train-path2pose:
   dec_t_hidden: 32
   head_hidden: 32
   disc_channels: [32, 64, 64, 64, 128]
+  # Windows in units of the larva's own body length (issue 15): without it, long sequences
+  # drift in size (0.81 of the real length by piece 4 on this data).
+  body_units: true
 
 # The comparison models at demo length: the baselines (MSE, cheap) get the epochs the demo's
-# Path2Pose gets; the two GAN variants (each epoch costs about one of Path2Pose) 8 epochs.
+# Path2Pose gets; the two GAN variants (an epoch costs one or two of Path2Pose's) start from
+# the trained Path2Pose's encoders and discriminator and train only 6 epochs.
 train-baselines:
   hidden: 64
   epochs: 60
-  variant_epochs: 8
+  variant_epochs: 6
+  variant_warm_start: true
   lr: 1.0e-3
 
-# A small classifier, briefly trained; the test larva's windows in all four turns.
+# A small classifier trained 20 epochs (about 100 steps: at 10 it had not converged and every
+# model looked nearly real); the test larva's windows in all four quarter turns.
 evaluate:
   folds: 5
-  classifier_epochs: 10
+  classifier_epochs: 20
   classifier_channels: [16, 32, 32, 32, 32]
-  classifier_lr: 1.0e-3
+  classifier_lr: 2.0e-3
   rotations: [0, 90, 180, 270]
   long_stride: 10

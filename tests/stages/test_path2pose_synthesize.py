@@ -250,7 +250,8 @@ def test_a_drawn_path_of_36_frames_is_synthesized_to_its_last_point(trained):
 def test_many_drawn_paths_are_synthesized_in_one_batch(trained):
     _, path2pose = trained
     G, data = sy.load_generator(path2pose / tr.CHECKPOINT)
-    data = {**data, "path_speeds": torch.full((1, 39), 0.1 * data["body_length"])}
+    speeds = torch.full((1, 39), 0.1 * data["body_length"])
+    data = {**data, "path_speeds": speeds}
     lines = [sy.Polyline(np.array([[0.0, 0.0], [d, 0.0]]), name=f"p{d}") for d in (0.5, 3.6, 8.0)]
     calls = []
     original = G.forward

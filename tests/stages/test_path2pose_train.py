@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 import torch
 
-from pipeline.errors import InputError
+from pipeline.errors import DlposeError, InputError
 from pipeline.stage import Context
 from stages.path2pose import train as tr
 from stages.path2pose.train import CHECKPOINT, HISTORY, Params, load_checkpoint, load_windows
@@ -201,3 +201,33 @@ def test_command_trains_and_resumes(dataset, tmp_path):
     assert tr.COMMAND.run(args) == 0
     assert load_checkpoint(tmp_path / "b" / CHECKPOINT)["epoch"] == 2
     assert json.loads((dataset / "scale.json").read_text())["units"] == "px"
+
+
+def test_gpu_check_runs_its_checks_and_refuses_a_machine_without_cuda(dataset, tmp_path):
+    from stages.path2pose import gpu_check
+
+    train, test, _ = load_windows(dataset)
+    report = gpu_check.gpu_check(tiny(epochs=1), train[:16], test, tmp_path, "cpu")
+    checks = report["checks"]
+    assert checks.pop("autocast on the GPU") is False  # on the CPU: no AMP, so not passed
+    assert all(checks.values()), checks
+    assert report["passed"] is False and (tmp_path / "gpu_check.json").is_file()
+    assert gpu_check.random_windows(4).shape == (4, 40, 22, 2)
+    if not torch.cuda.is_available():
+        parser = __import__("argparse").ArgumentParser()
+        gpu_check.COMMAND.configure(parser)
+        with pytest.raises(DlposeError, match="gpu-check --device cuda: needs a CUDA GPU"):
+            gpu_check.COMMAND.run(parser.parse_args(["--out", str(tmp_path)]))
+
+
+def test_the_quality_preset_trains_on_the_demos_data():
+    """Its figures are quoted as 'trained on the demo's dataset': the sections that make the
+    data must stay those of the demo preset."""
+    import yaml
+
+    from stages.registry import PRESETS_DIR
+
+    demo = yaml.safe_load((PRESETS_DIR / "demo.yaml").read_text())
+    quality = yaml.safe_load((PRESETS_DIR / "quality.yaml").read_text())
+    for section in ("run", "simulate", "windows"):
+        assert quality[section] == demo[section], section

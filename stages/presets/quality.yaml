@@ -1,0 +1,61 @@
+# The quality preset: the demo's data (the same simulate and windows sections as demo.yaml; a
+# test keeps them equal) and a Path2Pose close to the paper's size trained for the better
+# part of an hour on this project's 2-core CPU (run it niced: the machine is shared).
+#   dlpose run --preset quality --workdir work/quality      (or `make quality`)
+run:
+  seed: 0
+  device: auto
+
+simulate:
+  larvae: 4
+  seconds: 150
+  size: [384, 384]
+  nuisance: mild
+
+windows:
+  step: 5
+
+# 609k generator and 429k discriminator parameters (the paper: 2.0 M and 1.7 M): the paper's
+# topology with about half its widths, which trains about twice as fast per step on the CPU.
+train-path2pose:
+  batch_size: 64     # 8 updates per epoch of the demo's 532 windows (256 would give 2)
+  epochs: 300
+  lr_g: 5.0e-4
+  lr_d: 5.0e-4
+  # The paper's alpha = 0.1 leaves the head's path to thousands of epochs of adversarial
+  # training (it trains 20,000); 1.0 makes the path loss pull the head onto its guide within
+  # the hour, and the discriminator still shapes the body.
+  path_weight: 1.0
+  body_units: true
+  pose_hidden: 64
+  pose_out: 64
+  mix_hidden: 128
+  mix_out: 64
+  enc_d_model: 128
+  enc_d_k: 32
+  enc_d_v: 32
+  enc_d_inner: 256
+  enc_heads: 4
+  enc_layers: 2
+  dec_embed: 128
+  dec_widths: [64, 32]
+  dec_d_model: 64
+  dec_d_k: 32
+  dec_d_v: 32
+  dec_d_inner: 128
+  dec_heads: 4
+  dec_t_hidden: 64
+  head_hidden: 64
+  disc_channels: [64, 128, 128, 128, 256]
+
+# Path2Pose alone: the comparison models are the demo's business.
+train-baselines:
+  models: []
+
+evaluate:
+  folds: 5
+  classifier_epochs: 20
+  classifier_channels: [16, 32, 32, 32, 32]
+  classifier_lr: 2.0e-3
+  rotations: [0, 90, 180, 270]
+  long_stride: 10
