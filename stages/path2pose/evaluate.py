@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +56,13 @@ from stages.path2pose.metrics import (
     travel_distance,
 )
 from stages.path2pose.synthesize import long_test_sequences, synthesize_long
-from stages.path2pose.train import CHECKPOINT, generator_of, load_checkpoint, load_windows
+from stages.path2pose.train import (
+    CHECKPOINT,
+    generator_of,
+    load_checkpoint,
+    load_windows,
+    use_threads,
+)
 from stages.skeleton import HEAD, TAIL, body_length
 from stages.windows import QUARTER_TURNS, rotate
 
@@ -558,7 +563,7 @@ def record(metric: Callable[[str, float], None], summary: dict) -> None:
 
 
 def run(ctx: Context) -> None:
-    torch.set_num_threads(min(torch.get_num_threads(), os.cpu_count() or 1))
+    use_threads()
     checkpoints = checkpoints_in(
         Path(ctx.inputs["path2pose"]) / CHECKPOINT, Path(ctx.inputs["baselines"])
     )

@@ -191,6 +191,19 @@ def keep_freed_memory() -> None:
     libc.mallopt(m_trim_threshold, 1 << 34)
 
 
+def use_threads() -> int:
+    """Set and return torch's thread count for a training or evaluation stage: the cores the
+    engine gives it, but no more than OMP_NUM_THREADS when that is set. On a shared machine
+    two threads that must wait for a busy core run several times slower than one (measured
+    here: 50-60 s instead of 8-13 s per demo epoch while another job held a core)."""
+    threads = min(torch.get_num_threads(), os.cpu_count() or 1)
+    cap = os.environ.get("OMP_NUM_THREADS", "")
+    if cap.isdigit() and int(cap) > 0:
+        threads = min(threads, int(cap))
+    torch.set_num_threads(threads)
+    return threads
+
+
 def lr_factor(epoch: int, decay: float, floor: float) -> float:
     """The public code's per-epoch learning-rate factor (epoch counted from 0)."""
     return math.exp(-decay * epoch) * (1 - floor) + floor
@@ -567,7 +580,7 @@ def train(
 def run(ctx: Context) -> None:
     params: Params = ctx.params
     keep_freed_memory()
-    torch.set_num_threads(min(torch.get_num_threads(), os.cpu_count() or 1))
+    use_threads()
     train_windows, test_windows, facts = load_windows(ctx.inputs["dataset"])
     data = data_summary(train_windows, facts, ctx.rng)
     ctx.log.info(

@@ -13,12 +13,9 @@ Output artifact `baselines`: one folder per model with `checkpoint.pt` and `hist
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-
-import torch
 
 from pipeline.stage import Context, Stage
 from stages.path2pose import baselines
@@ -32,6 +29,7 @@ from stages.path2pose.train import (
     load_checkpoint,
     load_windows,
     train,
+    use_threads,
 )
 from stages.path2pose.train import Params as TrainParams
 
@@ -70,7 +68,7 @@ class Params(BaselineConfig):
 def run(ctx: Context) -> None:
     p: Params = ctx.params
     keep_freed_memory()
-    torch.set_num_threads(min(torch.get_num_threads(), os.cpu_count() or 1))
+    use_threads()
     checkpoint = Path(ctx.inputs["path2pose"]) / CHECKPOINT
     ckpt = load_checkpoint(checkpoint)
     path2pose_cfg = config_of(ckpt)
