@@ -294,7 +294,8 @@ def section_tables(page: Page) -> str:
 
 
 def _strip(ax, seq: np.ndarray, colour: str, title: str, n_init: int) -> None:
-    """Poses of a sequence side by side, every third frame, turned so the larva crawls up."""
+    """Poses of a sequence side by side, every third frame, the whole sequence turned so that
+    its first frame points up (its own motion is kept: a turn shows as a turn)."""
     nodes = centerline(seq[0])
     axis = nodes[-1] - nodes[0]
     turn = np.pi / 2 - np.arctan2(-axis[1], axis[0])  # screen y is down: flip it for the plot

@@ -36,10 +36,15 @@ class ClassifierConfig:
     epochs: int = 500  # paper
     batch_size: int = 64
     lr: float = 1e-4
+    # At least this many updates whatever the epochs: a small training set (a long
+    # sequence's pieces, say: one batch per epoch) is otherwise barely trained.
+    min_steps: int = 0
 
     def __post_init__(self):
         if len(self.channels) != 5 or min(self.channels) < 1:
             raise ValueError(f"classifier channels must be 5 positive widths, got {self.channels}")
+        if self.min_steps < 0:
+            raise ValueError(f"classifier min_steps must be >= 0, got {self.min_steps}")
         for name in ("epochs", "batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"classifier {name} must be >= 1, got {getattr(self, name)}")
@@ -105,7 +110,7 @@ def fit(
     # A last batch of one sample cannot be batch-normalized: it joins the batch before it.
     n_batches = max(1, len(x) // cfg.batch_size)
     model.train()
-    for _ in range(cfg.epochs):
+    for _ in range(max(cfg.epochs, -(-cfg.min_steps // n_batches))):
         order = torch.randperm(len(x), generator=generator)
         for chunk in order.tensor_split(n_batches):
             logits = model(xs[chunk].to(device))

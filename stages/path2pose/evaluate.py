@@ -99,6 +99,7 @@ class Params:
     classifier_channels: tuple[int, int, int, int, int] = (128, 256, 256, 256, 256)
     classifier_batch: int = 64
     classifier_lr: float = 1e-4
+    classifier_min_steps: int = 0  # the paper's 500 epochs are enough on its 1000 windows
     n_components: int = 4  # top eigenwaves / eigenbodies (paper: 4)
     # Quarter turns applied to the test windows (and long sequences): the paper does not turn
     # its 1000 test windows; a small test set gains samples this way (the model is trained on
@@ -127,6 +128,7 @@ class Params:
             epochs=self.classifier_epochs,
             batch_size=self.classifier_batch,
             lr=self.classifier_lr,
+            min_steps=self.classifier_min_steps,
         )
 
 

@@ -62,5 +62,6 @@ evaluate:
   classifier_epochs: 20
   classifier_channels: [16, 32, 32, 32, 32]
   classifier_lr: 2.0e-3
+  classifier_min_steps: 80  # the pieces of the long sequences: one batch per epoch
   rotations: [0, 90, 180, 270]
   long_stride: 10

@@ -19,7 +19,7 @@ windows:
 # topology with about half its widths, which trains about twice as fast per step on the CPU.
 train-path2pose:
   batch_size: 64     # 8 updates per epoch of the demo's 532 windows (256 would give 2)
-  epochs: 300
+  epochs: 200        # about 45 minutes on one free core of this machine
   lr_g: 5.0e-4
   lr_d: 5.0e-4
   # The paper's alpha = 0.1 leaves the head's path to thousands of epochs of adversarial
@@ -57,5 +57,6 @@ evaluate:
   classifier_epochs: 20
   classifier_channels: [16, 32, 32, 32, 32]
   classifier_lr: 2.0e-3
+  classifier_min_steps: 80  # the pieces of the long sequences: one batch per epoch
   rotations: [0, 90, 180, 270]
   long_stride: 10
