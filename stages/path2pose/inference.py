@@ -7,9 +7,7 @@ algebra done once, when it is built, instead of on every call:
   adjacent Linear / Conv / LSTM input (exact in real arithmetic);
 - Linear layers that read the same tensor are one matmul (the Mix block's first layer and its
   shortcut; a decoder block's spatial embedding and its residual projection);
-- query, key and value are one matmul (the attention's 1 / sqrt(d_k) folded into the query);
-  positional encodings are added as a precomputed table; attention is plain matmuls and
-  softmax; the pose encoder's two LSTMs are written out (one input matmul for all steps);
+- query, key and value are one matmul; positional encodings are added as a precomputed table;
 - each (5, 1) temporal convolution is one matmul over the 5 time-shifted copies of its input
   (an unfold along time): at batch 1 about 5% faster overall than oneDNN's convolution.
 
@@ -61,34 +59,13 @@ def dense_weight(module: nn.Module, like: torch.Tensor) -> tuple[torch.Tensor, t
     return torch.eye(width, device=like.device), like.new_zeros(width)
 
 
-def lstm(gates_in: torch.Tensor, recurrent: nn.Linear, state: tuple | None):
-    """A one-layer LSTM (PyTorch's gate order i, f, g, o) over precomputed input gates
-    (B, T, 4H): outputs (B, T, H) and the final (h, c)."""
-    b, t, four_h = gates_in.shape
-    if state is None:
-        h = c = gates_in.new_zeros(b, four_h // 4)
-    else:
-        h, c = (s[0] for s in state)  # nn.LSTM's (layers, B, H) states
-    outputs = []
-    for step in range(t):
-        i, f, g, o = (gates_in[:, step] + recurrent(h)).chunk(4, dim=-1)
-        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
-        h = torch.sigmoid(o) * torch.tanh(c)
-        outputs.append(h)
-    return torch.stack(outputs, dim=1), (h[None], c[None])
-
-
 class FastEncoderLayer(nn.Module):
     """EncoderLayer in eval mode: one qkv matmul, no dropout."""
 
     def __init__(self, layer: EncoderLayer, dtype: torch.dtype):
         super().__init__()
         self.heads, self.d_k, self.d_v = layer.heads, layer.d_k, layer.d_v
-        # The attention's 1 / sqrt(d_k) is folded into the query projection.
-        q_rows = layer.heads * layer.d_k
-        scale = torch.ones(layer.qkv.out_features, device=layer.qkv.weight.device)
-        scale[:q_rows] = layer.d_k**-0.5
-        self.qkv = linear(layer.qkv.weight * scale[:, None], layer.qkv.bias * scale, dtype)
+        self.qkv = linear(layer.qkv.weight, layer.qkv.bias, dtype)
         self.proj = linear(layer.proj.weight, layer.proj.bias, dtype)
         self.ff1 = linear(layer.ff1.weight, layer.ff1.bias, dtype)
         self.ff2 = linear(layer.ff2.weight, layer.ff2.bias, dtype)
@@ -100,10 +77,7 @@ class FastEncoderLayer(nn.Module):
         h, dk, dv = self.heads, self.d_k, self.d_v
         q, k, v = self.qkv(x).split([h * dk, h * dk, h * dv], dim=-1)
         q, k, v = (a.view(n, length, h, -1).transpose(1, 2) for a in (q, k, v))
-        # Plain batched matmuls and softmax: for these short sequences (22 keypoints, 35
-        # frames) 1.5x faster on the CPU than the fused attention kernel, the same function.
-        att = torch.softmax(q @ k.transpose(-1, -2), dim=-1) @ v
-        att = att.transpose(1, 2).reshape(n, length, h * dv)
+        att = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(n, length, h * dv)
         x = self.norm1(x + self.proj(att))
         return self.norm2(x + self.ff2(F.relu(self.ff1(x))))
 
@@ -198,16 +172,13 @@ class InferenceGenerator(nn.Module):
         scale, shift = bn_affine(pose.norm1)
         self.pose_embed = linear(pose.embed.weight * scale[:, None],
                                  pose.embed.bias * scale + shift, dtype)  # fmt: skip
-        # The LSTMs as their input matmul (all 5 steps at once; both biases) plus the recurrent
-        # one per step: at 5 steps that is several times faster than the library LSTM's call.
-        lstm1, lstm2 = pose.lstm1, pose.lstm2
-        self.lstm1_in = linear(lstm1.weight_ih_l0, lstm1.bias_ih_l0 + lstm1.bias_hh_l0, dtype)
-        self.lstm1_hh = linear(lstm1.weight_hh_l0, None, dtype)
+        self.lstm1 = copy.deepcopy(pose.lstm1).to(dtype)
+        self.lstm2 = copy.deepcopy(pose.lstm2).to(dtype)
         scale, shift = bn_affine(pose.norm2)
-        w_ih = lstm2.weight_ih_l0
-        bias = lstm2.bias_ih_l0 + w_ih @ shift + lstm2.bias_hh_l0
-        self.lstm2_in = linear(w_ih * scale, bias, dtype)
-        self.lstm2_hh = linear(lstm2.weight_hh_l0, None, dtype)
+        w_ih = pose.lstm2.weight_ih_l0
+        self.lstm2.weight_ih_l0.copy_(w_ih * scale)
+        self.lstm2.bias_ih_l0.copy_(pose.lstm2.bias_ih_l0 + w_ih @ shift)
+        self.lstm2.flatten_parameters()
         scale, shift = bn_affine(pose.norm3)
         self.pose_out = linear(pose.out.weight * scale, pose.out.bias + pose.out.weight @ shift,
                                dtype)  # fmt: skip
@@ -255,8 +226,8 @@ class InferenceGenerator(nn.Module):
         out_dtype, dtype = path.dtype, self.dtype
         path, init, noise = path.to(dtype), init.to(dtype), noise.to(dtype)
         x = F.leaky_relu(self.pose_embed(init.reshape(b, cfg.n_init, -1)))
-        x, state = lstm(self.lstm1_in(x), self.lstm1_hh, None)
-        x, _ = lstm(self.lstm2_in(x), self.lstm2_hh, state)
+        x, state = self.lstm1(x)
+        x, _ = self.lstm2(x, state)
         c_pose = self.pose_out(x[:, -1])  # (B, 100)
         mixed = torch.cat([path, c_pose[:, None].expand(b, t, -1), noise * cfg.noise_scale], -1)
         hidden, skip = self.mix_in(mixed).split([self.mix_hidden, self.mix_fc2.out_features], -1)
