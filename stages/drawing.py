@@ -139,9 +139,13 @@ def animation_frames(
         draw.text((6, 18), f"t = {seconds:5.1f} s  (frame {t})", fill=TEXT, font=SMALL_FONT)
         # Scale bar: one body length of the first panel's larva.
         bar = body * view.zoom
-        x0, y0 = size * len(panels) - bar - 10, size - 10
+        width = size * len(panels)
+        x0, y0 = width - bar - 10, size - 10
         draw.line([(x0, y0), (x0 + bar, y0)], fill=TEXT, width=2)
-        draw.text((x0, y0 - 14), "1 body length", fill=TEXT, font=SMALL_FONT)
+        label = "1 body length"
+        # Right-aligned with the bar's end, so a short bar's label stays inside the image.
+        x_text = min(x0, width - 6 - draw.textlength(label, font=SMALL_FONT))
+        draw.text((x_text, y0 - 14), label, fill=TEXT, font=SMALL_FONT)
         frames.append(image)
     return frames
 
