@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -13,8 +14,9 @@ import yaml
 
 from pipeline import bench, dag, registry
 from pipeline.config import Config, load_config
-from pipeline.errors import DlposeError
-from pipeline.runner import Runner
+from pipeline.dask_executor import GPU, SCHEDULER_ENV, DaskExecutor, local_cluster
+from pipeline.errors import ConfigError, DlposeError
+from pipeline.runner import LocalExecutor, Runner
 from pipeline.workdir import Workdir
 
 log = logging.getLogger("dlpose")
@@ -84,8 +86,43 @@ def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
         type=_positive_int,
         default=1,
         metavar="N",
-        help="worker processes for per-video stages",
+        help="worker processes for per-video stages (local executor)",
     )
+    run.add_argument(
+        "--executor",
+        choices=("local", "dask"),
+        help="where jobs run: this machine's processes, or a Dask cluster (default: run.executor)",
+    )
+    run.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help=f"the Dask scheduler, tcp://HOST:PORT (default: ${SCHEDULER_ENV}, run.scheduler)",
+    )
+    cluster = sub.add_parser("cluster", help="start a Dask cluster for --executor dask")
+    cluster_sub = cluster.add_subparsers(
+        dest="cluster_command", required=True, parser_class=_Parser
+    )
+    local = cluster_sub.add_parser("local", help="a LocalCluster on this machine, until Ctrl-C")
+    local.add_argument(
+        "--workers", type=_positive_int, default=2, metavar="N", help="worker processes (2)"
+    )
+    local.add_argument(
+        "--threads-per-worker",
+        type=_positive_int,
+        default=1,
+        metavar="N",
+        help="tasks each worker runs at once (1)",
+    )
+    local.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
+    local.add_argument("--port", type=int, default=8786, help="scheduler port (8786; 0: any)")
+    local.add_argument(
+        "--resources",
+        action="append",
+        default=[],
+        metavar="NAME=N",
+        help=f"a resource each worker offers, e.g. {GPU}=1 on a GPU machine (repeatable)",
+    )
+    local.set_defaults(handler=_cluster_local)
 
     sub.add_parser("status", parents=[common], help="which stages are up to date, and why not")
     dag_cmd = sub.add_parser("dag", parents=[common], help="print the stage graph")
@@ -101,13 +138,44 @@ def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
         metavar="WORD",
         help="run only the benchmarks of modules named with WORD",
     )
-    sub.add_parser("metrics", parents=[common], help="print the figures in metrics.json")
+    metrics = sub.add_parser(
+        "metrics", parents=[common], help="print the headline figures in metrics.json"
+    )
+    metrics.add_argument("--all", action="store_true", help="every figure, per-video ones too")
 
     for command in reg.commands:
         extra = sub.add_parser(command.name, help=command.help)
         command.configure(extra)
         extra.set_defaults(handler=command.run)
     return parser
+
+
+def _cluster_local(args) -> int:
+    resources = {}
+    for text in args.resources:
+        name, _, amount = text.partition("=")
+        try:
+            resources[name] = float(amount)
+        except ValueError:
+            raise DlposeError(f"--resources {text!r}: expected NAME=N, e.g. {GPU}=1") from None
+    return local_cluster(args.workers, args.threads_per_worker, args.host, args.port, resources)
+
+
+def _executor(args, config: Config, jobs: int) -> LocalExecutor | DaskExecutor:
+    """--executor / run.executor; commands other than `dlpose run` have no --executor."""
+    kind = getattr(args, "executor", None) or config.run.executor
+    scheduler = getattr(args, "scheduler", None)
+    if kind == "local":
+        if scheduler:
+            raise ConfigError("--scheduler ADDRESS needs --executor dask")
+        return LocalExecutor(jobs)
+    address = scheduler or os.environ.get(SCHEDULER_ENV) or config.run.scheduler
+    if not address:
+        raise ConfigError(
+            f"--executor dask needs the scheduler's address: --scheduler ADDRESS, "
+            f"${SCHEDULER_ENV} or run.scheduler (`dlpose cluster local` starts one)"
+        )
+    return DaskExecutor(address, config.run.scheduler_timeout_s)
 
 
 def resolve_config(args, reg: registry.Registry) -> Config:
@@ -123,26 +191,6 @@ def resolve_config(args, reg: registry.Registry) -> Config:
     workdir = getattr(args, "workdir", Path("work"))
     sources = {name: workdir / name for name in reg.sources if name not in config.inputs}
     return dataclasses.replace(config, inputs={**sources, **config.inputs})
-
-
-def resolve_device(device: str) -> str:
-    """auto -> cuda if torch sees a GPU, else cpu; an unavailable cuda is an error."""
-    if device == "cpu":
-        return device
-    try:
-        import torch
-    except ImportError:
-        if device == "auto":
-            return "cpu"
-        raise DlposeError(f"--device {device}: torch is not installed") from None
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if not torch.cuda.is_available():
-        raise DlposeError(f"--device {device}: CUDA is not available on this machine")
-    index = int(device.split(":")[1]) if ":" in device else 0
-    if index >= torch.cuda.device_count():
-        raise DlposeError(f"--device {device}: only {torch.cuda.device_count()} GPU(s) here")
-    return device
 
 
 def _setup_logging(args) -> None:
@@ -177,7 +225,11 @@ def dispatch(args, reg: registry.Registry) -> int:
         if not workdir.metrics_file.is_file():
             raise DlposeError(f"{workdir.metrics_file} does not exist yet: run the pipeline first")
         figures = json.loads(workdir.metrics_file.read_text())
-        print(bench.table(figures))
+        shown = figures if args.all else reg.headline_figures(figures)
+        print(bench.table(shown) if shown else "(none of the headline figures exists yet)")
+        if len(shown) < len(figures):
+            more = len(figures) - len(shown)
+            print(f"({more} more figure{'s' * (more != 1)}: dlpose metrics --all shows them)")
         return 0
     if args.command == "status":
         if not args.workdir.exists():
@@ -202,9 +254,16 @@ def run_pipeline(
     """Run `targets` (and what they need; all stages when empty) as `dlpose run` does, with the
     config of the common options in `args`. Returns (no stage failed, the runner)."""
     config = resolve_config(args, reg)
-    graph = dag.build_graph(reg.stages, bound=config.inputs)
+    executor = _executor(args, config, jobs)
     workdir = Workdir(args.workdir)
-    runner = Runner(graph, config, workdir, jobs=jobs, show_progress=not args.quiet)
+    if isinstance(executor, DaskExecutor):  # workers' current folders are not this one
+        workdir = Workdir(args.workdir.absolute())
+        inputs = {name: path.absolute() for name, path in config.inputs.items()}
+        config = dataclasses.replace(config, inputs=inputs)
+    graph = dag.build_graph(reg.stages, bound=config.inputs)
+    runner = Runner(
+        graph, config, workdir, jobs=jobs, show_progress=not args.quiet, executor=executor
+    )
     plan = runner.plan(targets, until)
     skipped = [n for n in graph.unavailable if n not in plan]
     workdir.open()
@@ -213,11 +272,12 @@ def run_pipeline(
     try:
         for leftover in workdir.remove_leftovers():
             log.info("removed the partial output of an interrupted run: %s", leftover)
-        runner.device = resolve_device(config.run.device)
+        executor.start(runner, plan)  # checks the cluster (if any) and sets the device
         # --force reruns the named stages, or the whole plan when none is named.
         forced = (set(targets) or set(plan)) if force else set()
         ok = runner.run(plan, forced)
     finally:
+        executor.close()
         workdir.close()
     for name, why in runner.waiting.items():
         print(f"waiting for you: {name}: {why}")

@@ -5,8 +5,9 @@ preset shipped with the stages package, then each --config file, then each --set
 validated into the stage's frozen Params dataclass: an unknown section or key, a wrong type or
 a bad value is a ConfigError that names the key, the value and where it came from.
 
-Two sections belong to the engine: `run` (seed, device) and `inputs` (artifact name -> external
-folder, e.g. `inputs: {videos: /data/my_videos}`; relative paths are taken from the file's folder).
+Two sections belong to the engine: `run` (seed, device, executor) and `inputs` (artifact name
+-> external folder, e.g. `inputs: {videos: /data/my_videos}`; relative paths are taken from the
+file's folder).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
@@ -31,9 +32,16 @@ class RunSettings:
 
     seed: int = 0  # global seed; each stage and video gets its own stream derived from it
     device: str = "auto"  # auto | cpu | cuda | cuda:N
+    executor: Literal["local", "dask"] = "local"  # where jobs run (pipeline/dask_executor.py)
+    scheduler: str = ""  # the Dask scheduler's address (else $DLPOSE_DASK_SCHEDULER)
+    # how long to wait for the scheduler to answer and for its first worker (a queued batch
+    # cluster takes longer)
+    scheduler_timeout_s: float = 30.0
 
     def __post_init__(self):
         check_device(self.device)
+        if self.scheduler_timeout_s <= 0:
+            raise ValueError(f"scheduler_timeout_s must be > 0, got {self.scheduler_timeout_s}")
 
 
 def check_device(device: str) -> None:
@@ -184,11 +192,24 @@ def type_name(tp: Any) -> str:
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
 
 
+def _from_text(value: Any, kind: type) -> Any:
+    """A number written as text read with Python's own parser: YAML 1.1 (PyYAML) reads `1e-3`
+    and `1E-3` (no dot) as strings, and people write learning rates that way. Anything float()
+    (or int()) accepts is accepted; other text is returned unchanged, for the caller to refuse."""
+    if not isinstance(value, str):
+        return value
+    try:
+        return kind(value)
+    except ValueError:
+        return value
+
+
 def coerce(value: Any, tp: Any) -> Any:
     """Check `value` (as read from YAML) against the annotation `tp`; convert lists to tuples.
 
     Raises TypeError with the expected type. Supported: bool, int, float, str, tuple[...],
-    Literal[...], X | None, and unions of these.
+    Literal[...], X | None, and unions of these. A float takes every spelling float() takes
+    (`1e-3`, `1E-3`, `.001`, `inf`), an int every spelling int() takes, never a float.
     """
     origin = typing.get_origin(tp)
     if tp is Any:
@@ -225,10 +246,14 @@ def coerce(value: Any, tp: Any) -> Any:
             raise TypeError(f"expected true or false, got {type(value).__name__}")
         return value
     if tp is int:
+        # A float is refused even when whole (2.0): an int field counts things, and a value
+        # written with a decimal point there is more likely a mix-up of fields than a count.
+        value = _from_text(value, int)
         if isinstance(value, bool) or not isinstance(value, int):
             raise TypeError(f"expected an integer, got {type(value).__name__}")
         return value
     if tp is float:
+        value = _from_text(value, float)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise TypeError(f"expected a number, got {type(value).__name__}")
         return float(value)

@@ -94,3 +94,70 @@ def test_second_run_is_a_no_op(demo_run, capsys):
     assert "> " not in out and "= report: up to date" in out
     main(["status", "--config", str(config), "--workdir", str(work)])
     assert "stale" not in capsys.readouterr().out
+
+
+def test_metrics_prints_the_headline_figures_then_says_how_many_more(demo_run, capsys):
+    from fnmatch import fnmatch
+
+    from stages.registry import HEADLINE
+
+    code, config, work = demo_run
+    assert code == 0
+    capsys.readouterr()
+    assert main(["metrics", "--config", str(config), "--workdir", str(work)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    keys = [line.split()[0] for line in lines[:-1]]
+    figures = json.loads((work / "metrics.json").read_text())
+    # every headline figure this run made, in HEADLINE's order, and nothing per-video
+    expected = [k for pattern in HEADLINE for k in sorted(figures) if fnmatch(k, pattern)]
+    assert keys == expected and "path2pose.path_cc" in keys
+    assert (
+        lines[-1] == f"({len(figures) - len(keys)} more figures: dlpose metrics --all shows them)"
+    )
+
+
+def comparable(work) -> dict[str, object]:
+    """Every result file of a run, with what must differ between two runs taken out: the work
+    folder's own path (sources.csv names the videos' paths), the wall-clock timings the
+    stages record (simulate.fps, the training history's seconds) and the times of day they
+    write into text files (a round's `created`, say)."""
+    import csv
+    import io
+    import re
+
+    import torch
+
+    out: dict[str, object] = {}
+    for path in sorted(work.rglob("*")):
+        rel = path.relative_to(work)
+        if not path.is_file() or any(p.startswith(".") for p in rel.parts):
+            continue
+        if path.suffix == ".pt":
+            state = torch.load(path, weights_only=True)
+            for row in state.get("history", []):
+                row.pop("seconds", None)
+            out[rel.as_posix()] = repr(state)  # tensors print their values
+            continue
+        data = path.read_bytes().replace(str(work).encode(), b"<work>")
+        if path.suffix in (".json", ".csv", ".md", ".txt", ".yaml"):
+            data = re.sub(rb"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d", b"<time>", data)
+        if rel.as_posix() == "metrics.json":
+            figures = json.loads(data)
+            figures.pop("simulate.fps", None)
+            data = figures
+        elif rel.name == "history.csv":
+            rows = list(csv.DictReader(io.StringIO(data.decode())))
+            data = [{k: v for k, v in row.items() if k != "seconds"} for row in rows]
+        out[rel.as_posix()] = data
+    return out
+
+
+def test_the_dask_executor_gives_the_same_outputs(demo_run, dask_scheduler, tmp_path):
+    code, config, work = demo_run
+    assert code == 0
+    dask_work = tmp_path / "work"
+    argv = ["run", "--config", str(config), "--workdir", str(dask_work), "-q"]
+    assert main([*argv, "--executor", "dask", "--scheduler", dask_scheduler]) == 0
+    local, dask = comparable(work), comparable(dask_work)
+    assert local.keys() == dask.keys()
+    assert [name for name in local if local[name] != dask[name]] == []
