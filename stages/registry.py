@@ -74,4 +74,9 @@ HEADLINE = (
     "path2pose.path_nmpjpe",
     "path2pose.path_cc",
     "synthesize.piece4_body_length_ratio",
+    "synthesize.drawn10_body_length_ratio_min",
+    "eval.path2pose.accuracy",
+    "eval.path2pose.fp_rate",
+    "eval.path2pose.fdd",
+    "eval.long.anova_p_path",
 )
