@@ -107,7 +107,6 @@ def run(ctx: Context) -> None:
         if not math.isfinite(scores["path_nmpjpe"]):
             ctx.warn(f"{name} diverged: its path NMPJPE on the test windows is not finite")
         ctx.metric(f"baselines.{name}.path_nmpjpe", scores["path_nmpjpe"])
-        ctx.metric(f"baselines.{name}.train_s", seconds)
         ctx.log.info(
             "train-baselines: %s, %d epochs in %.1f s", name, history[-1]["epoch"], seconds
         )

@@ -124,6 +124,6 @@ def test_the_stage_trains_each_model_from_the_path2pose_checkpoint(tmp_path):
     assert gcn["epoch"] == 1 and gcn["config"]["decoder"] == "gcn"
     assert gcn["config"]["enc_d_model"] == TINY["enc_d_model"]  # Path2Pose's sizes
     assert tr.load_checkpoint(out / "mann" / tr.CHECKPOINT)["epoch"] == 2
-    assert set(ctx.metrics) >= {"baselines.mann.path_nmpjpe", "baselines.variant_gcn.train_s"}
+    assert set(ctx.metrics) >= {"baselines.mann.path_nmpjpe", "baselines.variant_gcn.path_nmpjpe"}
     with pytest.raises(ValueError, match="models: unknown model 'path2pose'"):
         tb.Params(models=("path2pose",))
