@@ -191,13 +191,20 @@ def keep_freed_memory() -> None:
     libc.mallopt(m_trim_threshold, 1 << 34)
 
 
+#: A cap on the torch threads of the training and evaluation stages (unset: the engine's
+#: choice). Not OMP_NUM_THREADS: Dask's worker processes set that to 1 while the Dask executor
+#: gives a task its worker's CPUs, and a stage that read it would compute with other threads
+#: (other rounding) under Dask than locally.
+THREADS_ENV = "DLPOSE_TORCH_THREADS"
+
+
 def use_threads() -> int:
     """Set and return torch's thread count for a training or evaluation stage: the cores the
-    engine gives it, but no more than OMP_NUM_THREADS when that is set. On a shared machine
-    two threads that must wait for a busy core run several times slower than one (measured
-    here: 50-60 s instead of 8-13 s per demo epoch while another job held a core)."""
+    engine gives it, but no more than $DLPOSE_TORCH_THREADS when that is set. On a shared
+    machine two threads that must wait for a busy core run several times slower than one
+    (measured here: 50-60 s instead of 4-5 s per demo epoch while another job held a core)."""
     threads = min(torch.get_num_threads(), os.cpu_count() or 1)
-    cap = os.environ.get("OMP_NUM_THREADS", "")
+    cap = os.environ.get(THREADS_ENV, "")
     if cap.isdigit() and int(cap) > 0:
         threads = min(threads, int(cap))
     torch.set_num_threads(threads)
