@@ -16,6 +16,7 @@ from stages import (
     outliers,
     path2pose,
     refine,
+    report,
     sample,
     scale_bench,
     score_clips,
@@ -66,6 +67,9 @@ STAGES = [
     windows.STAGE,
     path2pose.train.STAGE,
     path2pose.synthesize.STAGE,
+    path2pose.train_baselines.STAGE,
+    path2pose.evaluate.STAGE,
+    report.STAGE,
 ]
 COMMANDS = [
     simulate.COMMAND,
@@ -75,6 +79,8 @@ COMMANDS = [
     windows.COMMAND,
     path2pose.train.COMMAND,
     path2pose.synthesize.COMMAND,
+    path2pose.evaluate.COMMAND,
+    path2pose.gpu_check.COMMAND,
 ]
 BENCHMARKS = [
     simulate.benchmark,
@@ -85,10 +91,25 @@ BENCHMARKS = [
 ]
 HEADLINE = (
     "clips.boundary_error_frames",
+    "annotation.fraction_annotated",
+    "annotation.label_nmpjpe",
+    "segment.mask_iou",
+    "segment.mask_iou_classical",
+    "segment.box_recall50",
+    "pose.nmpjpe.round*",
+    "pose.swap_rate.round0",
+    "refine.random_nmpjpe.round1",
+    "outliers.recall",
+    "outliers.precision",
     "smooth.nmpjpe_after",
     "dataset.windows_train",
     "dataset.windows_test",
     "path2pose.path_nmpjpe",
     "path2pose.path_cc",
     "synthesize.piece4_body_length_ratio",
+    "synthesize.drawn10_body_length_ratio_min",
+    "eval.path2pose.accuracy",
+    "eval.path2pose.fp_rate",
+    "eval.path2pose.fdd",
+    "eval.long.anova_p_path",
 )

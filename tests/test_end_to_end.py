@@ -12,7 +12,7 @@ from pipeline.cli import main
 
 TINY_CONFIG = """
 run: {seed: 3}
-simulate: {larvae: 2, seconds: 40, size: [256, 256], nuisance: mild}
+simulate: {larvae: 2, seconds: 50, size: [256, 256], nuisance: mild}
 # a 64 px larva under mild nuisances: a still pair's mask changes by up to 0.028 of the body
 # (0.01 at the demo's 384 px), a moving pair's by 0.09 or more
 clips: {still_threshold: 0.03}
@@ -52,6 +52,13 @@ train-path2pose:
   head_hidden: 16
   disc_channels: [8, 16, 16, 16, 32]
 synthesize: {n_pieces: 1, n_sequences: 2, n_animations: 1}
+train-baselines: {models: [cnn], epochs: 1, variant_epochs: 1, hidden: 8, layers: 1}
+evaluate:
+  folds: 2
+  classifier_epochs: 1
+  classifier_channels: [4, 8, 8, 8, 8]
+  n_pieces: 1
+report: {n_labelled: 1, labelled_frames: 6, labelled_size: 64, animation_size: 64}
 """
 
 
@@ -96,9 +103,11 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
         "dataset.windows_test",
         "path2pose.path_nmpjpe",
         "path2pose.path_cc",
+        "eval.path2pose.accuracy",
+        "eval.cnn.fdd",
     ):
         assert np.isfinite(metrics[key]), key
-    # what the truth lets us check already on a 40 s video
+    # what the truth lets us check already on a 50 s video
     assert metrics["clips.boundary_error_frames"] <= 1
     assert metrics["annotation.frames_round1"] == metrics["annotation.frames_round2"] == 4
     assert 0.009 < metrics["annotation.label_nmpjpe"] < 0.02
@@ -110,6 +119,7 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
     # every pose was estimated from the pixels: the dataset's poses are the estimates'
     assert (work / "poses" / "larva_00" / "poses.csv").is_file()
     assert (work / "exports" / "smoothed.slp").is_file()
+    assert "Tables 1 and 2" in (work / "report" / "index.html").read_text()
 
 
 def test_second_run_is_a_no_op(demo_run, capsys):
@@ -118,7 +128,7 @@ def test_second_run_is_a_no_op(demo_run, capsys):
     capsys.readouterr()
     assert demo(config, work) == 0
     out = capsys.readouterr().out
-    assert "> " not in out and "= synthesize: up to date" in out
+    assert "> " not in out and "= report: up to date" in out
     assert "refinement finished" in out
     main(["status", "--config", str(config), "--workdir", str(work)])
     assert "stale" not in capsys.readouterr().out
