@@ -11,7 +11,7 @@ JOBS ?= 2
 # each one on every lookup. The filter keeps those lines out of the log and nothing else.
 PIP_NOISE := is ignored: it is neither a file nor a directory
 
-.PHONY: install test demo quality reproduce bench lint format clean gpu-check
+.PHONY: install test demo quality refine reproduce bench lint format clean gpu-check
 
 install: $(STAMP)
 
@@ -24,7 +24,10 @@ $(STAMP): pyproject.toml
 test: install
 	$(BIN)/python -m pytest
 
+# The demo: the refinement rounds first (the simulated annotator annotates each round through
+# the same files and import a person's go through), then the rest of the DAG.
 demo: install
+	$(DLPOSE) refine --annotator simulated --preset demo --workdir work/demo --jobs $(JOBS)
 	$(DLPOSE) run --preset demo --workdir work/demo --jobs $(JOBS)
 	$(DLPOSE) metrics --preset demo --workdir work/demo
 	@echo "report: work/demo/report/index.html"
@@ -35,9 +38,18 @@ quality: install
 	nice -n 19 $(DLPOSE) run --preset quality --workdir work/quality --jobs $(JOBS)
 	$(DLPOSE) metrics --preset quality --workdir work/quality
 
-reproduce: install
-	$(DLPOSE) run --preset paper --workdir work/paper --jobs $(JOBS)
-	$(DLPOSE) metrics --preset paper --workdir work/paper
+# A lab's videos, in rounds: `make refine VIDEOS=/data/videos` exports a round to annotate in
+# labelme and stops; annotate it, run `make refine VIDEOS=...` again (it imports the round,
+# retrains, re-estimates and exports the next); `make reproduce VIDEOS=...` builds the dataset
+# and trains Path2Pose. PRESET=demo runs the demo's small models on them (a CPU).
+WORK ?= work/lab
+PRESET ?= paper
+LAB_INPUTS = --set inputs.videos=$(VIDEOS) $(if $(ANNOTATIONS),--set inputs.annotations=$(ANNOTATIONS))
+refine reproduce: install
+	@if [ -z "$(VIDEOS)" ]; then echo "make $@ needs VIDEOS=DIR, a folder of your videos (make demo runs on synthetic ones)" >&2; exit 2; fi
+	@if [ ! -d "$(VIDEOS)" ]; then echo "VIDEOS=$(VIDEOS): no such folder" >&2; exit 2; fi
+	$(DLPOSE) $(if $(filter refine,$@),refine,run) --preset $(PRESET) --workdir $(WORK) --jobs $(JOBS) $(LAB_INPUTS)
+	$(if $(filter reproduce,$@),$(DLPOSE) metrics --preset $(PRESET) --workdir $(WORK))
 
 bench: install
 	$(DLPOSE) bench --workdir work
@@ -55,6 +67,8 @@ format: install
 	$(BIN)/ruff check --fix .
 	$(BIN)/ruff format .
 
+# work/ goes, except the annotation rounds a person saved files in (dlpose clean keeps them).
 clean:
-	rm -rf work .pytest_cache .ruff_cache build *.egg-info
+	if [ -x $(DLPOSE) ] && [ -d work ]; then $(DLPOSE) clean work; else rm -rf work; fi
+	rm -rf .pytest_cache .ruff_cache build *.egg-info
 	find . -name __pycache__ -type d -prune -not -path './.venv/*' -exec rm -rf {} +

@@ -15,6 +15,7 @@ from stages import (
     ingest,
     outliers,
     path2pose,
+    pose_bench,
     refine,
     report,
     sample,
@@ -87,6 +88,7 @@ BENCHMARKS = [
     downsample.benchmark,
     score_smooth.benchmark,
     path2pose.bench.benchmark,
+    pose_bench.benchmark,
     scale_bench.benchmark,
 ]
 HEADLINE = (

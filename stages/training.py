@@ -171,7 +171,8 @@ def train_rounds(
     weights_only), reset_schedule(steps), load_weights(path) and `device`; `fit(trainer, rows,
     steps, round_, first_step, rng, history, save)` trains one round on its rows and returns the
     round's figures. Round 0 starts from random weights of the seed (or `weights`) and trains
-    `steps`; each later round starts from the round before and trains `refine_steps`. The
+    `steps`; each later round starts from the round before and trains `refine_steps` (0: later
+    rounds keep round 0's model). The
     output keeps the last round's checkpoint, model.json (the chain of round keys, figures per
     round) and history.csv; rounds whose key is unchanged since the previous output are reused,
     so a new round of annotations trains only itself.
@@ -182,6 +183,10 @@ def train_rounds(
     plain = {k: v for k, v in asdict(params).items() if k != "resume"}
     start = f"weights:{params.weights}" if params.weights else f"seed:{ctx.seed}"
     chain = chain_keys(table, plain, start, frames_root)
+    if params.refine_steps == 0:
+        # later rounds do not retrain this model: round 0's stays, byte for byte, and so do
+        # the outputs made from it (the engine sees the same content downstream)
+        chain = chain[:1]
     previous = ctx.previous.get(artifact)
     done, info = 0, {}
     if previous is not None and (previous / MODEL_FILE).is_file():

@@ -54,7 +54,7 @@ class Params(KeypointConfig):
     """Training settings on top of the model's (KeypointConfig's fields)."""
 
     steps: int = 6000  # round 0 (the paper preset, on a GPU)
-    refine_steps: int = 2000  # each later round, from the round before
+    refine_steps: int = 2000  # each later round, from the round before (0: round 0's stays)
     epoch_steps: int = 200
     batch_size: int = 32
     lr: float = 2e-3
@@ -70,7 +70,9 @@ class Params(KeypointConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        for name in ("steps", "refine_steps", "epoch_steps", "batch_size"):
+        if self.refine_steps < 0:
+            raise ValueError(f"train-keypoints.refine_steps must be >= 0, got {self.refine_steps}")
+        for name in ("steps", "epoch_steps", "batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(
                     f"train-keypoints.{name} must be at least 1, got {getattr(self, name)}"

@@ -10,8 +10,49 @@ simulate:
   size: [384, 384]   # 96 px/mm: the larva is about 96 px long (the paper: 2000 px, 500 px/mm)
   nuisance: mild     # a real dish: uneven light, agar, the rim, debris, a food clump, a bubble
 
+# Annotation rounds: round 0 is the paper's 1 frame in 30 (about 50 frames); the test larva
+# (larva_03) is never annotated, so every pose figure on it is on frames no label came from.
+sample:
+  holdout_videos: &test [larva_03]
+
+# Mask R-CNN at demo size: a ResNet-18 FPN that sees frames reduced to 192 px (the larva is
+# then ~48 px long) and trains on 128 px crops; 300 steps reach a mask IoU of ~0.90 on the
+# test larva. Later rounds keep round 0's segmenter (refine_steps 0): re-segmenting every kept
+# frame after each round would cost minutes for a mask that is already right; the corrected
+# frames retrain the keypoint model, whose errors they are.
+train-segmenter:
+  backbone: resnet18
+  input_size: 192
+  crop: 128
+  batch_size: 4
+  steps: 300
+  refine_steps: 0
+  epoch_steps: 100
+
+# 2:1 crops at half the paper's size: the larva is ~96 px long in the frame, ~98 px in the crop
+crop:
+  size: [128, 64]
+
+# HRNet-W18-small (timm) at 128 x 64, heatmaps at stride 2
+train-keypoints:
+  backbone: hrnet_w18_small
+  crop_size: [128, 64]
+  steps: 600
+  refine_steps: 200
+  epoch_steps: 200
+
+# Two refinement rounds of 15 frames each: at most 5 % of kept frames ever annotated
+outliers:
+  queue_size: 15
+  holdout_videos: *test
+export-queue:
+  max_rounds: 2
+refine-baseline:
+  holdout_videos: *test
+
 windows:
   step: 5            # twice the paper's overlap: more windows from the demo's 10 minutes of video
+  test_videos: *test
 
 # A 147k-parameter Path2Pose (the paper's: 2.0 M) that trains in minutes on 2 CPU cores.
 # Learning rates are raised from the paper's 1e-4 / 5e-4: at those, a few epochs learn

@@ -61,7 +61,7 @@ class Params(SegmenterConfig):
 
     method: Literal["maskrcnn", "classical"] = "maskrcnn"
     steps: int = 4000  # round 0, from scratch (the paper preset, on a GPU)
-    refine_steps: int = 1000  # each later round, from the round before
+    refine_steps: int = 1000  # each later round, from the round before (0: round 0's stays)
     epoch_steps: int = 100  # validation after every this many steps
     batch_size: int = 8
     crop: int = 384  # training crops at the detector's scale (<= input_size)
@@ -75,7 +75,9 @@ class Params(SegmenterConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        for name in ("steps", "refine_steps", "epoch_steps", "batch_size", "negative_every"):
+        if self.refine_steps < 0:
+            raise ValueError(f"train-segmenter.refine_steps must be >= 0, got {self.refine_steps}")
+        for name in ("steps", "epoch_steps", "batch_size", "negative_every"):
             if getattr(self, name) < 1:
                 raise ValueError(
                     f"train-segmenter.{name} must be at least 1, got {getattr(self, name)}"

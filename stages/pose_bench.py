@@ -1,0 +1,120 @@
+"""`make bench` figures of the pose stages: frames per second from a stored frame to its pose.
+
+Per frame, as the stages do it: read the stored PNG (decode), Mask R-CNN on the reduced frame
+with the mask pasted back at full resolution (segment), the body axis and a rotated crop
+(crop), HRNet on the crop with the flip test (estimate). The models have the demo preset's
+sizes and untrained weights: the cost of a forward pass does not depend on the weights, and the
+score threshold is 0 so that every frame's best detection is pasted and cropped, as a trained
+model's is. Frames are the simulator's (mild nuisances) at 384 x 384, and the same frames
+scaled to 2000 x 2000 (the paper's size: the detector still sees 192 px, the mask and crop are
+made at full size). The classical segmenter on the same frames is the baseline run in the same
+process (`segment.speed_vs_classical`); torch uses the engine's threads (2 here).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from stages.keypoints.model import HeatmapNet, KeypointConfig
+from stages.keypoints.train import predict
+from stages.segmentation.crop import Params as CropParams
+from stages.segmentation.crop import body_axis, crop_transform, video_scale, warp
+from stages.segmentation.model import SegmenterConfig, build_maskrcnn, detect, reduce
+from stages.segmentation.segment import ClassicalSegmenter
+
+DEMO_SEGMENTER = SegmenterConfig(backbone="resnet18", input_size=192)
+DEMO_KEYPOINTS = KeypointConfig(backbone="hrnet_w18_small", crop_size=(128, 64))
+BATCH = 4  # segment.batch_size
+
+
+def _frames(n: int) -> list[np.ndarray]:
+    """n simulated 384 x 384 frames (mild nuisances), one every 0.33 s as the kept frames."""
+    import av
+
+    from stages import simulate as sim
+
+    with tempfile.TemporaryDirectory(prefix="dlpose-bench-") as tmp:
+        params = sim.Params(
+            larvae=1, seconds=n / 3 + 0.5, size=(384, 384), codec="raw", nuisance="mild"
+        )
+        sim.simulate(params, 5, Path(tmp) / "videos", Path(tmp) / "truth")
+        with av.open(str(next((Path(tmp) / "videos").iterdir()))) as container:
+            frames = [f.to_ndarray(format="gray") for f in container.decode(video=0)]
+    return frames[::33][:n]
+
+
+def _stored(frames: list[np.ndarray], folder: Path) -> list[Path]:
+    paths = []
+    for i, frame in enumerate(frames):
+        paths.append(folder / f"{i:06d}.png")
+        cv2.imwrite(str(paths[-1]), frame, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    return paths
+
+
+def _segment_and_crop(paths: list[Path], segment, crop_size) -> tuple[list[np.ndarray], float]:
+    """Crops of the stored frames, and the seconds from reading to the crops."""
+    started = time.perf_counter()
+    crops = []
+    for start in range(0, len(paths), BATCH):
+        images = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in paths[start : start + BATCH]]
+        for image, mask in zip(images, segment(images), strict=True):
+            axis = body_axis(mask) if mask is not None and mask.any() else None
+            if axis is None:
+                continue
+            (cx, cy), angle, length = axis
+            scale = video_scale(np.array([length]), CropParams(size=crop_size))
+            crops.append(
+                warp(image, crop_transform(np.array([cx, cy]), angle, scale, crop_size), crop_size)
+            )
+    return crops, time.perf_counter() - started
+
+
+def benchmark() -> dict[str, float]:
+    torch.manual_seed(0)
+    detector = build_maskrcnn(DEMO_SEGMENTER).eval()
+    keypoints = HeatmapNet(DEMO_KEYPOINTS).eval()
+    classical = ClassicalSegmenter()
+
+    def maskrcnn(images):
+        reduced = [reduce(image, DEMO_SEGMENTER.input_size)[0] for image in images]
+        with torch.inference_mode():
+            outputs = detect(detector, reduced, [i.shape[:2] for i in images], "cpu")
+        masks = []
+        for out in outputs:  # the best detection, whatever its score (untrained weights)
+            best = int(torch.argmax(out["scores"])) if len(out["scores"]) else None
+            masks.append(None if best is None else out["masks"][best, 0].numpy() > 0.5)
+        return masks
+
+    def classical_masks(images):
+        return [None if r is None else r[0] for r in classical(images)]
+
+    frames = _frames(24)
+    results = {}
+    with tempfile.TemporaryDirectory(prefix="dlpose-bench-") as tmp:
+        for size, suffix in ((384, ""), (2000, "_2000")):
+            folder = Path(tmp) / str(size)
+            folder.mkdir()
+            scaled = [cv2.resize(f, (size, size), interpolation=cv2.INTER_LINEAR) for f in frames]
+            paths = _stored(scaled, folder)
+            _segment_and_crop(paths[:BATCH], maskrcnn, DEMO_KEYPOINTS.crop_size)  # warm-up
+            crops, seconds = _segment_and_crop(paths, maskrcnn, DEMO_KEYPOINTS.crop_size)
+            results[f"segment.frames_per_s{suffix}"] = len(paths) / seconds
+            _, classical_s = _segment_and_crop(paths, classical_masks, DEMO_KEYPOINTS.crop_size)
+            results[f"segment.speed_vs_classical{suffix}"] = classical_s / seconds
+            if size == 384:
+                batch = np.stack(crops).astype(np.float32) / 255.0
+                predict(keypoints, batch[:8], DEMO_KEYPOINTS, "cpu", flip_test=True)  # warm-up
+                started = time.perf_counter()
+                predict(keypoints, batch, DEMO_KEYPOINTS, "cpu", flip_test=True)
+                estimate_s = time.perf_counter() - started
+                results["keypoints.crops_per_s"] = len(batch) / estimate_s
+                results["pose.frames_per_s"] = len(paths) / (
+                    seconds + estimate_s * len(paths) / len(batch)
+                )
+    return results
