@@ -32,16 +32,29 @@ def save_checkpoint(path: Path, ckpt: dict) -> None:
     os.replace(tmp, path)
 
 
+def read_torch_file(path: str | Path, kind: str):
+    """torch.load of a file, without pickle (weights_only); InputError naming the file in one
+    line when it is missing or unreadable (`kind` names what it should be: "checkpoint")."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, f"{kind} file not found")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a corrupt or foreign file
+        # torch's messages run to many lines (the weights-only one a page on pickle): the first
+        # says what failed.
+        lines = str(exc).strip().splitlines() or [type(exc).__name__]
+        why = lines[0]
+        if why.startswith("Weights only load failed"):
+            why = "it holds more than tensors and plain values (read without pickle)"
+        raise InputError(path, f"not a readable {kind} file: {why}") from None
+
+
 def load_checkpoint(path: str | Path, fmt: str, what: str) -> dict:
     """A checkpoint dict of format `fmt`, read without pickle; InputError naming the file when
     it is missing, unreadable or of another kind (`what` says which kind was expected)."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "checkpoint file not found")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for a corrupt or foreign file
-        raise InputError(path, f"not a readable checkpoint: {exc}") from None
+    ckpt = read_torch_file(path, "checkpoint")
     if not isinstance(ckpt, dict) or ckpt.get("format") != fmt:
         found = ckpt.get("format") if isinstance(ckpt, dict) else None
         raise InputError(

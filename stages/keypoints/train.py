@@ -244,10 +244,7 @@ class Trainer:
 def load_weights(model: HeatmapNet, path) -> list[str]:
     """A local weights file: a keypoint checkpoint or state dict, or an HRNet backbone's."""
     path = Path(path)
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for a foreign or corrupt file
-        raise InputError(path, f"not a readable weights file: {exc}") from None
+    state = training.read_torch_file(path, "weights")
     state = state.get("model", state) if isinstance(state, dict) else state
     own = model.state_dict()
     if not any(k in own for k in state):

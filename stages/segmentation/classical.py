@@ -11,10 +11,20 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+#: A bright object beside the largest counts as another object from this share of its area up
+#: (debris, a food clump); smaller specks are the camera's noise crossing the threshold.
+OTHER_MIN_AREA = 0.1
+
 
 def classical_mask(image: np.ndarray, blur_sigma_px: float = 1.0) -> np.ndarray:
     """Boolean mask (H, W) of the largest bright object of a grayscale frame; all False when
     the frame is flat (no object to find)."""
+    return classical_segment(image, blur_sigma_px)[0]
+
+
+def classical_segment(image: np.ndarray, blur_sigma_px: float = 1.0) -> tuple[np.ndarray, int]:
+    """(mask of the largest bright object, number of other bright objects of at least
+    OTHER_MIN_AREA of its area) of a grayscale frame; (all False, 0) when the frame is flat."""
     image = np.asarray(image)
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
@@ -23,22 +33,24 @@ def classical_mask(image: np.ndarray, blur_sigma_px: float = 1.0) -> np.ndarray:
         smooth = cv2.GaussianBlur(smooth, (0, 0), blur_sigma_px)
     low, high = float(smooth.min()), float(smooth.max())
     if high - low < 1e-6:
-        return np.zeros(image.shape, bool)
+        return np.zeros(image.shape, bool), 0
     # OpenCV's Otsu works on 8 bits: the blurred frame is spread over 0..255 first (for an
     # 8-bit frame that is at most a stretch, so no level is merged with another).
     levels = np.round((smooth - low) * (255.0 / (high - low))).astype(np.uint8)
     _, foreground = cv2.threshold(levels, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(foreground, connectivity=8)
     if count < 2:
-        return np.zeros(image.shape, bool)
-    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        return np.zeros(image.shape, bool), 0
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    largest = 1 + int(np.argmax(areas))
+    others = int((areas >= OTHER_MIN_AREA * areas.max()).sum()) - 1
     # Holes filled: the outer contour of the component, drawn filled.
     contours, _ = cv2.findContours(
         (labels == largest).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
     )
     mask = np.zeros(image.shape, np.uint8)
     cv2.drawContours(mask, contours, -1, 1, thickness=cv2.FILLED)
-    return mask.astype(bool)
+    return mask.astype(bool), others
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> float:

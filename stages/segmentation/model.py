@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from pipeline.errors import InputError
+from stages.training import read_torch_file
 
 #: Gray level statistics of GCaMP frames (a dark field, a bright larva): the input normalization.
 IMAGE_MEAN = 0.05
@@ -102,12 +103,7 @@ def load_weights(model: nn.Module, path: str | Path) -> list[str]:
     dict (a `model` entry of a checkpoint, or the bare dict), or an ImageNet ResNet of the same
     depth for the backbone. Returns what stayed random; InputError when the file fits neither."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "weights file not found")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for a foreign or corrupt file
-        raise InputError(path, f"not a readable weights file: {exc}") from None
+    state = read_torch_file(path, "weights")
     if isinstance(state, dict) and isinstance(state.get("model"), dict):
         state = state["model"]
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):

@@ -29,7 +29,7 @@ import pandas as pd
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
 from stages.sample import clip_frames
-from stages.segmentation.classical import classical_mask
+from stages.segmentation.classical import classical_segment
 from stages.segmentation.crop import body_axis
 from stages.segmentation.model import detect, reduce
 
@@ -104,18 +104,19 @@ class MaskRCNNSegmenter:
 
 
 class ClassicalSegmenter:
-    """The classical segmenter on full frames: blur, Otsu, largest component."""
+    """The classical segmenter on full frames: blur, Otsu, largest component (the others of
+    some size are counted as other bright objects)."""
 
     def __call__(self, images: list[np.ndarray]):
         results = []
         for image in images:
-            mask = classical_mask(image)
+            mask, others = classical_segment(image)
             if not mask.any():
                 results.append(None)
                 continue
             ys, xs = np.nonzero(mask)
             box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
-            results.append((mask, 1.0, box, 0))
+            results.append((mask, 1.0, box, others))
         return results
 
 

@@ -208,20 +208,25 @@ def validate(model, examples: list[Example], device: torch.device) -> dict[str, 
         best = int(np.argmax(scores))
         ious.append(mask_iou(out["masks"][best, 0].cpu().numpy() > 0.5, ex.full_mask))
         detections += [
-            (float(s), box_iou(b, truth_box)) for s, b in zip(scores, boxes, strict=True)
+            (float(s), box_iou(b, truth_box), len(ious)) for s, b in zip(scores, boxes, strict=True)
         ]
     model.train()
     return {"val_mask_iou": float(np.mean(ious)), "val_box_ap50": ap50(detections, len(examples))}
 
 
-def ap50(detections: list[tuple[float, float]], n_truth: int) -> float:
+def ap50(detections: list[tuple[float, float, int]], n_truth: int) -> float:
     """Average precision at IoU 0.5 with one true larva per frame: detections (score, IoU with
-    its frame's larva) ranked by score; all-points interpolation (as VOC 2010 and COCO)."""
+    its frame's larva, frame) ranked by score; all-points interpolation (as VOC 2010 and COCO)."""
     if n_truth == 0:
         return float("nan")
     # A frame's second detection on the same larva is a false positive: keep the first match.
     ranked = sorted(detections, key=lambda d: -d[0])
-    hits = np.array([iou >= 0.5 for _, iou in ranked], dtype=float)
+    matched: set[int] = set()
+    hits = np.zeros(len(ranked))
+    for i, (_, iou, frame) in enumerate(ranked):
+        if iou >= 0.5 and frame not in matched:
+            matched.add(frame)
+            hits[i] = 1.0
     tp = np.cumsum(hits)
     precision = tp / np.arange(1, len(ranked) + 1)
     recall = tp / n_truth
@@ -258,7 +263,7 @@ class Trainer:
         self.scaler.step(self.opt)
         self.scaler.update()
         self.sched.step()
-        return {k: float(v) for k, v in losses.items()}
+        return {k: v.item() for k, v in losses.items()}
 
     def state(self) -> dict:
         return {

@@ -1,0 +1,251 @@
+"""Segmentation: a tiny Mask R-CNN trained by the train-segmenter stage finds a drawn larva it
+never saw, at full resolution; bad weights, too few annotated frames, empty frames and a second
+bright object are handled as the stages say."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from pipeline.errors import InputError, Waiting
+from pipeline.stage import Context
+from stages import labels as label_table
+from stages import training
+from stages.segmentation import segment
+from stages.segmentation import train as seg_train
+from stages.segmentation.classical import mask_iou
+from stages.segmentation.model import SegmenterConfig, build_maskrcnn, detect, load_weights, reduce
+from stages.segmentation.segment import MaskRCNNSegmenter, box_iou
+from stages.skeleton import body_mask
+from tests.stages.drawn_larva import draw, labels_table, straight_pose, write_frames, write_labels
+
+SIZE = 64  # frames of 64 x 64 px, a larva 40 px long: the detector sees them unreduced
+TINY = dict(backbone="resnet18", input_size=SIZE, box_head=64, mask_head=32, crop=SIZE)
+
+
+def random_poses(rng, n: int, scale: float = 1.0) -> list[np.ndarray]:
+    return [
+        straight_pose(
+            centre=scale * rng.uniform(26, 38, 2),
+            angle_deg=rng.uniform(-180, 180),
+            length=40 * scale,
+            half_width=6 * scale,
+        )
+        for _ in range(n)
+    ]
+
+
+def truth_box(mask: np.ndarray) -> np.ndarray:
+    ys, xs = np.nonzero(mask)
+    return np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
+
+
+def train_context(tmp_path, poses, **params) -> Context:
+    frames = tmp_path / "frames"
+    write_frames(frames, "vid", [draw(p, (SIZE, SIZE), seed=i) for i, p in enumerate(poses)])
+    labels = write_labels(tmp_path / "labels", labels_table("vid", np.stack(poses)))
+    out = tmp_path / "segmenter"
+    out.mkdir()
+    return Context(
+        stage="train-segmenter",
+        params=seg_train.Params(**{**TINY, "amp": False, "val_fraction": 0.3, **params}),
+        inputs={"labels": labels, "frames": frames},
+        outputs={"segmenter": out},
+        device="cpu",
+        seed=0,
+        show_progress=False,
+    )
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """train-segmenter on 10 drawn frames, 100 steps (about 20 s on one core): the model."""
+    torch.set_num_threads(1)
+    torch.manual_seed(1)  # as the runner seeds each stage
+    tmp = tmp_path_factory.mktemp("segmenter")
+    poses = random_poses(np.random.default_rng(1), 10)
+    ctx = train_context(tmp, poses, steps=100, epoch_steps=100, batch_size=2, lr=2e-3)
+    seg_train.run(ctx)
+    return ctx
+
+
+def test_a_trained_mask_rcnn_finds_a_larva_it_never_saw(trained):
+    out = trained.out
+    info = json.loads((out / seg_train.MODEL_FILE).read_text())
+    assert info["method"] == "maskrcnn" and info["round"] == 0
+    assert (out / seg_train.CHECKPOINT).is_file() and (out / training.round_file(0)).is_file()
+    history = pd.read_csv(out / training.HISTORY)
+    assert history["step"].tolist() == [100]
+    assert 0.0 <= info["rounds"]["0"]["val_box_ap50"] <= 1.0  # one larva per frame: AP <= 1
+    assert "segmenter.val_mask_iou.round0" in trained.metrics
+    # New larvae, drawn with other noise: the best detection (any score; 100 steps leave the
+    # classifier unsure) covers each larva.
+    segmenter = MaskRCNNSegmenter(out / seg_train.CHECKPOINT, "cpu", score_threshold=0.0)
+    poses = random_poses(np.random.default_rng(7), 6)
+    found = segmenter([draw(p, (SIZE, SIZE), seed=50 + i) for i, p in enumerate(poses)])
+    boxes, masks = [], []
+    for pose, result in zip(poses, found, strict=True):
+        truth = body_mask(pose, SIZE, SIZE)
+        assert result is not None
+        mask, score, box, _ = result
+        assert mask.shape == (SIZE, SIZE) and 0 < score <= 1
+        boxes.append(box_iou(box, truth_box(truth)))
+        masks.append(mask_iou(mask, truth))
+    assert np.median(boxes) > 0.5, boxes
+    assert np.mean(masks) > 0.35, masks
+
+
+def test_a_larger_frame_is_reduced_to_the_models_size_and_answered_at_full_size(trained):
+    """The detector sees every frame reduced to input_size on its long side (never enlarged):
+    a frame twice the training size showing a larva twice as long is found where it is, with
+    the mask and box at the frame's own resolution."""
+    model, cfg = seg_train.load_model(trained.out / seg_train.CHECKPOINT, "cpu")
+    poses = random_poses(np.random.default_rng(7), 3, scale=2.0)
+    frames = [draw(p, (2 * SIZE, 2 * SIZE), seed=70 + i) for i, p in enumerate(poses)]
+    reduced = [reduce(f, cfg.input_size) for f in frames]
+    assert all(r.shape == (SIZE, SIZE) and factor == 0.5 for r, factor in reduced)
+    outputs = detect(model, [r for r, _ in reduced], [f.shape for f in frames], "cpu")
+    ious = []
+    for pose, out in zip(poses, outputs, strict=True):
+        assert out["masks"].shape[-2:] == (2 * SIZE, 2 * SIZE)
+        best = int(out["scores"].argmax())
+        ious.append(box_iou(out["boxes"][best].numpy(), truth_box(body_mask(pose, 128, 128))))
+    assert np.median(ious) > 0.5, ious
+    # A smaller frame is not enlarged: it goes in as it is.
+    small, factor = reduce(np.zeros((40, 30), np.uint8), cfg.input_size)
+    assert small.shape == (40, 30) and factor == 1.0
+
+
+def test_training_lowers_the_loss(trained):
+    # The same model's loss on a fixed batch, before training (random weights) and after.
+    params = trained.params
+    rng = np.random.default_rng(3)
+    poses = random_poses(rng, 4)
+    images = [reduce(draw(p, (SIZE, SIZE), seed=90 + i), SIZE)[0] for i, p in enumerate(poses)]
+    masks = [body_mask(p, SIZE, SIZE) for p in poses]
+
+    def loss(model) -> float:
+        torch.manual_seed(0)  # the same proposals sampled for both
+        model.train()
+        batch = [seg_train.as_input(i, "cpu") for i in images]
+        with torch.no_grad():
+            losses = model(batch, [seg_train.target_of(m) for m in masks])
+        return float(sum(losses.values()))
+
+    torch.manual_seed(1)
+    fresh = build_maskrcnn(params.model_config())
+    after, _ = seg_train.load_model(trained.out / seg_train.CHECKPOINT, "cpu")
+    assert loss(after) < 0.7 * loss(fresh)
+
+
+def test_weights_of_another_architecture_are_a_one_line_error(tmp_path):
+    model = build_maskrcnn(SegmenterConfig(**{k: TINY[k] for k in TINY if k != "crop"}))
+    other = build_maskrcnn(SegmenterConfig(backbone="resnet18", input_size=SIZE, mask_head=16))
+    path = tmp_path / "other.pt"
+    torch.save(other.state_dict(), path)
+    with pytest.raises(InputError) as info:
+        load_weights(model, path)
+    message = str(info.value)
+    assert str(path) in message and "another architecture" in message
+    assert "\n" not in message and "torch.Size" not in message
+    # Not a weights file at all: also one line, naming it.
+    junk = tmp_path / "junk.pt"
+    junk.write_text("not weights\n" * 5)
+    with pytest.raises(InputError) as info:
+        load_weights(model, junk)
+    assert str(junk) in str(info.value) and "\n" not in str(info.value)
+    # Its own weights load, nothing left random.
+    own = tmp_path / "own.pt"
+    torch.save({"model": model.state_dict()}, own)
+    assert load_weights(model, own) == []
+
+
+def test_fewer_annotated_frames_than_the_split_needs_is_an_error_naming_the_number(tmp_path):
+    # 3 frames at val_fraction 0.05: none falls on the held-out side (by their hash)
+    poses = random_poses(np.random.default_rng(0), 3)
+    ctx = train_context(tmp_path, poses, steps=1, val_fraction=0.05)
+    expected = r"round 0 has 3 annotated frames .*: 3 to train on and 0 held out"
+    with pytest.raises(InputError, match=expected) as info:
+        seg_train.run(ctx)
+    assert "val_fraction" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_no_annotation_yet_waits(tmp_path):
+    ctx = train_context(tmp_path, random_poses(np.random.default_rng(0), 1), steps=1)
+    label_table.write(label_table.empty(), ctx.inputs["labels"] / label_table.FILE_NAME)
+    with pytest.raises(Waiting, match="no annotated frame yet"):
+        seg_train.run(ctx)
+
+
+def test_ap50_counts_one_match_per_larva():
+    # Two detections on the one larva of frame 0: the second is a false positive.
+    assert seg_train.ap50([(0.9, 0.8, 0), (0.8, 0.7, 0)], 1) == pytest.approx(1.0)
+    assert seg_train.ap50([(0.9, 0.8, 0), (0.8, 0.7, 0), (0.7, 0.9, 1)], 2) == pytest.approx(
+        0.5 + 0.5 * 2 / 3
+    )
+    assert seg_train.ap50([(0.9, 0.2, 0)], 1) == 0.0
+
+
+# --- the segment stage, with the classical segmenter ----------------------------------------
+def segment_inputs(tmp_path, images):
+    frames = write_frames(tmp_path / "frames", "vid", images)
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    pd.DataFrame(
+        [("vid", "c0", 0, len(images) - 1, 0.0, len(images) / 3.0)],
+        columns=["video", "clip", "first_frame", "last_frame", "start_s", "end_s"],
+    ).to_csv(clips / "clips.csv", index=False)
+    model = tmp_path / "segmenter"
+    model.mkdir()
+    (model / "model.json").write_text(json.dumps({"method": "classical", "model": "classical"}))
+    return {"frames": frames, "clips": clips, "segmenter": model}
+
+
+def run_segment(tmp_path, images) -> tuple[Context, pd.DataFrame]:
+    out = tmp_path / "segments"
+    out.mkdir()
+    ctx = Context(
+        stage="segment",
+        params=segment.Params(),
+        inputs=segment_inputs(tmp_path, images),
+        outputs={"segments": out},
+        device="cpu",
+        seed=0,
+        item="vid",
+        show_progress=False,
+    )
+    segment.run(ctx)
+    return ctx, pd.read_csv(out / segment.SEGMENTS_FILE)
+
+
+def test_an_empty_frame_is_recorded_as_missing_not_an_error(tmp_path):
+    pose = straight_pose((32.0, 32.0), 30.0, 40.0, 6.0)
+    images = [draw(pose, (SIZE, SIZE)), np.zeros((SIZE, SIZE), np.uint8), draw(pose, (SIZE, SIZE))]
+    ctx, table = run_segment(tmp_path, images)
+    assert table["status"].tolist() == ["ok", "missing", "ok"]
+    assert table.loc[1, ["score", "x0", "cx", "angle"]].isna().all()
+    meta = json.loads((ctx.out / segment.META_FILE).read_text())
+    assert meta["missing"] == 1 and meta["frames"] == 3
+    assert ctx.metrics["segment.missing.vid"] == 1 and any("missing" in w for w in ctx.warnings)
+    assert segment.read_mask(ctx.out, table.iloc[1], (SIZE, SIZE)) is None
+    # The stored mask of a found frame is the larva's, at full resolution.
+    mask = segment.read_mask(ctx.out, table.iloc[0], (SIZE, SIZE))
+    assert mask_iou(mask, body_mask(pose, SIZE, SIZE)) > 0.8
+
+
+def test_the_larva_wins_over_a_second_bright_object_which_is_reported(tmp_path):
+    pose = straight_pose((40.0, 40.0), 20.0, 60.0, 8.0)
+    image = draw(pose, (96, 96)).astype(np.float64)
+    yy, xx = np.mgrid[0:96, 0:96]
+    image[(xx - 14) ** 2 + (yy - 14) ** 2 <= 7**2] = 120  # debris: a small bright disc
+    ctx, table = run_segment(tmp_path, [image.astype(np.uint8), draw(pose, (96, 96))])
+    assert table["status"].tolist() == ["ok", "ok"]
+    assert table["others"].tolist() == [1, 0]
+    mask = segment.read_mask(ctx.out, table.iloc[0], (96, 96))
+    assert mask_iou(mask, body_mask(pose, 96, 96)) > 0.8 and not mask[14, 14]
+    assert json.loads((ctx.out / segment.META_FILE).read_text())["others"] == 1
+    assert any("another bright object" in w for w in ctx.warnings)
