@@ -352,11 +352,22 @@ def load_model(folder: Path, device: str, round_: int | None = None):
     """The trained keypoint model of a `keypoint_model` folder (its last round's, or round
     `round_`'s), in eval mode, and its config."""
     name = training.CHECKPOINT if round_ is None else training.round_file(round_)
-    ckpt = training.load_checkpoint(Path(folder) / name, FORMAT, "keypoint")
+    path = Path(folder) / name
+    ckpt = training.load_checkpoint(path, FORMAT, "keypoint")
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["config"].items()}
     cfg = KeypointConfig(**values)
     model = HeatmapNet(cfg)
-    model.load_state_dict(ckpt["model"])
+    heads = ckpt["model"].get("out.weight")
+    if heads is not None and heads.shape[0] != N_KEYPOINTS:
+        raise InputError(
+            path, f"a model of {heads.shape[0]} keypoints; dlpose's skeleton has {N_KEYPOINTS}"
+        )
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError:  # torch's message lists every tensor: say what it means in one line
+        raise InputError(
+            path, f"its weights do not fit the model its config describes: {cfg}"
+        ) from None
     return model.to(device).eval(), cfg
 
 
