@@ -226,8 +226,9 @@ def train_rounds(
         set_rng_state(ckpt["rng"], device, rng)
         history, first_step = list(ckpt["history"]), int(ckpt["step"])
         done = next(i for i, c in enumerate(chain) if c[0] == ckpt["round"])
-    elif done:
-        trainer.load_state(load_checkpoint(previous / CHECKPOINT, fmt, what), weights_only=True)
+    elif done:  # from the last reused round's model (the previous output may hold later ones)
+        start_from = load_checkpoint(previous / round_file(kept), fmt, what)
+        trainer.load_state(start_from, weights_only=True)
     elif params.weights:
         missing = trainer.load_weights(params.weights)
         ctx.log.info(

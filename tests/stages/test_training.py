@@ -1,0 +1,259 @@
+"""What the vision trainers share (stages/training.py): checkpoints, random states, the chain of
+round keys and train_rounds' reuse of earlier rounds; and the ledger's one row per round."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from torch import nn
+
+from pipeline.errors import InputError
+from pipeline.stage import Context
+from stages import refine, training
+from tests.stages.drawn_larva import draw, labels_table, straight_pose, write_frames, write_labels
+
+
+def test_checkpoint_round_trip_and_a_wrong_format_tag(tmp_path):
+    ckpt = {"format": "dlpose.test/1", "step": 7, "model": {"w": torch.arange(6.0).reshape(2, 3)}}
+    path = tmp_path / "checkpoint.pt"
+    training.save_checkpoint(path, ckpt)
+    assert not (tmp_path / "checkpoint.pt.tmp").exists()
+    back = training.load_checkpoint(path, "dlpose.test/1", "test")
+    assert back["step"] == 7 and torch.equal(back["model"]["w"], ckpt["model"]["w"])
+    with pytest.raises(InputError) as info:
+        training.load_checkpoint(path, "dlpose.keypoints/1", "keypoint")
+    message = str(info.value)
+    assert str(path) in message and "\n" not in message
+    assert "not a dlpose keypoint checkpoint" in message and "dlpose.test/1" in message
+    with pytest.raises(InputError, match="checkpoint file not found"):
+        training.load_checkpoint(tmp_path / "none.pt", "dlpose.test/1", "test")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"\x80\x04not a checkpoint")
+    with pytest.raises(InputError, match="not a readable checkpoint file") as info:
+        training.load_checkpoint(junk, "dlpose.test/1", "test")
+    assert "\n" not in str(info.value)
+
+
+def test_random_states_round_trip():
+    rng = np.random.default_rng(5)
+    rng.normal(size=3)
+    state = training.rng_state(torch.device("cpu"), rng)
+    expected = (rng.normal(size=4), torch.rand(4))
+    other = np.random.default_rng(99)
+    training.set_rng_state(state, torch.device("cpu"), other)
+    np.testing.assert_array_equal(other.normal(size=4), expected[0])
+    assert torch.equal(torch.rand(4), expected[1])
+
+
+# --- the chain of rounds ----------------------------------------------------------------------
+@pytest.fixture
+def annotated(tmp_path):
+    """Frames of one video and a function making an annotation table of rounds per frame."""
+    poses = [straight_pose((64.0, 64.0), a, 60.0, 8.0) for a in (0, 40, 80, 120)]
+    frames = tmp_path / "frames"
+    write_frames(frames, "vid", [draw(p) for p in poses])
+
+    def table(rounds_: list[int], moved: int | None = None) -> pd.DataFrame:
+        kp = np.stack(poses[: len(rounds_)]).copy()
+        if moved is not None:
+            kp[moved, 3] += 1.0  # a corrected point
+        return labels_table("vid", kp, rounds_)
+
+    return frames, table
+
+
+def test_a_new_round_changes_only_the_later_keys(annotated):
+    frames, table = annotated
+    params = {"steps": 3}
+    two = training.chain_keys(table([0, 0, 1]), params, "seed:0", frames)
+    three = training.chain_keys(table([0, 0, 1, 2]), params, "seed:0", frames)
+    assert [r for r, _ in three] == [0, 1, 2] and three[:2] == two
+    moved = training.chain_keys(table([0, 0, 1, 2], moved=2), params, "seed:0", frames)
+    assert moved[0] == three[0] and moved[1][1] != three[1][1] and moved[2][1] != three[2][1]
+    # Where round 0 starts from, and the params, are part of every key.
+    assert training.chain_keys(table([0]), params, "seed:1", frames) != three[:1]
+    assert training.chain_keys(table([0]), {"steps": 4}, "seed:0", frames) != three[:1]
+    assert training.reusable(two, three) == 2 and training.reusable(three, moved) == 1
+
+
+@dataclass(frozen=True)
+class FakeConfig:
+    width: int = 3
+
+
+@dataclass(frozen=True)
+class FakeParams(FakeConfig):
+    steps: int = 4
+    refine_steps: int = 2
+    weights: str | None = None
+    resume: str | None = None
+
+    def model_config(self) -> FakeConfig:
+        return FakeConfig(self.width)
+
+
+class FakeTrainer:
+    """train_rounds' trainer interface around one linear layer: trains in microseconds."""
+
+    def __init__(self, params):
+        self.device = torch.device("cpu")
+        self.model = nn.Linear(params.width, 1)
+        self.opt = torch.optim.SGD(self.model.parameters(), lr=0.1)
+        self.reset_schedule(params.steps)
+
+    def reset_schedule(self, steps):
+        self.sched = training.one_cycle(self.opt, steps)
+
+    def state(self):
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": self.opt.state_dict(),
+            "scheduler": self.sched.state_dict(),
+        }
+
+    def load_state(self, ckpt, weights_only=False):
+        self.model.load_state_dict(ckpt["model"])
+        if not weights_only:
+            self.opt.load_state_dict(ckpt["optimizer"])
+            self.sched.load_state_dict(ckpt["scheduler"])
+
+    def load_weights(self, path):
+        raise AssertionError("not used here")
+
+
+def run_rounds(tmp_path, name, frames, table, previous=None, fits=None):
+    """train_rounds into tmp_path/name; `fits` collects (round, its rows, starting weights)."""
+    out = tmp_path / name
+    out.mkdir()
+    ctx = Context(
+        stage="train-fake",
+        params=FakeParams(),
+        inputs={},
+        outputs={"model": out},
+        device="cpu",
+        seed=0,
+        previous={"model": previous},
+        show_progress=False,
+    )
+
+    def fit(trainer, rows, steps, round_, first_step, rng, history, save):
+        start = trainer.model.weight.detach().clone()
+        if fits is not None:
+            fits.append((round_, len(rows), start))
+        x = torch.from_numpy(rng.normal(size=(8, 3)).astype(np.float32))
+        for _ in range(first_step, steps):
+            loss = (trainer.model(x) - 1).pow(2).mean()
+            trainer.opt.zero_grad()
+            loss.backward()
+            trainer.opt.step()
+            trainer.sched.step()
+        history.append({"round": round_, "step": steps, "loss": loss.item()})
+        save(steps)
+        return {"frames": len(rows)}
+
+    torch.manual_seed(0)
+    info = training.train_rounds(
+        ctx,
+        artifact="model",
+        table=table,
+        params=FakeParams(),
+        fmt="dlpose.fake/1",
+        what="fake",
+        frames_root=frames,
+        new_trainer=lambda: FakeTrainer(FakeParams()),
+        fit=fit,
+    )
+    return out, info
+
+
+def weights(path) -> torch.Tensor:
+    return torch.load(path, weights_only=True)["model"]["weight"]
+
+
+def test_train_rounds_reuses_the_earlier_rounds_and_warm_starts_the_new_one(tmp_path, annotated):
+    frames, table = annotated
+    fits: list = []
+    first, info1 = run_rounds(tmp_path, "a", frames, table([0, 0]), fits=fits)
+    assert [f[0] for f in fits] == [0] and info1["round"] == 0
+    fits.clear()
+    second, info2 = run_rounds(tmp_path, "b", frames, table([0, 0, 1]), first, fits)
+    # Only the new round trained, from round 0's model, on every frame's latest annotation.
+    assert [(r, n) for r, n, _ in fits] == [(1, 3)]
+    assert torch.equal(fits[0][2], weights(first / training.round_file(0)))
+    assert torch.equal(
+        weights(second / training.round_file(0)), weights(first / training.round_file(0))
+    )
+    assert info2["chain"][0] == info1["chain"][0] and len(info2["chain"]) == 2
+    assert set(info2["rounds"]) == {"0", "1"}
+    assert pd.read_csv(second / training.HISTORY)["round"].tolist() == [0, 1]
+    # Nothing new: nothing trains, the output is the previous one.
+    fits.clear()
+    third, info3 = run_rounds(tmp_path, "c", frames, table([0, 0, 1]), second, fits)
+    assert fits == [] and info3 == info2
+    assert torch.equal(weights(third / training.CHECKPOINT), weights(second / training.CHECKPOINT))
+
+
+def test_a_corrected_round_retrains_from_the_round_before_it(tmp_path, annotated):
+    frames, table = annotated
+    first, _ = run_rounds(tmp_path, "a", frames, table([0, 0, 1, 2]))
+    fits: list = []
+    run_rounds(tmp_path, "b", frames, table([0, 0, 1, 2], moved=2), first, fits)
+    # Round 1 changed: rounds 1 and 2 train again; round 1 from round 0's model (not from the
+    # previous output's last checkpoint, which is round 2's).
+    assert [f[0] for f in fits] == [1, 2]
+    assert torch.equal(fits[0][2], weights(first / training.round_file(0)))
+    assert not torch.equal(fits[0][2], weights(first / training.CHECKPOINT))
+
+
+# --- the ledger -------------------------------------------------------------------------------
+def ledger_inputs(tmp_path, table: pd.DataFrame, round_: int, chain: list) -> dict:
+    inputs = {}
+    for name in ("labels", "keypoint_model", "segmenter", "queue", "pose_evaluation"):
+        inputs[name] = tmp_path / f"{name}{round_}"
+        inputs[name].mkdir()
+    write_labels(inputs["labels"], table)
+    rounds_info = {str(r): {"key": k, "val_nmpjpe": 0.1 / (r + 1)} for r, k in chain}
+    model = {"model": chain[-1][1], "round": round_, "chain": chain, "rounds": rounds_info}
+    (inputs["keypoint_model"] / "model.json").write_text(json.dumps(model))
+    (inputs["segmenter"] / "model.json").write_text(
+        json.dumps({"method": "classical", "model": "classical"})
+    )
+    queue = {"flagged": 3 + round_, "queued": 2, "flagged_by": {"pca": 2, "persist": 1 + round_}}
+    (inputs["queue"] / "queue.json").write_text(json.dumps(queue))
+    (inputs["pose_evaluation"] / "scores.json").write_text(json.dumps({"nmpjpe": 0.05}))
+    return inputs
+
+
+def test_the_ledger_has_one_row_per_round(tmp_path, annotated):
+    _, table = annotated
+    chain = [[0, "aaaa"], [1, "bbbb"]]
+    previous = None
+    for round_ in (0, 1):
+        out = tmp_path / f"ledger{round_}"
+        out.mkdir()
+        labels = table([0, 0, 1][: 2 + round_])
+        ctx = Context(
+            stage="ledger",
+            params=None,
+            inputs=ledger_inputs(tmp_path, labels, round_, chain[: round_ + 1]),
+            outputs={"ledger": out},
+            device="cpu",
+            seed=0,
+            previous={"ledger": previous},
+            show_progress=False,
+        )
+        refine.run_ledger(ctx)
+        previous = out
+    ledger = pd.read_csv(previous / "ledger.csv")
+    assert ledger["round"].tolist() == [0, 1]
+    assert ledger["annotated_in_round"].tolist() == [2, 1]
+    assert ledger["annotated_total"].tolist() == [2, 3]
+    assert ledger["keypoint_model"].tolist() == ["aaaa", "bbbb"]
+    assert ledger["flagged_for_next"].tolist() == [3, 4]
+    assert ledger["keypoints_val_nmpjpe"].tolist() == pytest.approx([0.1, 0.05])
+    assert (previous / "ledger.png").is_file()
