@@ -1,0 +1,142 @@
+"""The refinement loop's edges: `dlpose refine` stops at a round that waits for a person (and
+runs nothing), and export-queue writes the next round pre-filled, or says why it did not."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import cli
+from pipeline.stage import Context
+from stages import annotate, rounds
+from stages.labelme_format import read_annotation, write_annotation
+from stages.outliers import QUEUE_FILE
+from stages.posetable import COORD_COLUMNS
+from tests.stages.drawn_larva import draw, labels_table, straight_pose, write_frames, write_labels
+
+POSES = [straight_pose((64.0, 64.0), a, 60.0, 8.0) for a in (0, 45, 90)]
+
+
+@pytest.fixture
+def work(tmp_path):
+    """A work folder whose annotations hold round_00 (3 frames, none saved yet)."""
+    frames = write_frames(tmp_path / "frames", "vid", [draw(p) for p in POSES])
+    exports = [
+        rounds.ExportFrame("vid", 10 * i, i, frames / f"{i:06d}.png", "test") for i in range(3)
+    ]
+    work = tmp_path / "work"
+    round_ = rounds.export_round(
+        work / "annotations", 0, exports, "sample", None, lambda p: (128,) * 2
+    )
+    return work, round_
+
+
+def refine_with(monkeypatch, work, fake_run) -> int:
+    monkeypatch.setattr(cli, "run_pipeline", fake_run)
+    return cli.main(["refine", "--workdir", str(work), "-q"])
+
+
+def test_a_round_waiting_for_a_person_stops_refine_and_nothing_runs(work, monkeypatch, capsys):
+    work, round_ = work
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("refine ran the pipeline while a round waits for annotation")
+
+    assert refine_with(monkeypatch, work, must_not_run) == 0
+    out = capsys.readouterr().out
+    assert "round_00" in out and "not started" in out and "labelme" in out
+    # Some files saved, others not: still waiting, still nothing runs.
+    frame = round_.frames[0]
+    write_annotation(round_.folder / frame.json, frame.image, POSES[0], 128, 128)
+    assert refine_with(monkeypatch, work, must_not_run) == 0
+    assert "in progress" in capsys.readouterr().out
+
+
+def test_a_finished_round_runs_one_pass_and_ends_where_export_queue_says(work, monkeypatch, capsys):
+    work, round_ = work
+    for frame, pose in zip(round_.frames, POSES, strict=True):
+        write_annotation(round_.folder / frame.json, frame.image, pose, 128, 128)
+    passes = []
+
+    def one_pass(args, reg, targets, jobs=1):
+        passes.append(targets)
+        record = work / "next_round" / "next_round.json"
+        record.parent.mkdir(parents=True, exist_ok=True)
+        record.write_text(json.dumps({"exported": False, "why": "max_rounds is 0"}))
+        return True, SimpleNamespace(waiting=[])
+
+    assert refine_with(monkeypatch, work, one_pass) == 0
+    assert len(passes) == 1 and "export-queue" in passes[0] and "ledger" in passes[0]
+    out = capsys.readouterr().out
+    assert "refinement finished: max_rounds is 0" in out and "done" in out
+
+
+# --- export-queue --------------------------------------------------------------------------
+def queue_context(tmp_path, queue: pd.DataFrame, rounds_: list[int], **params) -> Context:
+    write_frames(tmp_path / "frames", "vid", [draw(p) for p in POSES])
+    (tmp_path / "annotations").mkdir()  # export-round made it, with round_00 (not needed here)
+    labels = write_labels(tmp_path / "labels", labels_table("vid", np.stack(POSES), rounds_))
+    folder = tmp_path / "queue"
+    folder.mkdir()
+    queue.to_csv(folder / QUEUE_FILE, index=False)
+    model = tmp_path / "keypoint_model"
+    model.mkdir()
+    (model / "model.json").write_text(json.dumps({"model": "abcd"}))
+    out = tmp_path / "next_round"
+    out.mkdir()
+    return Context(
+        stage="export-queue",
+        params=annotate.QueueParams(**params),
+        inputs={
+            "queue": folder,
+            "frames": tmp_path / "frames",
+            "labels": labels,
+            "keypoint_model": model,
+            "annotations": tmp_path / "annotations",
+        },
+        outputs={"next_round": out},
+        device="cpu",
+        seed=0,
+        show_progress=False,
+    )
+
+
+def queue_of(frames: list[int]) -> pd.DataFrame:
+    rows = []
+    for i in frames:
+        predicted = POSES[i] + 1.5  # the keypoint model's guess, to be corrected
+        coords = dict(zip(COORD_COLUMNS, predicted.ravel(), strict=True))
+        rows.append({"video": "vid", "clip": "c0", "frame": i, "source_frame": 10 * i,
+                     "signals": "pca", **coords})  # fmt: skip
+    columns = ["video", "clip", "frame", "source_frame", "signals", *COORD_COLUMNS]
+    return pd.DataFrame(rows, columns=columns)
+
+
+def test_export_queue_writes_the_next_round_prefilled(tmp_path):
+    ctx = queue_context(tmp_path, queue_of([1, 2]), [0, 0, 0])
+    annotate.run_export_queue(ctx)
+    record = json.loads((ctx.out / "next_round.json").read_text())
+    assert record["exported"] and record["round"] == 1 and record["frames"] == 2
+    (round_,) = rounds.read_rounds(tmp_path / "annotations")
+    assert round_.number == 1 and [f.source_frame for f in round_.frames] == [10, 20]
+    # Pre-filled with the predictions, and pending until a person saves it.
+    kp = read_annotation(round_.folder / round_.frames[0].json).keypoints
+    np.testing.assert_allclose(kp, POSES[1] + 1.5, atol=1e-3)
+    assert all(round_.state(f) == "pending" for f in round_.frames)
+
+
+def test_export_queue_says_why_no_round_is_written(tmp_path):
+    ctx = queue_context(tmp_path / "a", queue_of([]), [0, 0, 0])
+    annotate.run_export_queue(ctx)
+    record = json.loads((ctx.out / "next_round.json").read_text())
+    assert record["exported"] is False and "queue is empty" in record["why"]
+    assert any("queue is empty" in w for w in ctx.warnings)
+    ctx = queue_context(tmp_path / "b", queue_of([1]), [0, 0, 1], max_rounds=1)
+    annotate.run_export_queue(ctx)
+    record = json.loads((ctx.out / "next_round.json").read_text())
+    assert record["exported"] is False and record["round"] == 2 and "max_rounds" in record["why"]
+    assert rounds.read_rounds(tmp_path / "b" / "annotations") == []
