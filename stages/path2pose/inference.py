@@ -24,7 +24,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from stages.path2pose.model import AttnCnBlock, Encoder, EncoderLayer, Generator, check_shape
+from stages.path2pose.model import (
+    AttnCnBlock,
+    Encoder,
+    EncoderLayer,
+    Generator,
+    check_shape,
+    length_unit,
+)
 
 
 def bn_affine(norm: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor]:
@@ -149,6 +156,10 @@ class InferenceGenerator(nn.Module):
 
     def __init__(self, G: Generator, dtype: torch.dtype = torch.float32):
         super().__init__()
+        if G.cfg.decoder != "attn":
+            raise ValueError(
+                f"InferenceGenerator folds the AttnCnNet decoder, not {G.cfg.decoder!r}"
+            )
         self.cfg = cfg = G.cfg
         self.dtype = dtype
         with torch.no_grad():
@@ -196,10 +207,19 @@ class InferenceGenerator(nn.Module):
         # 7. output head.
         self.head = copy.deepcopy(G.head).to(dtype)
 
-    def forward(self, path: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, path: torch.Tensor, init: torch.Tensor, unit: torch.Tensor | None = None
+    ) -> torch.Tensor:
         cfg = self.cfg
         check_shape("path", path, (cfg.n_synth, 2))
         check_shape("init", init, (cfg.n_init, cfg.n_keypoints, 2))
+        if cfg.body_units:
+            scale = length_unit(init, unit)
+            return self._forward(path / scale[:, :, 0], init / scale) * scale
+        return self._forward(path, init)
+
+    def _forward(self, path: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
         b, t = path.shape[:2]
         # The same draw as Generator.forward, in the caller's dtype: the same noise per seed.
         noise = torch.randn(b, t, cfg.noise_dim, device=path.device, dtype=path.dtype)
@@ -218,3 +238,14 @@ class InferenceGenerator(nn.Module):
         for block in self.blocks:
             x = block(x)
         return self.head(x).to(out_dtype)
+
+
+def inference_model(G: nn.Module, dtype: torch.dtype = torch.float32) -> nn.Module:
+    """The fastest eval-mode function of a trained generator, built from a copy of it: an
+    InferenceGenerator for Path2Pose with its AttnCnNet decoder; an eval-mode copy for the
+    decoder variants and the baselines (small, and never on the latency path)."""
+    if isinstance(G, Generator) and G.cfg.decoder == "attn":
+        return InferenceGenerator(G, dtype)
+    if dtype != torch.float32:
+        raise ValueError("only Path2Pose with the AttnCnNet decoder has a bf16 inference path")
+    return copy.deepcopy(G).eval().requires_grad_(False)

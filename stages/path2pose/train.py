@@ -32,12 +32,15 @@ import numpy as np
 import pandas as pd
 import torch
 import torch.nn.functional as F
+from scipy.ndimage import gaussian_filter1d
 
 from pipeline.command import Command
 from pipeline.config import build_params, parse_set
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
-from stages.path2pose.inference import InferenceGenerator
+from stages.path2pose import baselines
+from stages.path2pose.baselines import BaselineConfig
+from stages.path2pose.inference import inference_model
 from stages.path2pose.metrics import path_cc, path_nmpjpe
 from stages.path2pose.model import Discriminator, Generator, Path2PoseConfig
 from stages.skeleton import HEAD, N_KEYPOINTS, body_length
@@ -48,9 +51,13 @@ SECTION = "train-path2pose"
 CHECKPOINT = "checkpoint.pt"
 HISTORY = "history.csv"
 CHECKPOINT_FORMAT = "dlpose.path2pose/1"
-#: Real head-speed series and initial pose sequences kept in the checkpoint for synthesis.
+#: Real path-speed series and initial pose sequences kept in the checkpoint for synthesis.
 N_SPEED_SERIES = 2048
 N_INIT_POSES = 64
+#: Smoothing of the head path before its speed is taken as the larva's progress (seconds;
+#: at DLPose's 3 FPS 3 frames, about half a stride: the head's sideways sweeps average out).
+PROGRESS_SMOOTHING_S = 1.0
+DEFAULT_FPS = 3.0  # DLPose's rate, for a dataset whose card gives none
 
 
 @dataclass(frozen=True)
@@ -132,10 +139,23 @@ def load_windows(folder: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     return arrays[0], arrays[1], facts
 
 
+def path_speeds(windows: np.ndarray, fps: float | None) -> np.ndarray:
+    """Per-frame speed (n, T - 1) at which a larva progresses along its path: the head's step
+    along its path smoothed over PROGRESS_SMOOTHING_S (backward steps count 0). The raw head
+    speed is about twice as high (0.042 against 0.022 body lengths per frame on the demo's
+    data): most of it is the head's sideways sweeps and jitter, not progress, and a drawn path
+    walked at it is crawled at twice a larva's pace; the model answers such a guide by
+    collapsing the body (issue 15). The projection keeps the peristaltic pulses."""
+    sigma = PROGRESS_SMOOTHING_S * (fps or DEFAULT_FPS)
+    heads = windows[:, :, HEAD].astype(np.float64)
+    tangent = np.gradient(gaussian_filter1d(heads, sigma, axis=1, mode="nearest"), axis=1)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=-1, keepdims=True), 1e-12)
+    return (np.diff(heads, axis=1) * tangent[:, 1:]).sum(-1).clip(min=0)
+
+
 def data_summary(train: np.ndarray, facts: dict, rng: np.random.Generator) -> dict:
     """What synthesis needs from the data, stored in the checkpoint so that it stands alone."""
-    heads = train[:, :, HEAD]
-    speeds = np.linalg.norm(np.diff(heads, axis=1), axis=-1)  # (n, 39) per-frame head speed
+    speeds = path_speeds(train, facts.get("fps"))
     pick = rng.choice(len(train), size=min(N_SPEED_SERIES, len(train)), replace=False)
     init_pick = rng.choice(len(train), size=min(N_INIT_POSES, len(train)), replace=False)
     return {
@@ -143,7 +163,10 @@ def data_summary(train: np.ndarray, facts: dict, rng: np.random.Generator) -> di
         "units": str(facts.get("units", "px")),
         "fps": None if facts.get("fps") is None else float(facts["fps"]),
         "body_length": float(np.median(body_length(train[:, ::8]))),
-        "head_speeds": torch.from_numpy(speeds[np.sort(pick)].astype(np.float32)),
+        "path_speeds": torch.from_numpy(speeds[np.sort(pick)].astype(np.float32)),
+        # The fastest progress seen in the data (99.5th percentile of per-frame speeds): a
+        # drawn path with its own timing is clipped to it.
+        "max_path_speed": float(np.quantile(speeds, 0.995)),
         "init_poses": torch.from_numpy(train[np.sort(init_pick), :5].copy()),
     }
 
@@ -168,28 +191,61 @@ def keep_freed_memory() -> None:
     libc.mallopt(m_trim_threshold, 1 << 34)
 
 
+#: A cap on the torch threads of the training and evaluation stages (unset: the engine's
+#: choice). Not OMP_NUM_THREADS: Dask's worker processes set that to 1 while the Dask executor
+#: gives a task its worker's CPUs, and a stage that read it would compute with other threads
+#: (other rounding) under Dask than locally.
+THREADS_ENV = "DLPOSE_TORCH_THREADS"
+
+
+def use_threads() -> int:
+    """Set and return torch's thread count for a training or evaluation stage: the cores the
+    engine gives it, but no more than $DLPOSE_TORCH_THREADS when that is set. On a shared
+    machine two threads that must wait for a busy core run several times slower than one
+    (measured here: 50-60 s instead of 4-5 s per demo epoch while another job held a core)."""
+    threads = min(torch.get_num_threads(), os.cpu_count() or 1)
+    cap = os.environ.get(THREADS_ENV, "")
+    if cap.isdigit() and int(cap) > 0:
+        threads = min(threads, int(cap))
+    torch.set_num_threads(threads)
+    return threads
+
+
 def lr_factor(epoch: int, decay: float, floor: float) -> float:
     """The public code's per-epoch learning-rate factor (epoch counted from 0)."""
     return math.exp(-decay * epoch) * (1 - floor) + floor
 
 
 class Trainer:
-    """Both networks, their optimizers, schedulers and AMP scalers, and one training step."""
+    """Both networks, their optimizers, schedulers and AMP scalers, and one training step.
 
-    def __init__(self, params: Params, device: str):
+    `generator` replaces the Path2Pose generator by another model of the same interface (a
+    decoder variant or a baseline, stages/path2pose/baselines.py); `adversarial=False` trains it
+    with the MSE pose loss alone (the paper's baselines), with no discriminator.
+    """
+
+    def __init__(
+        self,
+        params: Params,
+        device: str,
+        generator: torch.nn.Module | None = None,
+        adversarial: bool = True,
+    ):
         self.params, self.device = params, torch.device(device)
         self.cfg = params.model_config()
-        self.G = Generator(self.cfg).to(self.device)
-        self.D = Discriminator(self.cfg).to(self.device)
+        self.G = (generator if generator is not None else Generator(self.cfg)).to(self.device)
+        self.D = Discriminator(self.cfg).to(self.device) if adversarial else None
         betas = tuple(params.adam_betas)
-        self.opt_g = torch.optim.Adam(self.G.parameters(), lr=params.lr_g, betas=betas)
-        self.opt_d = torch.optim.Adam(self.D.parameters(), lr=params.lr_d, betas=betas)
 
         def factor(epoch: int) -> float:
             return lr_factor(epoch, params.lr_decay, params.lr_floor)
 
+        self.opt_g = torch.optim.Adam(self.G.parameters(), lr=params.lr_g, betas=betas)
         self.sched_g = torch.optim.lr_scheduler.LambdaLR(self.opt_g, factor)
-        self.sched_d = torch.optim.lr_scheduler.LambdaLR(self.opt_d, factor)
+        self.opt_d = self.sched_d = None
+        if self.D is not None:
+            self.opt_d = torch.optim.Adam(self.D.parameters(), lr=params.lr_d, betas=betas)
+            self.sched_d = torch.optim.lr_scheduler.LambdaLR(self.opt_d, factor)
         cuda = self.device.type == "cuda"
         self.amp_dtype = None
         if cuda and params.amp:
@@ -208,7 +264,11 @@ class Trainer:
         return torch.autocast(device_type=self.device.type, dtype=self.amp_dtype)
 
     def step(self, real: torch.Tensor) -> tuple[float, float, float]:
-        """One D update then one G update on a batch of real windows (B, 40, 22, 2)."""
+        """One D update then one G update on a batch of real windows (B, 40, 22, 2); without a
+        discriminator, one MSE pose-loss update. Returns (D loss, G adversarial loss, path MSE);
+        the MSE step returns its pose loss in place of the adversarial one, D loss NaN."""
+        if self.D is None:
+            return self.mse_step(real)
         p, k = self.params, self.cfg.n_init
         init, path = real[:, :k], real[:, :, HEAD]
         with self.autocast():
@@ -240,13 +300,28 @@ class Trainer:
         self.D.requires_grad_(True)
         return loss_d.item(), loss_adv.item(), loss_path.item()
 
+    def mse_step(self, real: torch.Tensor) -> tuple[float, float, float]:
+        """The baselines' update: MSE between synthesized and real poses of the 35 frames."""
+        k = self.cfg.n_init
+        init, path = real[:, :k], real[:, :, HEAD]
+        with self.autocast():
+            fake = self.G(path[:, k:], init).float()
+            loss = F.mse_loss(fake, real[:, k:])
+        self.opt_g.zero_grad(set_to_none=True)
+        self.scaler_g.scale(loss).backward()
+        self.scaler_g.step(self.opt_g)
+        self.scaler_g.update()
+        with torch.no_grad():
+            loss_path = F.mse_loss(fake[:, :, HEAD], path[:, k:])
+        return math.nan, loss.item(), loss_path.item()
+
     @torch.inference_mode()
     def synthesize(self, windows: np.ndarray, batch_size: int) -> np.ndarray:
         """Poses (m, 35, 22, 2) from the real first 5 frames and real head path of windows.
 
-        Runs G's eval-mode function through InferenceGenerator (built anew from the current
-        weights), under the training precision."""
-        G = InferenceGenerator(self.G)
+        Runs G's eval-mode function (an InferenceGenerator for Path2Pose, an eval-mode copy
+        otherwise, built anew from the current weights), under the training precision."""
+        G = inference_model(self.G)
         out = []
         for start in range(0, len(windows), batch_size):
             real = torch.from_numpy(windows[start : start + batch_size]).to(self.device)
@@ -255,27 +330,25 @@ class Trainer:
                 out.append(G(real[:, k:, HEAD], real[:, :k]).float().cpu().numpy())
         return np.concatenate(out)
 
-    def state(self) -> dict:
-        return {
-            "generator": self.G.state_dict(),
-            "discriminator": self.D.state_dict(),
-            "opt_g": self.opt_g.state_dict(),
-            "opt_d": self.opt_d.state_dict(),
-            "sched_g": self.sched_g.state_dict(),
-            "sched_d": self.sched_d.state_dict(),
-            "scaler_g": self.scaler_g.state_dict(),
-            "scaler_d": self.scaler_d.state_dict(),
+    def _parts(self) -> dict:
+        parts = {
+            "generator": self.G,
+            "opt_g": self.opt_g,
+            "sched_g": self.sched_g,
+            "scaler_g": self.scaler_g,
         }
+        if self.D is not None:
+            parts.update(
+                discriminator=self.D, opt_d=self.opt_d, sched_d=self.sched_d, scaler_d=self.scaler_d
+            )
+        return parts
+
+    def state(self) -> dict:
+        return {name: part.state_dict() for name, part in self._parts().items()}
 
     def load_state(self, state: dict) -> None:
-        self.G.load_state_dict(state["generator"])
-        self.D.load_state_dict(state["discriminator"])
-        self.opt_g.load_state_dict(state["opt_g"])
-        self.opt_d.load_state_dict(state["opt_d"])
-        self.sched_g.load_state_dict(state["sched_g"])
-        self.sched_d.load_state_dict(state["sched_d"])
-        self.scaler_g.load_state_dict(state["scaler_g"])
-        self.scaler_d.load_state_dict(state["scaler_d"])
+        for name, part in self._parts().items():
+            part.load_state_dict(state[name])
 
 
 def evaluate_windows(trainer: Trainer, windows: np.ndarray, batch_size: int) -> dict[str, float]:
@@ -311,9 +384,17 @@ def load_checkpoint(path: str | Path) -> dict:
     return ckpt
 
 
+def missing_fields(ckpt: dict, cls: type = Path2PoseConfig) -> dict:
+    """Model fields an older checkpoint does not store, with the defaults they are taken as
+    (the behaviour it was trained with: each new field's default is the old behaviour)."""
+    known = {f.name: f.default for f in fields(cls)}
+    return {name: value for name, value in known.items() if name not in ckpt["config"]}
+
+
 def check_config(ckpt: dict, cfg: Path2PoseConfig, path: str | Path) -> None:
-    """InputError naming every model field in which the checkpoint differs from cfg."""
-    stored = ckpt["config"]
+    """InputError naming every model field in which the checkpoint differs from cfg (a field
+    an older checkpoint lacks counts as its default)."""
+    stored = {**missing_fields(ckpt, type(cfg)), **ckpt["config"]}
     wanted = asdict(cfg)
     diffs = []
     for name in sorted(set(stored) | set(wanted)):
@@ -326,9 +407,42 @@ def check_config(ckpt: dict, cfg: Path2PoseConfig, path: str | Path) -> None:
         raise InputError(path, "model config does not match the checkpoint: " + "; ".join(diffs))
 
 
-def config_of(ckpt: dict) -> Path2PoseConfig:
+def config_of(ckpt: dict, path: str | Path = "checkpoint") -> Path2PoseConfig:
+    """The checkpoint's Path2Pose config; InputError for fields this dlpose does not know."""
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["config"].items()}
+    unknown = sorted(set(values) - {f.name for f in fields(Path2PoseConfig)})
+    if unknown:
+        raise InputError(
+            path,
+            f"model fields unknown to this dlpose: {', '.join(unknown)} (made by a newer version?)",
+        )
     return Path2PoseConfig(**values)
+
+
+def model_of(ckpt: dict) -> str:
+    """The checkpoint's model name (checkpoints from before the comparison models: path2pose)."""
+    return ckpt.get("model", "path2pose")
+
+
+def generator_of(
+    ckpt: dict, path: str | Path = "checkpoint", warn: Callable[[str], None] = lambda m: None
+) -> torch.nn.Module:
+    """The trained generator (Path2Pose, a variant or a baseline) of a checkpoint, eval mode;
+    a checkpoint from an older dlpose is loaded with the fields it lacks named in a warning."""
+    name = model_of(ckpt)
+    cls = Path2PoseConfig if name in baselines.VARIANTS else BaselineConfig
+    missing = missing_fields(ckpt, cls)
+    if missing:
+        taken = ", ".join(f"{k} = {v!r}" for k, v in missing.items())
+        warn(f"{path}: a checkpoint from an older dlpose; its model lacks {taken} (taken so)")
+    if name in baselines.VARIANTS:
+        config_of(ckpt, path)  # unknown fields: a clear error
+    try:
+        G = baselines.build(name, ckpt["config"])
+        G.load_state_dict(ckpt["generator"])
+    except (ValueError, TypeError, RuntimeError, KeyError) as exc:
+        raise InputError(path, f"cannot build its {name} model: {exc}") from None
+    return G.eval()
 
 
 def save_checkpoint(path: Path, ckpt: dict) -> None:
@@ -366,16 +480,23 @@ def train(
     data: dict | None = None,
     progress: Callable[[Iterable, int, str], Iterable] | None = None,
     warn: Callable[[str], None] = lambda message: None,
+    model: str = "path2pose",
+    model_cfg: Path2PoseConfig | BaselineConfig | None = None,
+    warm_start: dict | None = None,
 ) -> tuple[Trainer, list[dict]]:
     """Train (or resume) to params.epochs; write out/checkpoint.pt and out/history.csv.
 
+    `model` names the model of the comparison (stages/path2pose/baselines.py) and `model_cfg`
+    its sizes (default: Path2Pose at params' sizes); the baselines train with the MSE pose loss.
+    `warm_start` (a Path2Pose checkpoint) starts a fresh run from its discriminator and from
+    every generator weight outside the decoder (a decoder variant keeps Path2Pose's encoders).
     All randomness (weights, noise, dropout, batch order) comes from `seed` through torch
     generators whose states are checkpointed, so a resumed run continues bit-identically on
     the CPU. The caller's global torch RNG state is left as it was.
     """
     out = Path(out)
     dev = torch.device(device)
-    cfg = params.model_config()
+    cfg = model_cfg if model_cfg is not None else params.model_config()
     batch = params.batch_size
     if len(train_windows) < batch:
         warn(f"only {len(train_windows)} train windows: batch size {batch} -> {len(train_windows)}")
@@ -389,7 +510,20 @@ def train(
     with torch.random.fork_rng(devices=forked):
         torch.manual_seed(seed)
         shuffle = torch.Generator().manual_seed(seed)
-        trainer = Trainer(params, device)
+        generator = baselines.build(model, cfg)
+        if hasattr(generator, "fit"):  # the MANN's gating features, from the training frames
+            generator.fit(train_windows)
+        trainer = Trainer(params, device, generator, baselines.is_adversarial(model))
+        if warm_start is not None and ckpt is None:
+            own = trainer.G.state_dict()
+            shared = {
+                k: v
+                for k, v in warm_start["generator"].items()
+                if not k.startswith("blocks.") and k in own and own[k].shape == v.shape
+            }
+            trainer.G.load_state_dict(shared, strict=False)
+            if trainer.D is not None:
+                trainer.D.load_state_dict(warm_start["discriminator"])
         history: list[dict] = []
         first_epoch = 1
         if ckpt is not None:
@@ -410,22 +544,32 @@ def train(
             for i in range(steps_per_epoch):
                 real = train_tensor[order[i * batch : (i + 1) * batch]].to(dev)
                 losses.append(trainer.step(real))
-            lr_g, lr_d = trainer.opt_g.param_groups[0]["lr"], trainer.opt_d.param_groups[0]["lr"]
+            lr_g = trainer.opt_g.param_groups[0]["lr"]
+            lr_d = trainer.opt_d.param_groups[0]["lr"] if trainer.opt_d else math.nan
             trainer.sched_g.step()
-            trainer.sched_d.step()
+            if trainer.sched_d:
+                trainer.sched_d.step()
             d_loss, g_adv, g_path = np.mean(losses, axis=0)
             scores = evaluate_windows(trainer, val, batch)
-            history.append({
-                "epoch": epoch, "d_loss": float(d_loss), "g_loss_adv": float(g_adv),
-                "g_loss_path": float(g_path),
-                "val_path_mse": scores["path_mse"], "val_path_nmpjpe": scores["path_nmpjpe"],
-                "val_path_cc": scores["path_cc"], "lr_g": lr_g, "lr_d": lr_d,
-                "seconds": time.perf_counter() - started,
-            })  # fmt: skip
+            history.append(
+                {
+                    "epoch": epoch,
+                    "d_loss": float(d_loss),
+                    "g_loss_adv": float(g_adv),
+                    "g_loss_path": float(g_path),
+                    "val_path_mse": scores["path_mse"],
+                    "val_path_nmpjpe": scores["path_nmpjpe"],
+                    "val_path_cc": scores["path_cc"],
+                    "lr_g": lr_g,
+                    "lr_d": lr_d,
+                    "seconds": time.perf_counter() - started,
+                }
+            )
             pd.DataFrame(history).to_csv(out / HISTORY, index=False)
             if epoch % params.checkpoint_every == 0 or epoch == params.epochs:
                 ckpt = {
                     "format": CHECKPOINT_FORMAT,
+                    "model": model,
                     "epoch": epoch,
                     "config": asdict(cfg),
                     "params": asdict(params),
@@ -443,16 +587,26 @@ def train(
 def run(ctx: Context) -> None:
     params: Params = ctx.params
     keep_freed_memory()
-    torch.set_num_threads(min(torch.get_num_threads(), os.cpu_count() or 1))
+    use_threads()
     train_windows, test_windows, facts = load_windows(ctx.inputs["dataset"])
     data = data_summary(train_windows, facts, ctx.rng)
-    ctx.log.info("train-path2pose: %d train / %d test windows on %s",
-                 len(train_windows), len(test_windows), ctx.device)  # fmt: skip
+    ctx.log.info(
+        "train-path2pose: %d train / %d test windows on %s",
+        len(train_windows),
+        len(test_windows),
+        ctx.device,
+    )
     trainer, history = train(
-        train_windows, test_windows, params, ctx.out, device=ctx.device, seed=ctx.seed,
-        data=data, progress=lambda it, n, desc: ctx.progress(it, total=n, desc=desc),
+        train_windows,
+        test_windows,
+        params,
+        ctx.out,
+        device=ctx.device,
+        seed=ctx.seed,
+        data=data,
+        progress=lambda it, n, desc: ctx.progress(it, total=n, desc=desc),
         warn=ctx.warn,
-    )  # fmt: skip
+    )
     # The paper's path figures, on all test windows: real first 5 frames + real head path.
     scores = evaluate_windows(trainer, test_windows, params.batch_size)
     ctx.metric("path2pose.path_nmpjpe", scores["path_nmpjpe"])
@@ -483,8 +637,13 @@ def _configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=None)
     parser.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                        help="any Params field, as YAML (dec_widths=[16,8])")  # fmt: skip
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="any Params field, as YAML (dec_widths=[16,8])",
+    )
 
 
 def _command_params(args: argparse.Namespace) -> Params:
@@ -514,8 +673,16 @@ def _run_command(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     train_windows, test_windows, facts = load_windows(args.dataset)
     data = data_summary(train_windows, facts, np.random.default_rng(args.seed))
-    train(train_windows, test_windows, params, args.out, device=args.device, seed=args.seed,
-          data=data, warn=print)  # fmt: skip
+    train(
+        train_windows,
+        test_windows,
+        params,
+        args.out,
+        device=args.device,
+        seed=args.seed,
+        data=data,
+        warn=print,
+    )
     print(f"wrote {args.out / CHECKPOINT}")
     return 0
 

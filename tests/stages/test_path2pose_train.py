@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 import torch
 
-from pipeline.errors import InputError
+from pipeline.errors import DlposeError, InputError
 from pipeline.stage import Context
 from stages.path2pose import train as tr
 from stages.path2pose.train import CHECKPOINT, HISTORY, Params, load_checkpoint, load_windows
@@ -152,6 +152,28 @@ def test_a_checkpoint_from_before_cpu_precision_resumes(dataset, tmp_path):
     assert load_checkpoint(tmp_path / "new" / CHECKPOINT)["params"]["cpu_precision"] == "fp32"
 
 
+def test_a_checkpoint_from_before_decoder_and_body_units_loads_with_them_named(dataset, tmp_path):
+    train, test, _ = load_windows(dataset)
+    tr.train(train[:8], test, tiny(epochs=1), tmp_path, seed=0)
+    ckpt = load_checkpoint(tmp_path / CHECKPOINT)
+    for key in ("decoder", "body_units"):
+        del ckpt["config"][key], ckpt["params"][key]
+    del ckpt["model"]
+    warnings = []
+    G = tr.generator_of(ckpt, "old.pt", warnings.append)
+    assert G.cfg.decoder == "attn" and G.cfg.body_units is False  # as it was trained
+    assert warnings == [
+        "old.pt: a checkpoint from an older dlpose; its model lacks decoder = 'attn', "
+        "body_units = False (taken so)"
+    ]
+    tr.check_config(ckpt, tiny().model_config(), "old.pt")  # resumable: no difference
+    with pytest.raises(InputError, match=r"body_units \(checkpoint False, requested True\)"):
+        tr.check_config(ckpt, tiny(body_units=True).model_config(), "old.pt")
+    ckpt["config"]["attention_kind"] = "linear"
+    with pytest.raises(InputError, match="model fields unknown to this dlpose: attention_kind"):
+        tr.generator_of(ckpt, "new.pt")
+
+
 def test_stage_run_writes_the_artifact_and_the_path_metrics(dataset, tmp_path):
     out = tmp_path / "path2pose"
     out.mkdir()
@@ -179,3 +201,33 @@ def test_command_trains_and_resumes(dataset, tmp_path):
     assert tr.COMMAND.run(args) == 0
     assert load_checkpoint(tmp_path / "b" / CHECKPOINT)["epoch"] == 2
     assert json.loads((dataset / "scale.json").read_text())["units"] == "px"
+
+
+def test_gpu_check_runs_its_checks_and_refuses_a_machine_without_cuda(dataset, tmp_path):
+    from stages.path2pose import gpu_check
+
+    train, test, _ = load_windows(dataset)
+    report = gpu_check.gpu_check(tiny(epochs=1), train[:16], test, tmp_path, "cpu")
+    checks = report["checks"]
+    assert checks.pop("autocast on the GPU") is False  # on the CPU: no AMP, so not passed
+    assert all(checks.values()), checks
+    assert report["passed"] is False and (tmp_path / "gpu_check.json").is_file()
+    assert gpu_check.random_windows(4).shape == (4, 40, 22, 2)
+    if not torch.cuda.is_available():
+        parser = __import__("argparse").ArgumentParser()
+        gpu_check.COMMAND.configure(parser)
+        with pytest.raises(DlposeError, match="gpu-check --device cuda: needs a CUDA GPU"):
+            gpu_check.COMMAND.run(parser.parse_args(["--out", str(tmp_path)]))
+
+
+def test_the_quality_preset_trains_on_the_demos_data():
+    """Its figures are quoted as 'trained on the demo's dataset': the sections that make the
+    data must stay those of the demo preset."""
+    import yaml
+
+    from stages.registry import PRESETS_DIR
+
+    demo = yaml.safe_load((PRESETS_DIR / "demo.yaml").read_text())
+    quality = yaml.safe_load((PRESETS_DIR / "quality.yaml").read_text())
+    for section in ("run", "simulate", "windows"):
+        assert quality[section] == demo[section], section
