@@ -10,10 +10,11 @@ PersistAD (ADTK) finds an anomaly in those series, are annotated next. Here:
   scores are a time series per component, and PersistAD runs on each (`persist_ad` below), and
   on one more series: the pose's distance from the components' subspace (the reconstruction
   error), since a single keypoint thrown off barely moves the top 5 scores.
-- Further signals: the keypoint model's confidence (mean over the 22 points below
-  `min_confidence`), body-shape plausibility (a segment's log length ratio to the larva's own
-  median beyond Q3 + c IQR of that larva's, or a self-intersecting contour) and a head/tail
-  flip against both neighbouring frames (the head nearer each neighbour's tail than its head).
+- Further signals: the keypoint model's confidence (its mean over the 22 points below
+  Q1 - c IQR of all frames'), body-shape plausibility (a segment's log length ratio to the
+  larva's own median beyond Q3 + c IQR of that larva's, or a self-intersecting contour) and a
+  head/tail flip against both neighbouring frames (the head nearer each neighbour's tail than
+  its head).
 - Frames are ranked by how many signals flag them, then by how strongly; frames within
   `min_gap` kept frames of an already chosen one in the same clip are dropped (near
   duplicates), and the top `queue_size` are queued, with the signals that flagged each.
@@ -129,7 +130,6 @@ class Params:
     c: float = 3.0
     side: Literal["both", "positive", "negative"] = "both"
     agg: Literal["median", "mean"] = "median"
-    min_confidence: float = 0.5  # mean keypoint confidence below this is a signal
     queue_size: int = 100  # frames queued for the next round
     min_gap: int = 3  # kept frames around a chosen one that are not queued too
     strategy: Literal["detector", "random"] = "detector"
@@ -172,11 +172,16 @@ def signals(poses: pd.DataFrame, p: Params) -> pd.DataFrame:
                 jump = np.abs(np.diff(scores[position, k], prepend=np.nan)) / max(spread[k], 1e-9)
                 out.loc[ordered, "strength"] += np.where(hit, np.nan_to_num(jump), 0.0)
     conf = posetable.confidences(poses)
-    if conf is not None:
+    if conf is not None and np.isfinite(conf).any():
+        # A heatmap's confidence depends on the model and its heatmap size (the demo's HRNet
+        # gives 0.29-0.45 for poses that are all right), so no fixed bar fits: a frame is
+        # flagged when its mean confidence lies below Q1 - c IQR of all frames', PersistAD's rule.
         mean_conf = np.nanmean(conf, axis=1)
-        low = mean_conf < p.min_confidence
+        q1, q3 = np.nanquantile(mean_conf, [0.25, 0.75])
+        bar = q1 - p.c * (q3 - q1)
+        low = mean_conf < bar
         out["confidence"] = low
-        out["strength"] += np.where(low, p.min_confidence - mean_conf, 0.0)
+        out["strength"] += np.where(low, (bar - mean_conf) / max(q3 - q1, 1e-9), 0.0)
     lengths = segment_lengths(kp)
     for video, rows in poses.groupby("video", sort=False):
         index = poses.index.get_indexer(rows.index)

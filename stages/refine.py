@@ -302,4 +302,5 @@ BASELINE_STAGE = Stage(
     params=BaselineParams,
     code=("stages.keypoints.train", "stages.training"),
     doc="demo: round 1 with as many frames chosen at random instead of by the detector",
+    gpu=True,
 )

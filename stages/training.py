@@ -241,8 +241,14 @@ def train_rounds(
         if not (params.resume and index == done):
             trainer.reset_schedule(steps)
             first_step = 0
+            # each round draws from its own seeded streams, so a round trains the same whether
+            # the rounds before it were trained in this run or reused from an earlier output
+            rng = np.random.default_rng([ctx.seed, 17, round_])
+            torch.manual_seed(
+                int(np.random.SeedSequence([ctx.seed, 17, round_]).generate_state(1)[0])
+            )
 
-        def save(step, round_=round_, upto=chain[: index + 1]):
+        def save(step, round_=round_, upto=chain[: index + 1], rng=rng):
             ckpt = {
                 "format": fmt,
                 "round": round_,

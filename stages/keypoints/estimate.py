@@ -93,4 +93,5 @@ STAGE = Stage(
     scope="per_video",
     code=("stages.keypoints.model", "stages.keypoints.train", "stages.segmentation.crop"),
     doc="the 22 keypoints of every crop, mapped back to the frame: the pose table",
+    gpu=True,
 )

@@ -407,4 +407,5 @@ STAGE = Stage(
     params=Params,
     code=("stages.keypoints.model", "stages.training", "stages.segmentation.crop"),
     doc="HRNet heatmaps on crops of the annotated frames, one model per annotation round",
+    gpu=True,
 )

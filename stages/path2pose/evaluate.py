@@ -599,6 +599,7 @@ STAGE = Stage(
         "stages.path2pose.train",
     ),
     doc="the paper's metrics for Path2Pose and the comparison models; Tables 1-2; long sequences",
+    gpu=True,
 )
 
 

@@ -623,6 +623,7 @@ STAGE = Stage(
     scope="once",
     code=("stages.path2pose.model", "stages.path2pose.inference", "stages.path2pose.metrics"),
     doc="train the Path2Pose GAN (LSGAN + path loss) on the dataset's windows",
+    gpu=True,
 )
 
 

@@ -127,4 +127,5 @@ STAGE = Stage(
         "stages.path2pose.train",
     ),
     doc="train the comparison models (CNN, RNN, MANN; decoder variants LSTM, GCN)",
+    gpu=True,
 )

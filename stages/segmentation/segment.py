@@ -239,4 +239,5 @@ STAGE = Stage(
     scope="per_video",
     code=("stages.segmentation.model", "stages.segmentation.train"),
     doc="the larva's mask, box and score in every kept frame of the clips",
+    gpu=True,
 )

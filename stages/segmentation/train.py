@@ -378,4 +378,5 @@ STAGE = Stage(
     params=Params,
     code=("stages.segmentation.model", "stages.training"),
     doc="Mask R-CNN on the annotated frames' masks, one model per annotation round",
+    gpu=True,
 )

@@ -99,3 +99,23 @@ def test_injected_gross_errors_are_found():
     assert figures["outliers.recall"] >= 0.8, figures
     assert figures["outliers.precision"] >= 0.5, figures
     assert figures["outliers.recall_head_tail"] == 1.0, figures
+
+
+def test_low_confidence_is_judged_against_the_models_own_confidences():
+    # a model whose confidences are all low (0.4 +- 0.01, as the demo's HRNet) flags only the
+    # frame far below the others, not every frame under some fixed bar
+    rng = np.random.default_rng(1)
+    poses = crawling_table(rng)
+    conf = np.clip(rng.normal(0.4, 0.01, (len(poses), 22)), 0, 1).astype(np.float32)
+    conf[123] = 0.1
+    table = posetable.make_table(
+        poses["video"].to_numpy(),
+        poses["clip"].to_numpy(),
+        poses["frame"].to_numpy(),
+        poses["time_s"].to_numpy(),
+        posetable.keypoints(poses),
+        conf,
+        source_frame=poses[posetable.SOURCE_COLUMN].to_numpy(),
+    )
+    flags = outliers.signals(table, outliers.Params())
+    assert list(np.flatnonzero(flags["confidence"])) == [123]
