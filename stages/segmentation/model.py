@@ -45,6 +45,7 @@ class SegmenterConfig:
     input_size: int = 512  # long side of the reduced frame the detector sees (px)
     box_head: int = 256  # width of the box head's two fully connected layers
     mask_head: int = 128  # width of the mask head's four convolutions
+    mask_roi: int = 14  # RoIAlign size of the mask head (torchvision's 14); its masks are twice it
     detections: int = 3  # kept per frame: the best is the larva
     group_norm_groups: int = 8
 
@@ -62,6 +63,7 @@ def build_maskrcnn(cfg: SegmenterConfig) -> nn.Module:
     from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
     from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
     from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
+    from torchvision.ops import MultiScaleRoIAlign
 
     groups = cfg.group_norm_groups
     backbone = resnet_fpn_backbone(
@@ -89,6 +91,7 @@ def build_maskrcnn(cfg: SegmenterConfig) -> nn.Module:
         box_detections_per_img=cfg.detections,
         box_head=box_head,
         box_predictor=FastRCNNPredictor(cfg.box_head, 2),
+        mask_roi_pool=MultiScaleRoIAlign(["0", "1", "2", "3"], cfg.mask_roi, sampling_ratio=2),
         mask_head=MaskRCNNHeads(backbone.out_channels, [cfg.mask_head] * 4, 1),
         mask_predictor=MaskRCNNPredictor(cfg.mask_head, cfg.mask_head, 2),
     )
@@ -142,13 +145,56 @@ def as_input(image: np.ndarray, device) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(image)).to(device)[None].expand(3, -1, -1)
 
 
+def paste_mask(probability: np.ndarray, box: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The mask head's (m, m) probabilities over `box` (x0, y0, x1, y1; pixel i spans [i, i + 1))
+    as a full-frame (h, w) probability map, bilinear at exact sub-pixel positions.
+
+    Written here because torchvision's paste_masks_in_image truncates the box to whole pixels
+    and widens it by one (Detectron's legacy "+ 1" box width): masks land up to a pixel off and
+    a pixel wide, which on the demo's 20 px wide larva is a tenth of its width."""
+    height, width = size
+    m = probability.shape[0]
+    x0, y0, x1, y1 = (float(v) for v in box)
+    sx, sy = (x1 - x0) / m, (y1 - y0) / m
+    # the region of the frame the box touches, one pixel of margin for the interpolation
+    left, top = max(int(np.floor(x0)) - 1, 0), max(int(np.floor(y0)) - 1, 0)
+    right, bottom = min(int(np.ceil(x1)) + 1, width), min(int(np.ceil(y1)) + 1, height)
+    out = np.zeros((height, width), np.float32)
+    if right <= left or bottom <= top or sx <= 0 or sy <= 0:
+        return out
+    # frame pixel centre x = i + 0.5 lies at mask coordinate u with x = x0 + (u + 0.5) sx
+    # (cv2's pixel centres are the integers): i = sx u + x0 + sx / 2 - 1 / 2, in the region
+    to_frame = np.array(
+        [[sx, 0, x0 + sx / 2 - 0.5 - left], [0, sy, y0 + sy / 2 - 0.5 - top]], np.float64
+    )
+    out[top:bottom, left:right] = cv2.warpAffine(
+        probability.astype(np.float32),
+        to_frame,
+        (right - left, bottom - top),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0.0,
+    )
+    return out
+
+
 @torch.inference_mode()
 def detect(model: nn.Module, reduced: list[np.ndarray], full_sizes: list[tuple[int, int]], device):
     """Detections of reduced frames, mapped to their full sizes: torchvision's detection dicts
     (boxes, scores, masks) with boxes in full-resolution pixels and the mask head's output
-    pasted into the full-resolution frame directly (one interpolation, not two)."""
+    pasted into the full-resolution frame directly (one interpolation, not two; `paste_mask`)."""
+    from torchvision.models.detection.transform import resize_boxes
+
     images, _ = model.transform([as_input(r, device) for r in reduced])
     features = model.backbone(images.tensors)
     proposals, _ = model.rpn(images, features)
     detections, _ = model.roi_heads(features, proposals, images.image_sizes)
-    return model.transform.postprocess(detections, images.image_sizes, list(full_sizes))
+    for det, small, full in zip(detections, images.image_sizes, full_sizes, strict=True):
+        det["boxes"] = resize_boxes(det["boxes"], small, full)
+        probabilities = det["masks"][:, 0].float().cpu().numpy()
+        boxes = det["boxes"].float().cpu().numpy()
+        pasted = [paste_mask(p, b, full) for p, b in zip(probabilities, boxes, strict=True)]
+        det["masks"] = torch.from_numpy(
+            np.stack(pasted) if pasted else np.zeros((0, *full), np.float32)
+        )[:, None]
+    return detections

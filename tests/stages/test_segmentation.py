@@ -249,3 +249,17 @@ def test_the_larva_wins_over_a_second_bright_object_which_is_reported(tmp_path):
     assert mask_iou(mask, body_mask(pose, 96, 96)) > 0.8 and not mask[14, 14]
     assert json.loads((ctx.out / segment.META_FILE).read_text())["others"] == 1
     assert any("another bright object" in w for w in ctx.warnings)
+
+
+@pytest.mark.parametrize("box", [(10.0, 20.0, 30.0, 25.0), (10.3, 19.8, 30.4, 25.2)])
+def test_a_mask_is_pasted_where_its_box_is_to_the_sub_pixel(box):
+    from stages.segmentation.model import paste_mask
+
+    # a mask head's output of all ones over a box covers exactly the pixels whose centres lie
+    # in the box (torchvision's paste rounds the box and widens it by a pixel)
+    pasted = paste_mask(np.ones((28, 28), np.float32), np.array(box), (40, 50)) > 0.5
+    ys, xs = np.mgrid[:40, :50] + 0.5
+    inside = (xs > box[0]) & (xs < box[2]) & (ys > box[1]) & (ys < box[3])
+    np.testing.assert_array_equal(pasted, inside)
+    # a box reaching past the frame's edge is clipped, not an error
+    assert paste_mask(np.ones((28, 28), np.float32), np.array([-5.0, 30, 12, 45]), (40, 50)).any()
