@@ -34,8 +34,10 @@ from stages import labels as label_table
 from stages import rounds
 
 #: What a refine pass runs up to: everything that makes the next round, and the round's figures.
+#: Not refine-baseline: it trains a model of its own and would retrain after every round (its
+#: inputs change), while only round 1 counts for it; `dlpose run` runs it once, at the end.
 PASS_TARGETS = ("export-round", "export-queue", "ledger", "score-poses", "score-segment",
-                "score-annotations", "refine-baseline")  # fmt: skip
+                "score-annotations")  # fmt: skip
 
 
 # --- the driver ---------------------------------------------------------------------------

@@ -53,6 +53,34 @@ def classical_segment(image: np.ndarray, blur_sigma_px: float = 1.0) -> tuple[np
     return mask.astype(bool), others
 
 
+#: A refined mask whose area is off the detector's by more than this share is not trusted: the
+#: detector's own mask is kept (a dim body, or a bright object inside the margin).
+REFINE_AREA_TOLERANCE = 0.3
+
+
+def refined_mask(image: np.ndarray, mask: np.ndarray, margin_px: float) -> np.ndarray:
+    """A detector's mask with its boundary redrawn at full resolution: the classical segmenter
+    run only on the pixels within `margin_px` of the mask (everything else set to black).
+
+    The detector says where the larva is, and is not fooled by debris, the rim or a food clump
+    elsewhere in the dish; inside that neighbourhood the larva is the one bright object, and
+    the threshold draws its edge to the pixel, which the mask head (a 28 x 28 grid over the box,
+    from features at a quarter of the reduced frame) cannot."""
+    margin = int(np.ceil(margin_px))
+    if margin < 1 or not mask.any():
+        return mask
+    near = cv2.dilate(mask.astype(np.uint8), np.ones((2 * margin + 1,) * 2, np.uint8)) > 0
+    ys, xs = np.nonzero(near)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    region = near[y0:y1, x0:x1]
+    found = classical_mask(np.where(region, image[y0:y1, x0:x1], 0)) & region
+    if abs(found.sum() / mask.sum() - 1.0) > REFINE_AREA_TOLERANCE:
+        return mask
+    out = np.zeros_like(mask, dtype=bool)
+    out[y0:y1, x0:x1] = found
+    return out
+
+
 def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
     """Intersection over union of two boolean masks (1.0 when both are empty)."""
     union = np.logical_or(a, b).sum()

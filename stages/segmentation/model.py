@@ -45,7 +45,6 @@ class SegmenterConfig:
     input_size: int = 512  # long side of the reduced frame the detector sees (px)
     box_head: int = 256  # width of the box head's two fully connected layers
     mask_head: int = 128  # width of the mask head's four convolutions
-    mask_roi: int = 14  # RoIAlign size of the mask head (torchvision's 14); its masks are twice it
     detections: int = 3  # kept per frame: the best is the larva
     group_norm_groups: int = 8
 
@@ -63,7 +62,6 @@ def build_maskrcnn(cfg: SegmenterConfig) -> nn.Module:
     from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
     from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
     from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
-    from torchvision.ops import MultiScaleRoIAlign
 
     groups = cfg.group_norm_groups
     backbone = resnet_fpn_backbone(
@@ -91,7 +89,6 @@ def build_maskrcnn(cfg: SegmenterConfig) -> nn.Module:
         box_detections_per_img=cfg.detections,
         box_head=box_head,
         box_predictor=FastRCNNPredictor(cfg.box_head, 2),
-        mask_roi_pool=MultiScaleRoIAlign(["0", "1", "2", "3"], cfg.mask_roi, sampling_ratio=2),
         mask_head=MaskRCNNHeads(backbone.out_channels, [cfg.mask_head] * 4, 1),
         mask_predictor=MaskRCNNPredictor(cfg.mask_head, cfg.mask_head, 2),
     )
@@ -130,10 +127,15 @@ def load_weights(model: nn.Module, path: str | Path) -> list[str]:
     return sorted(set(target) - set(matched))
 
 
+def reduce_factor(shape: tuple[int, ...], input_size: int) -> float:
+    """Reduced px per frame px of a frame of `shape`: its long side becomes input_size."""
+    return min(1.0, input_size / max(shape[:2]))
+
+
 def reduce(image: np.ndarray, input_size: int) -> tuple[np.ndarray, float]:
     """A gray frame reduced so its long side is `input_size` (never enlarged; OpenCV's area
     interpolation), float32 in [0, 1], and the factor (reduced px per frame px)."""
-    factor = min(1.0, input_size / max(image.shape[:2]))
+    factor = reduce_factor(image.shape, input_size)
     small = image.astype(np.float32)
     if factor < 1:
         small = cv2.resize(small, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA)

@@ -3,7 +3,9 @@
 With a Mask R-CNN segmenter (stages/segmentation/model.py) each frame is reduced to the
 detector's input size (OpenCV, area interpolation), frames go through the model in batches on
 the chosen device, and the best detection above `score_threshold` is the larva (one per dish);
-its mask is mapped back to full resolution. Other confident detections that do not overlap it
+its mask is mapped back to full resolution, and its edge redrawn there by the classical
+threshold within `refine_margin` detector pixels of it (the detector finds the larva; the
+threshold draws its boundary to the pixel). Other confident detections that do not overlap it
 are counted as other bright objects. With the classical segmenter (train-segmenter.method =
 classical: blur, Otsu, largest component) the mask comes from the full frame directly. A frame
 with no confident detection is recorded as missing, not an error, and counted.
@@ -29,9 +31,9 @@ import pandas as pd
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
 from stages.sample import clip_frames
-from stages.segmentation.classical import classical_segment
+from stages.segmentation.classical import classical_segment, refined_mask
 from stages.segmentation.crop import body_axis
-from stages.segmentation.model import detect, reduce
+from stages.segmentation.model import detect, reduce, reduce_factor
 
 SEGMENTS_FILE, META_FILE, MASKS = "segments.csv", "segment.json", "masks"
 COLUMNS = [
@@ -56,10 +58,16 @@ COLUMNS = [
 class Params:
     batch_size: int = 4  # frames per forward pass
     score_threshold: float = 0.5  # a detection below this is no larva
+    # The mask's edge redrawn by the classical threshold within this many detector pixels of
+    # the mask head's mask (0: the mask head's mask as it is). On the demo's test larva: mask
+    # IoU 0.88 as the mask head draws it, 0.94 redrawn (stages/segmentation/classical.py).
+    refine_margin: float = 2.0
 
     def __post_init__(self):
         if self.batch_size < 1:
             raise ValueError(f"segment.batch_size must be at least 1, got {self.batch_size}")
+        if self.refine_margin < 0:
+            raise ValueError(f"segment.refine_margin must be >= 0, got {self.refine_margin}")
         if not 0 <= self.score_threshold < 1:
             raise ValueError(
                 f"segment.score_threshold must be in [0, 1), got {self.score_threshold}"
@@ -78,18 +86,21 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> float:
 class MaskRCNNSegmenter:
     """A trained Mask R-CNN run on reduced frames in batches; masks back at full resolution."""
 
-    def __init__(self, checkpoint: Path, device: str, score_threshold: float):
+    def __init__(
+        self, checkpoint: Path, device: str, score_threshold: float, refine_margin: float = 0.0
+    ):
         from stages.segmentation.train import load_model
 
         self.model, self.cfg = load_model(checkpoint, device)
         self.device, self.threshold = device, score_threshold
+        self.refine_margin = refine_margin
 
     def __call__(self, images: list[np.ndarray]):
         """(mask, score, box, other objects) of each frame, or None where no larva is found."""
         reduced = [reduce(image, self.cfg.input_size)[0] for image in images]
         outputs = detect(self.model, reduced, [i.shape[:2] for i in images], self.device)
         results = []
-        for out in outputs:
+        for image, out in zip(images, outputs, strict=True):
             scores = out["scores"].cpu().numpy()
             keep = np.flatnonzero(scores >= self.threshold)
             if not len(keep):
@@ -99,6 +110,9 @@ class MaskRCNNSegmenter:
             best = keep[np.argmax(scores[keep])]
             others = sum(box_iou(boxes[i], boxes[best]) < 0.5 for i in keep if i != best)
             mask = out["masks"][best, 0].cpu().numpy() > 0.5
+            if self.refine_margin > 0:  # in detector pixels: the frame's are 1 / factor times
+                factor = reduce_factor(image.shape, self.cfg.input_size)
+                mask = refined_mask(image, mask, self.refine_margin / factor)
             results.append((mask, float(scores[best]), boxes[best], int(others)))
         return results
 
@@ -130,7 +144,10 @@ def load_segmenter(folder: Path, device: str, params: Params):
     info = json.loads(info_path.read_text())
     if info["method"] == "classical":
         return ClassicalSegmenter(), info
-    return MaskRCNNSegmenter(folder / CHECKPOINT, device, params.score_threshold), info
+    segmenter = MaskRCNNSegmenter(
+        folder / CHECKPOINT, device, params.score_threshold, params.refine_margin
+    )
+    return segmenter, info
 
 
 def segment_video(

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 import pandas as pd
 import pytest
@@ -263,3 +264,20 @@ def test_a_mask_is_pasted_where_its_box_is_to_the_sub_pixel(box):
     np.testing.assert_array_equal(pasted, inside)
     # a box reaching past the frame's edge is clipped, not an error
     assert paste_mask(np.ones((28, 28), np.float32), np.array([-5.0, 30, 12, 45]), (40, 50)).any()
+
+
+def test_a_coarse_mask_is_redrawn_to_the_larvas_edge_and_debris_stays_out():
+    from stages.segmentation.classical import refined_mask
+
+    pose = straight_pose(centre=(40.0, 30.0), angle_deg=20.0, length=40.0, half_width=6.0)
+    image = draw(pose, (64, 96))
+    true = body_mask(pose, 64, 96)
+    image[5:15, 80:90] = 255  # debris far from the larva
+    coarse = cv2.dilate(true.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0  # a pixel too fat
+    refined = refined_mask(image, coarse, margin_px=3)
+    assert mask_iou(refined, true) > mask_iou(coarse, true) + 0.05
+    assert not refined[5:15, 80:90].any()
+    # a mask the threshold cannot confirm (nothing bright near it) is kept as the detector drew it
+    empty_region = np.zeros_like(true)
+    empty_region[40:50, 5:15] = True
+    np.testing.assert_array_equal(refined_mask(image, empty_region, 3), empty_region)
