@@ -246,10 +246,7 @@ class Trainer:
 def load_weights(model: HeatmapNet, path) -> list[str]:
     """A local weights file: a keypoint checkpoint or state dict, or an HRNet backbone's."""
     path = Path(path)
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for a foreign or corrupt file
-        raise InputError(path, f"not a readable weights file: {exc}") from None
+    state = training.read_torch_file(path, "weights")
     state = state.get("model", state) if isinstance(state, dict) else state
     own = model.state_dict()
     if not any(k in own for k in state):
@@ -357,11 +354,22 @@ def load_model(folder: Path, device: str, round_: int | None = None):
     """The trained keypoint model of a `keypoint_model` folder (its last round's, or round
     `round_`'s), in eval mode, and its config."""
     name = training.CHECKPOINT if round_ is None else training.round_file(round_)
-    ckpt = training.load_checkpoint(Path(folder) / name, FORMAT, "keypoint")
+    path = Path(folder) / name
+    ckpt = training.load_checkpoint(path, FORMAT, "keypoint")
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["config"].items()}
     cfg = KeypointConfig(**values)
     model = HeatmapNet(cfg)
-    model.load_state_dict(ckpt["model"])
+    heads = ckpt["model"].get("out.weight")
+    if heads is not None and heads.shape[0] != N_KEYPOINTS:
+        raise InputError(
+            path, f"a model of {heads.shape[0]} keypoints; dlpose's skeleton has {N_KEYPOINTS}"
+        )
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError:  # torch's message lists every tensor: say what it means in one line
+        raise InputError(
+            path, f"its weights do not fit the model its config describes: {cfg}"
+        ) from None
     return model.to(device).eval(), cfg
 
 
@@ -401,4 +409,5 @@ STAGE = Stage(
     params=Params,
     code=("stages.keypoints.model", "stages.training", "stages.segmentation.crop"),
     doc="HRNet heatmaps on crops of the annotated frames, one model per annotation round",
+    gpu=True,
 )

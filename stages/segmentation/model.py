@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from pipeline.errors import InputError
+from stages.training import read_torch_file
 
 #: Gray level statistics of GCaMP frames (a dark field, a bright larva): the input normalization.
 IMAGE_MEAN = 0.05
@@ -102,12 +103,7 @@ def load_weights(model: nn.Module, path: str | Path) -> list[str]:
     dict (a `model` entry of a checkpoint, or the bare dict), or an ImageNet ResNet of the same
     depth for the backbone. Returns what stayed random; InputError when the file fits neither."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "weights file not found")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for a foreign or corrupt file
-        raise InputError(path, f"not a readable weights file: {exc}") from None
+    state = read_torch_file(path, "weights")
     if isinstance(state, dict) and isinstance(state.get("model"), dict):
         state = state["model"]
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
@@ -131,10 +127,15 @@ def load_weights(model: nn.Module, path: str | Path) -> list[str]:
     return sorted(set(target) - set(matched))
 
 
+def reduce_factor(shape: tuple[int, ...], input_size: int) -> float:
+    """Reduced px per frame px of a frame of `shape`: its long side becomes input_size."""
+    return min(1.0, input_size / max(shape[:2]))
+
+
 def reduce(image: np.ndarray, input_size: int) -> tuple[np.ndarray, float]:
     """A gray frame reduced so its long side is `input_size` (never enlarged; OpenCV's area
     interpolation), float32 in [0, 1], and the factor (reduced px per frame px)."""
-    factor = min(1.0, input_size / max(image.shape[:2]))
+    factor = reduce_factor(image.shape, input_size)
     small = image.astype(np.float32)
     if factor < 1:
         small = cv2.resize(small, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA)
@@ -146,13 +147,56 @@ def as_input(image: np.ndarray, device) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(image)).to(device)[None].expand(3, -1, -1)
 
 
+def paste_mask(probability: np.ndarray, box: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The mask head's (m, m) probabilities over `box` (x0, y0, x1, y1; pixel i spans [i, i + 1))
+    as a full-frame (h, w) probability map, bilinear at exact sub-pixel positions.
+
+    Written here because torchvision's paste_masks_in_image truncates the box to whole pixels
+    and widens it by one (Detectron's legacy "+ 1" box width): masks land up to a pixel off and
+    a pixel wide, which on the demo's 20 px wide larva is a tenth of its width."""
+    height, width = size
+    m = probability.shape[0]
+    x0, y0, x1, y1 = (float(v) for v in box)
+    sx, sy = (x1 - x0) / m, (y1 - y0) / m
+    # the region of the frame the box touches, one pixel of margin for the interpolation
+    left, top = max(int(np.floor(x0)) - 1, 0), max(int(np.floor(y0)) - 1, 0)
+    right, bottom = min(int(np.ceil(x1)) + 1, width), min(int(np.ceil(y1)) + 1, height)
+    out = np.zeros((height, width), np.float32)
+    if right <= left or bottom <= top or sx <= 0 or sy <= 0:
+        return out
+    # frame pixel centre x = i + 0.5 lies at mask coordinate u with x = x0 + (u + 0.5) sx
+    # (cv2's pixel centres are the integers): i = sx u + x0 + sx / 2 - 1 / 2, in the region
+    to_frame = np.array(
+        [[sx, 0, x0 + sx / 2 - 0.5 - left], [0, sy, y0 + sy / 2 - 0.5 - top]], np.float64
+    )
+    out[top:bottom, left:right] = cv2.warpAffine(
+        probability.astype(np.float32),
+        to_frame,
+        (right - left, bottom - top),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0.0,
+    )
+    return out
+
+
 @torch.inference_mode()
 def detect(model: nn.Module, reduced: list[np.ndarray], full_sizes: list[tuple[int, int]], device):
     """Detections of reduced frames, mapped to their full sizes: torchvision's detection dicts
     (boxes, scores, masks) with boxes in full-resolution pixels and the mask head's output
-    pasted into the full-resolution frame directly (one interpolation, not two)."""
+    pasted into the full-resolution frame directly (one interpolation, not two; `paste_mask`)."""
+    from torchvision.models.detection.transform import resize_boxes
+
     images, _ = model.transform([as_input(r, device) for r in reduced])
     features = model.backbone(images.tensors)
     proposals, _ = model.rpn(images, features)
     detections, _ = model.roi_heads(features, proposals, images.image_sizes)
-    return model.transform.postprocess(detections, images.image_sizes, list(full_sizes))
+    for det, small, full in zip(detections, images.image_sizes, full_sizes, strict=True):
+        det["boxes"] = resize_boxes(det["boxes"], small, full)
+        probabilities = det["masks"][:, 0].float().cpu().numpy()
+        boxes = det["boxes"].float().cpu().numpy()
+        pasted = [paste_mask(p, b, full) for p, b in zip(probabilities, boxes, strict=True)]
+        det["masks"] = torch.from_numpy(
+            np.stack(pasted) if pasted else np.zeros((0, *full), np.float32)
+        )[:, None]
+    return detections
