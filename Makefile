@@ -34,9 +34,11 @@ demo: install
 
 # The demo's data and a Path2Pose close to the paper's size, trained for under an hour on a
 # 2-core CPU (issue 15's figures); niced, as the machine may be shared.
+QUALITY = --preset demo --config stages/presets/quality.yaml --workdir work/quality
 quality: install
-	nice -n 19 $(DLPOSE) run --preset quality --workdir work/quality --jobs $(JOBS)
-	$(DLPOSE) metrics --preset quality --workdir work/quality
+	nice -n 19 $(DLPOSE) refine --annotator simulated $(QUALITY) --jobs $(JOBS)
+	nice -n 19 $(DLPOSE) run $(QUALITY) --jobs $(JOBS)
+	$(DLPOSE) metrics $(QUALITY)
 
 # A lab's videos, in rounds: `make refine VIDEOS=/data/videos` exports a round to annotate in
 # labelme and stops; annotate it, run `make refine VIDEOS=...` again (it imports the round,

@@ -1,19 +1,10 @@
-# The quality preset: the demo's data (the same simulate and windows sections as demo.yaml; a
-# test keeps them equal) and a Path2Pose close to the paper's size trained for the better
-# part of an hour on this project's 2-core CPU (run it niced: the machine is shared).
-#   dlpose run --preset quality --workdir work/quality      (or `make quality`)
-run:
-  seed: 0
-  device: auto
-
-simulate:
-  larvae: 4
-  seconds: 150
-  size: [384, 384]
-  nuisance: mild
-
-windows:
-  step: 5
+# The quality preset: a Path2Pose close to the paper's size trained for the better part of an
+# hour on this project's 2-core CPU, on the demo's data. It is layered over the demo preset
+# (the data, the annotation rounds and the pose models are the demo's; a test keeps this file
+# to the Path2Pose sections), so run it as `make quality` does:
+#   dlpose refine --annotator simulated --preset demo --config stages/presets/quality.yaml ...
+#   dlpose run --preset demo --config stages/presets/quality.yaml --workdir work/quality
+# (niced: the machine is shared).
 
 # 609k generator and 429k discriminator parameters (the paper: 2.0 M and 1.7 M): the paper's
 # topology with about half its widths, which trains about twice as fast per step on the CPU.

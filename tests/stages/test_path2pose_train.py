@@ -221,13 +221,15 @@ def test_gpu_check_runs_its_checks_and_refuses_a_machine_without_cuda(dataset, t
 
 
 def test_the_quality_preset_trains_on_the_demos_data():
-    """Its figures are quoted as 'trained on the demo's dataset': the sections that make the
-    data must stay those of the demo preset."""
+    """Its figures are quoted as 'trained on the demo's dataset': it is layered over the demo
+    preset and sets only the Path2Pose sections, never one that makes the data."""
     import yaml
 
     from stages.registry import PRESETS_DIR
 
-    demo = yaml.safe_load((PRESETS_DIR / "demo.yaml").read_text())
     quality = yaml.safe_load((PRESETS_DIR / "quality.yaml").read_text())
-    for section in ("run", "simulate", "windows"):
-        assert quality[section] == demo[section], section
+    assert set(quality) <= {"train-path2pose", "train-baselines", "evaluate", "synthesize"}
+    assert (
+        "--preset demo --config stages/presets/quality.yaml"
+        in (PRESETS_DIR.parents[1] / "Makefile").read_text()
+    )

@@ -64,12 +64,13 @@ def train_context(tmp_path, poses, **params) -> Context:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """train-segmenter on 10 drawn frames, 100 steps (about 20 s on one core): the model."""
+    """train-segmenter on 10 drawn frames, 200 steps (about 50 s on one core; at 100 the boxes
+    were right only by the luck of the seed): the model."""
     torch.set_num_threads(1)
     torch.manual_seed(1)  # as the runner seeds each stage
     tmp = tmp_path_factory.mktemp("segmenter")
     poses = random_poses(np.random.default_rng(1), 10)
-    ctx = train_context(tmp, poses, steps=100, epoch_steps=100, batch_size=2, lr=2e-3)
+    ctx = train_context(tmp, poses, steps=200, epoch_steps=200, batch_size=2, lr=2e-3)
     seg_train.run(ctx)
     return ctx
 
@@ -80,10 +81,10 @@ def test_a_trained_mask_rcnn_finds_a_larva_it_never_saw(trained):
     assert info["method"] == "maskrcnn" and info["round"] == 0
     assert (out / seg_train.CHECKPOINT).is_file() and (out / training.round_file(0)).is_file()
     history = pd.read_csv(out / training.HISTORY)
-    assert history["step"].tolist() == [100]
+    assert history["step"].tolist() == [200]
     assert 0.0 <= info["rounds"]["0"]["val_box_ap50"] <= 1.0  # one larva per frame: AP <= 1
     assert "segmenter.val_mask_iou.round0" in trained.metrics
-    # New larvae, drawn with other noise: the best detection (any score; 100 steps leave the
+    # New larvae, drawn with other noise: the best detection (any score; 200 steps leave the
     # classifier unsure) covers each larva.
     segmenter = MaskRCNNSegmenter(out / seg_train.CHECKPOINT, "cpu", score_threshold=0.0)
     poses = random_poses(np.random.default_rng(7), 6)
@@ -96,8 +97,10 @@ def test_a_trained_mask_rcnn_finds_a_larva_it_never_saw(trained):
         assert mask.shape == (SIZE, SIZE) and 0 < score <= 1
         boxes.append(box_iou(box, truth_box(truth)))
         masks.append(mask_iou(mask, truth))
-    assert np.median(boxes) > 0.5, boxes
-    assert np.mean(masks) > 0.35, masks
+    # measured: box IoU 0.35-0.63 (median 0.55), mask IoU 0.67-0.79 (mean 0.74); a box or mask
+    # off the larva scores 0
+    assert min(boxes) > 0.25 and np.median(boxes) > 0.45, boxes
+    assert np.mean(masks) > 0.6, masks
 
 
 def test_a_larger_frame_is_reduced_to_the_models_size_and_answered_at_full_size(trained):
