@@ -199,9 +199,33 @@ def run_score(ctx: Context) -> None:
         "nmpjpe_all": scores["all_videos"]["nmpjpe"],
     }
     (ctx.out / HISTORY_FILE).write_text(json.dumps(history, indent=1))
+    write_rounds(ctx.out, history, held_out)
     for r, h in sorted(history.items(), key=lambda item: int(item[0])):
         for name in ("nmpjpe", "pck05", "swap_rate", "side_swap_rate", "nmpjpe_all"):
             ctx.metric(f"pose.{name}.round{r}", h[name])
+
+
+def write_rounds(out: Path, history: dict, held_out: list[str]) -> None:
+    """rounds.csv and rounds.png: the truth's NMPJPE of every round's model (the ledger's
+    column a lab cannot have)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    table = pd.DataFrame([{"round": int(r), **h} for r, h in history.items()]).sort_values("round")
+    table.to_csv(out / "rounds.csv", index=False)
+    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
+    ax.plot(table["round"], table["nmpjpe"], "o-", label=f"{', '.join(held_out)} (no labels)")
+    ax.plot(table["round"], table["nmpjpe_all"], "s-", label="every larva")
+    ax.axhline(0.0105, color="gray", ls="--", lw=0.8, label="DLPose (paper): 0.0105")
+    ax.set_xticks(table["round"])
+    ax.set_xlabel("refinement round")
+    ax.set_ylabel("NMPJPE against the truth")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "rounds.png")
+    plt.close(fig)
 
 
 EVALUATE_STAGE = Stage(

@@ -29,6 +29,12 @@ train-segmenter:
   refine_steps: 0
   epoch_steps: 100
 
+# A 300-step detector's scores sit lower than a fully trained one's: at 0.5, 2 of the test
+# larva's 416 frames (in view and sharp) went missing; one larva per dish, so the best
+# detection near where the larva was is taken down to 0.3.
+segment:
+  score_threshold: 0.3
+
 # 2:1 crops at half the paper's size: the larva is ~96 px long in the frame, ~98 px in the crop
 crop:
   size: [128, 64]

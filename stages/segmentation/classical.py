@@ -22,9 +22,12 @@ def classical_mask(image: np.ndarray, blur_sigma_px: float = 1.0) -> np.ndarray:
     return classical_segment(image, blur_sigma_px)[0]
 
 
-def classical_segment(image: np.ndarray, blur_sigma_px: float = 1.0) -> tuple[np.ndarray, int]:
+def classical_segment(
+    image: np.ndarray, blur_sigma_px: float = 1.0, near: np.ndarray | None = None
+) -> tuple[np.ndarray, int]:
     """(mask of the largest bright object, number of other bright objects of at least
-    OTHER_MIN_AREA of its area) of a grayscale frame; (all False, 0) when the frame is flat."""
+    OTHER_MIN_AREA of its area) of a grayscale frame; (all False, 0) when the frame is flat.
+    With `near` (a mask), the object chosen is the one overlapping it most, not the largest."""
     image = np.asarray(image)
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
@@ -43,6 +46,10 @@ def classical_segment(image: np.ndarray, blur_sigma_px: float = 1.0) -> tuple[np
         return np.zeros(image.shape, bool), 0
     areas = stats[1:, cv2.CC_STAT_AREA]
     largest = 1 + int(np.argmax(areas))
+    if near is not None:
+        overlap = np.bincount(labels[near], minlength=count)[1:]
+        if overlap.any():
+            largest = 1 + int(np.argmax(overlap))
     others = int((areas >= OTHER_MIN_AREA * areas.max()).sum()) - 1
     # Holes filled: the outer contour of the component, drawn filled.
     contours, _ = cv2.findContours(
@@ -73,7 +80,10 @@ def refined_mask(image: np.ndarray, mask: np.ndarray, margin_px: float) -> np.nd
     ys, xs = np.nonzero(near)
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
     region = near[y0:y1, x0:x1]
-    found = classical_mask(np.where(region, image[y0:y1, x0:x1], 0)) & region
+    # the bright object the detector's mask covers most: a food clump or debris reaching into
+    # the margin may be larger, and must not take the larva's place
+    found = classical_segment(np.where(region, image[y0:y1, x0:x1], 0), near=mask[y0:y1, x0:x1])[0]
+    found &= region
     if abs(found.sum() / mask.sum() - 1.0) > REFINE_AREA_TOLERANCE:
         return mask
     out = np.zeros_like(mask, dtype=bool)

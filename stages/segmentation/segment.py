@@ -94,9 +94,18 @@ class MaskRCNNSegmenter:
         self.model, self.cfg = load_model(checkpoint, device)
         self.device, self.threshold = device, score_threshold
         self.refine_margin = refine_margin
+        self.last: tuple[np.ndarray, float] | None = None  # the larva's centre and length
+
+    def reset(self) -> None:
+        """Forget the larva of the frames before (a new video starts)."""
+        self.last = None
 
     def __call__(self, images: list[np.ndarray]):
-        """(mask, score, box, other objects) of each frame, or None where no larva is found."""
+        """(mask, score, box, other objects) of each frame, in order, or None where no larva is
+        found. The larva is the best-scoring confident detection within one body length of
+        where it was in the frame before (one larva per dish: it does not jump across the dish
+        in a third of a second, and a food clump the detector also likes stays where it is);
+        the best-scoring one when none is near (the first frame, or after the larva was lost)."""
         reduced = [reduce(image, self.cfg.input_size)[0] for image in images]
         outputs = detect(self.model, reduced, [i.shape[:2] for i in images], self.device)
         results = []
@@ -106,13 +115,22 @@ class MaskRCNNSegmenter:
             if not len(keep):
                 results.append(None)
                 continue
+            keep = keep[np.argsort(-scores[keep], kind="stable")]
             boxes = out["boxes"].cpu().numpy()
-            best = keep[np.argmax(scores[keep])]
+            best = keep[0]
+            if self.last is not None:
+                centres = (boxes[keep, :2] + boxes[keep, 2:]) / 2
+                near = np.linalg.norm(centres - self.last[0], axis=1) <= self.last[1]
+                if near.any():
+                    best = keep[np.argmax(near)]
             others = sum(box_iou(boxes[i], boxes[best]) < 0.5 for i in keep if i != best)
             mask = out["masks"][best, 0].cpu().numpy() > 0.5
             if self.refine_margin > 0:  # in detector pixels: the frame's are 1 / factor times
                 factor = reduce_factor(image.shape, self.cfg.input_size)
                 mask = refined_mask(image, mask, self.refine_margin / factor)
+            axis = body_axis(mask)
+            if axis is not None:
+                self.last = (np.asarray(axis[0], np.float64), float(axis[2]))
             results.append((mask, float(scores[best]), boxes[best], int(others)))
         return results
 
@@ -120,6 +138,9 @@ class MaskRCNNSegmenter:
 class ClassicalSegmenter:
     """The classical segmenter on full frames: blur, Otsu, largest component (the others of
     some size are counted as other bright objects)."""
+
+    def reset(self) -> None:
+        """Nothing to forget: every frame is segmented on its own."""
 
     def __call__(self, images: list[np.ndarray]):
         results = []
@@ -156,6 +177,7 @@ def segment_video(
     """Segment one video's kept frames in clips; writes segments.csv and masks/."""
     todo = clip_frames(frames_dir, clips_dir)
     (out / MASKS).mkdir()
+    segmenter.reset()
     rows = []
     for start in progress(range(0, len(todo), params.batch_size)):
         chunk = todo.iloc[start : start + params.batch_size]

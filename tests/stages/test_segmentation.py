@@ -284,3 +284,34 @@ def test_a_coarse_mask_is_redrawn_to_the_larvas_edge_and_debris_stays_out():
     empty_region = np.zeros_like(true)
     empty_region[40:50, 5:15] = True
     np.testing.assert_array_equal(refined_mask(image, empty_region, 3), empty_region)
+
+
+def test_the_larva_is_followed_from_frame_to_frame_not_a_brighter_clump(monkeypatch, trained):
+    """One larva per dish: a second object the detector scores higher, far from where the larva
+    was a frame before, does not take its place; the first frame takes the best score."""
+    larva = body_mask(straight_pose(centre=(20.0, 20.0), length=20.0, half_width=4.0), 64, 64)
+    clump = np.zeros((64, 64), bool)
+    clump[45:60, 45:60] = True
+
+    seen = []
+
+    def fake_detect(model, reduced, sizes, device):
+        out = []
+        for _ in reduced:  # the very first frame: the larva scores higher; then the clump does
+            scores = [0.9, 0.6] if not seen else [0.6, 0.9]
+            seen.append(True)
+            masks = torch.from_numpy(np.stack([larva, clump]).astype(np.float32))[:, None]
+            boxes = torch.tensor(
+                np.stack([truth_box(larva), truth_box(clump)]), dtype=torch.float32
+            )
+            out.append({"scores": torch.tensor(scores), "boxes": boxes, "masks": masks})
+        return out
+
+    monkeypatch.setattr(segment, "detect", fake_detect)
+    segmenter = MaskRCNNSegmenter(trained.out / seg_train.CHECKPOINT, "cpu", score_threshold=0.3)
+    frames = [np.zeros((64, 64), np.uint8)] * 3
+    found = segmenter(frames)
+    assert [mask_iou(mask, larva) for mask, *_ in found] == [1.0, 1.0, 1.0]
+    assert [others for *_, others in found] == [1, 1, 1]
+    segmenter.reset()  # a new video: nothing to follow, the best score wins
+    assert mask_iou(segmenter(frames[:1])[0][0], clump) == 1.0
