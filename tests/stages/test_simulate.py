@@ -254,3 +254,28 @@ def test_procedural_larva_is_reproducible():
     a, _, _ = sim.larva_motion(plan_params, 0, seed=9)
     b, _, _ = sim.larva_motion(plan_params, 0, seed=9)
     np.testing.assert_array_equal(a.nodes, b.nodes)
+
+
+def test_report_without_a_reference_shows_synthetic_frames_only(tmp_path, monkeypatch, capsys):
+    from functools import partial
+
+    from stages.simulation import report
+
+    # the nuisance study at its smallest (its full size renders 3 larvae for 60 s per setting)
+    monkeypatch.setattr(
+        report, "nuisance_study", partial(report.nuisance_study, seconds=1.0, larvae=1)
+    )
+    parser = argparse.ArgumentParser()
+    sim.COMMAND.configure(parser)
+    out, pages = tmp_path / "run", tmp_path / "report"
+    small = ["--larvae", "1", "--seconds", "0.3", "--size", "96", "96"]
+    args = parser.parse_args(["--out", str(out), *small, "--report", str(pages)])
+    assert sim.COMMAND.run(args) == 0
+    printed = capsys.readouterr().out
+    assert "no --reference GIF given: the figures show synthetic frames only" in printed
+    for name in ("figure_procedural.png", "nuisances.png", "nuisances.md"):
+        assert (pages / name).is_file() and f"wrote {pages / name}" in printed
+    # a reference that is not there is named, not silently left out
+    args.reference = tmp_path / "missing.gif"
+    with pytest.raises(DlposeError, match=r"missing\.gif.*reference GIF not found"):
+        sim.COMMAND.run(args)
