@@ -131,7 +131,12 @@ class MaskRCNNSegmenter:
             axis = body_axis(mask)
             if axis is not None:
                 self.last = (np.asarray(axis[0], np.float64), float(axis[2]))
-            results.append((mask, float(scores[best]), boxes[best], int(others)))
+            # the larva's box is its mask's (the redrawn edge may reach past the detector's box)
+            ys, xs = np.nonzero(mask)
+            box = boxes[best]
+            if len(xs):
+                box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
+            results.append((mask, float(scores[best]), box, int(others)))
         return results
 
 
