@@ -25,7 +25,7 @@ from stages.keypoints.model import HeatmapNet, KeypointConfig
 from stages.keypoints.train import predict
 from stages.segmentation.crop import Params as CropParams
 from stages.segmentation.crop import body_axis, crop_transform, video_scale, warp
-from stages.segmentation.model import SegmenterConfig, build_maskrcnn, detect, reduce
+from stages.segmentation.model import SegmenterConfig, build_maskrcnn, detect, full_mask, reduce
 from stages.segmentation.segment import ClassicalSegmenter
 
 DEMO_SEGMENTER = SegmenterConfig(backbone="resnet18", input_size=192)
@@ -86,9 +86,9 @@ def benchmark() -> dict[str, float]:
         with torch.inference_mode():
             outputs = detect(detector, reduced, [i.shape[:2] for i in images], "cpu")
         masks = []
-        for out in outputs:  # the best detection, whatever its score (untrained weights)
+        for image, out in zip(images, outputs, strict=True):  # the best, whatever its score
             best = int(torch.argmax(out["scores"])) if len(out["scores"]) else None
-            masks.append(None if best is None else out["masks"][best, 0].numpy() > 0.5)
+            masks.append(None if best is None else full_mask(out, best, image.shape))
         return masks
 
     def classical_masks(images):

@@ -183,8 +183,9 @@ def paste_mask(probability: np.ndarray, box: np.ndarray, size: tuple[int, int]) 
 @torch.inference_mode()
 def detect(model: nn.Module, reduced: list[np.ndarray], full_sizes: list[tuple[int, int]], device):
     """Detections of reduced frames, mapped to their full sizes: torchvision's detection dicts
-    (boxes, scores, masks) with boxes in full-resolution pixels and the mask head's output
-    pasted into the full-resolution frame directly (one interpolation, not two; `paste_mask`)."""
+    (boxes, scores, masks) with boxes in full-resolution pixels and `masks` the mask head's
+    (n, 1, m, m) probabilities over their boxes; `full_mask` pastes one into the frame (only
+    the detection a caller keeps: at 2000 x 2000 pasting all of them cost most of the time)."""
     from torchvision.models.detection.transform import resize_boxes
 
     images, _ = model.transform([as_input(r, device) for r in reduced])
@@ -193,10 +194,11 @@ def detect(model: nn.Module, reduced: list[np.ndarray], full_sizes: list[tuple[i
     detections, _ = model.roi_heads(features, proposals, images.image_sizes)
     for det, small, full in zip(detections, images.image_sizes, full_sizes, strict=True):
         det["boxes"] = resize_boxes(det["boxes"], small, full)
-        probabilities = det["masks"][:, 0].float().cpu().numpy()
-        boxes = det["boxes"].float().cpu().numpy()
-        pasted = [paste_mask(p, b, full) for p, b in zip(probabilities, boxes, strict=True)]
-        det["masks"] = torch.from_numpy(
-            np.stack(pasted) if pasted else np.zeros((0, *full), np.float32)
-        )[:, None]
     return detections
+
+
+def full_mask(detection: dict, index: int, size: tuple[int, int]) -> np.ndarray:
+    """Detection `index`'s mask in the full frame of `size` (h, w), as a boolean array."""
+    probability = detection["masks"][index, 0].float().cpu().numpy()
+    box = detection["boxes"][index].float().cpu().numpy()
+    return paste_mask(probability, box, size) > 0.5

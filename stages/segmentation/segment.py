@@ -33,7 +33,7 @@ from pipeline.stage import Context, Stage
 from stages.sample import clip_frames
 from stages.segmentation.classical import classical_segment, refined_mask
 from stages.segmentation.crop import body_axis
-from stages.segmentation.model import detect, reduce, reduce_factor
+from stages.segmentation.model import detect, full_mask, reduce, reduce_factor
 
 SEGMENTS_FILE, META_FILE, MASKS = "segments.csv", "segment.json", "masks"
 COLUMNS = [
@@ -124,7 +124,7 @@ class MaskRCNNSegmenter:
                 if near.any():
                     best = keep[np.argmax(near)]
             others = sum(box_iou(boxes[i], boxes[best]) < 0.5 for i in keep if i != best)
-            mask = out["masks"][best, 0].cpu().numpy() > 0.5
+            mask = full_mask(out, best, image.shape[:2])
             if self.refine_margin > 0:  # in detector pixels: the frame's are 1 / factor times
                 factor = reduce_factor(image.shape, self.cfg.input_size)
                 mask = refined_mask(image, mask, self.refine_margin / factor)

@@ -46,6 +46,7 @@ from stages.segmentation.model import (
     as_input,
     build_maskrcnn,
     detect,
+    full_mask,
     load_weights,
     reduce,
 )
@@ -208,7 +209,7 @@ def validate(model, examples: list[Example], device: torch.device) -> dict[str, 
             ious.append(0.0)
             continue
         best = int(np.argmax(scores))
-        ious.append(mask_iou(out["masks"][best, 0].cpu().numpy() > 0.5, ex.full_mask))
+        ious.append(mask_iou(full_mask(out, best, ex.full_mask.shape), ex.full_mask))
         detections += [
             (float(s), box_iou(b, truth_box), len(ious)) for s, b in zip(scores, boxes, strict=True)
         ]

@@ -19,7 +19,14 @@ from stages import training
 from stages.segmentation import segment
 from stages.segmentation import train as seg_train
 from stages.segmentation.classical import mask_iou
-from stages.segmentation.model import SegmenterConfig, build_maskrcnn, detect, load_weights, reduce
+from stages.segmentation.model import (
+    SegmenterConfig,
+    build_maskrcnn,
+    detect,
+    full_mask,
+    load_weights,
+    reduce,
+)
 from stages.segmentation.segment import MaskRCNNSegmenter, box_iou
 from stages.skeleton import body_mask
 from tests.stages.drawn_larva import draw, labels_table, straight_pose, write_frames, write_labels
@@ -115,8 +122,8 @@ def test_a_larger_frame_is_reduced_to_the_models_size_and_answered_at_full_size(
     outputs = detect(model, [r for r, _ in reduced], [f.shape for f in frames], "cpu")
     ious = []
     for pose, out in zip(poses, outputs, strict=True):
-        assert out["masks"].shape[-2:] == (2 * SIZE, 2 * SIZE)
         best = int(out["scores"].argmax())
+        assert full_mask(out, best, (2 * SIZE, 2 * SIZE)).shape == (2 * SIZE, 2 * SIZE)
         ious.append(box_iou(out["boxes"][best].numpy(), truth_box(body_mask(pose, 128, 128))))
     assert np.median(ious) > 0.5, ious
     # A smaller frame is not enlarged: it goes in as it is.
@@ -300,7 +307,7 @@ def test_the_larva_is_followed_from_frame_to_frame_not_a_brighter_clump(monkeypa
         for _ in reduced:  # the very first frame: the larva scores higher; then the clump does
             scores = [0.9, 0.6] if not seen else [0.6, 0.9]
             seen.append(True)
-            masks = torch.from_numpy(np.stack([larva, clump]).astype(np.float32))[:, None]
+            masks = torch.ones((2, 1, 28, 28))  # the mask head's: its whole box
             boxes = torch.tensor(
                 np.stack([truth_box(larva), truth_box(clump)]), dtype=torch.float32
             )
@@ -311,7 +318,8 @@ def test_the_larva_is_followed_from_frame_to_frame_not_a_brighter_clump(monkeypa
     segmenter = MaskRCNNSegmenter(trained.out / seg_train.CHECKPOINT, "cpu", score_threshold=0.3)
     frames = [np.zeros((64, 64), np.uint8)] * 3
     found = segmenter(frames)
-    assert [mask_iou(mask, larva) for mask, *_ in found] == [1.0, 1.0, 1.0]
+    assert all(mask[20, 20] and not mask[52, 52] for mask, *_ in found)  # the larva's box
     assert [others for *_, others in found] == [1, 1, 1]
     segmenter.reset()  # a new video: nothing to follow, the best score wins
-    assert mask_iou(segmenter(frames[:1])[0][0], clump) == 1.0
+    mask = segmenter(frames[:1])[0][0]
+    assert mask[52, 52] and not mask[20, 20]
