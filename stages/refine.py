@@ -250,7 +250,7 @@ def run_baseline(ctx: Context) -> None:
     start = training.load_checkpoint(
         ctx.inputs["keypoint_model"] / training.round_file(0), kp.FORMAT, "keypoint"
     )
-    trainer.load_state(start, weights_only=True)
+    trainer.load_state(start, model_only=True)
     kp.fit_round(
         trainer,
         training_rows,

@@ -181,7 +181,7 @@ def train_rounds(
 
     `params` is the stage's Params (with `steps`, `refine_steps`, `weights`, `resume` and
     `model_config()`); `new_trainer()` builds a trainer with state(), load_state(ckpt,
-    weights_only), reset_schedule(steps), load_weights(path) and `device`; `fit(trainer, rows,
+    model_only), reset_schedule(steps), load_weights(path) and `device`; `fit(trainer, rows,
     steps, round_, first_step, rng, history, save)` trains one round on its rows and returns the
     round's figures. Round 0 starts from random weights of the seed (or `weights`) and trains
     `steps`; each later round starts from the round before and trains `refine_steps` (0: later
@@ -227,13 +227,13 @@ def train_rounds(
     if params.resume:
         ckpt = load_checkpoint(params.resume, fmt, what)
         check_config(ckpt, asdict(params.model_config()), params.resume)
-        trainer.load_state(ckpt, weights_only=False)
+        trainer.load_state(ckpt, model_only=False)
         set_rng_state(ckpt["rng"], device, rng)
         history, first_step = list(ckpt["history"]), int(ckpt["step"])
         done = next(i for i, c in enumerate(chain) if c[0] == ckpt["round"])
     elif done:  # from the last reused round's model (the previous output may hold later ones)
         start_from = load_checkpoint(previous / round_file(kept), fmt, what)
-        trainer.load_state(start_from, weights_only=True)
+        trainer.load_state(start_from, model_only=True)
     elif params.weights:
         missing = trainer.load_weights(params.weights)
         ctx.log.info(

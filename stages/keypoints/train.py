@@ -235,9 +235,9 @@ class Trainer:
             "scaler": self.scaler.state_dict(),
         }
 
-    def load_state(self, ckpt: dict, weights_only: bool = False) -> None:
+    def load_state(self, ckpt: dict, model_only: bool = False) -> None:
         self.model.load_state_dict(ckpt["model"])
-        if not weights_only:
+        if not model_only:
             self.opt.load_state_dict(ckpt["optimizer"])
             self.sched.load_state_dict(ckpt["scheduler"])
             self.scaler.load_state_dict(ckpt["scaler"])

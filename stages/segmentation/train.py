@@ -279,9 +279,9 @@ class Trainer:
     def load_weights(self, path) -> list[str]:
         return load_weights(self.model, path)
 
-    def load_state(self, ckpt: dict, weights_only: bool = False) -> None:
+    def load_state(self, ckpt: dict, model_only: bool = False) -> None:
         self.model.load_state_dict(ckpt["model"])
-        if not weights_only:
+        if not model_only:
             self.opt.load_state_dict(ckpt["optimizer"])
             self.sched.load_state_dict(ckpt["scheduler"])
             self.scaler.load_state_dict(ckpt["scaler"])

@@ -116,9 +116,9 @@ class FakeTrainer:
             "scheduler": self.sched.state_dict(),
         }
 
-    def load_state(self, ckpt, weights_only=False):
+    def load_state(self, ckpt, model_only=False):
         self.model.load_state_dict(ckpt["model"])
-        if not weights_only:
+        if not model_only:
             self.opt.load_state_dict(ckpt["optimizer"])
             self.sched.load_state_dict(ckpt["scheduler"])
 
