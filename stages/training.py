@@ -290,6 +290,39 @@ def train_rounds(
     return info
 
 
+def train_annotated(ctx, *, artifact: str, fmt: str, what: str, new_trainer, fit_round) -> dict:
+    """train_rounds on the annotation table (`labels`) and the stored frames (`frames`), each
+    round fitted by fit_round(..., frames_root=, progress=); waits for a person while nothing
+    is annotated yet."""
+    from functools import partial
+
+    from pipeline.errors import Waiting
+    from stages import labels as label_table
+
+    table = label_table.read(ctx.inputs["labels"])
+    if table.empty:
+        raise Waiting(
+            "no annotated frame yet: annotate the exported round (dlpose annotate status shows "
+            "it and the labelme command), then run again"
+        )
+    frames_root = ctx.inputs["frames"]
+    return train_rounds(
+        ctx,
+        artifact=artifact,
+        table=table,
+        params=ctx.params,
+        fmt=fmt,
+        what=what,
+        frames_root=frames_root,
+        new_trainer=new_trainer,
+        fit=partial(
+            fit_round,
+            frames_root=frames_root,
+            progress=lambda it, desc: ctx.progress(it, desc=desc),
+        ),
+    )
+
+
 def plain_records(table: pd.DataFrame) -> list[dict]:
     """A table's rows as dicts of plain Python values (a checkpoint holds no numpy scalars:
     torch.load(weights_only=True) refuses them)."""

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, fields
-from functools import partial
 from pathlib import Path
 
 import cv2
@@ -32,7 +31,7 @@ import pandas as pd
 import torch
 import torch.nn.functional as F
 
-from pipeline.errors import InputError, Waiting
+from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
 from stages import labels as label_table
 from stages import training
@@ -375,27 +374,13 @@ def load_model(folder: Path, device: str, round_: int | None = None):
 
 def run(ctx: Context) -> None:
     params: Params = ctx.params
-    table = label_table.read(ctx.inputs["labels"])
-    if table.empty:
-        raise Waiting(
-            "no annotated frame yet: annotate the exported round (dlpose annotate status shows "
-            "it and the labelme command), then run again"
-        )
-    frames_root = ctx.inputs["frames"]
-    info = training.train_rounds(
+    info = training.train_annotated(
         ctx,
         artifact="keypoint_model",
-        table=table,
-        params=params,
         fmt=FORMAT,
         what="keypoint",
-        frames_root=frames_root,
         new_trainer=lambda: Trainer(params, ctx.device, params.steps),
-        fit=partial(
-            fit_round,
-            frames_root=frames_root,
-            progress=lambda it, desc: ctx.progress(it, desc=desc),
-        ),
+        fit_round=fit_round,
     )
     last = info["rounds"][str(info["round"])]
     ctx.metric(f"keypoints.val_nmpjpe.round{info['round']}", last["val_nmpjpe"])

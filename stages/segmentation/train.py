@@ -27,7 +27,6 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, fields
-from functools import partial
 from pathlib import Path
 from typing import Literal
 
@@ -36,7 +35,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pipeline.errors import InputError, Waiting
+from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
 from stages import labels as label_table
 from stages import training
@@ -344,27 +343,13 @@ def run(ctx: Context) -> None:
         info = {"method": "classical", "model": "classical"}
         (ctx.out / training.MODEL_FILE).write_text(json.dumps(info, indent=1))
         return
-    table = label_table.read(ctx.inputs["labels"])
-    if table.empty:
-        raise Waiting(
-            "no annotated frame yet: annotate the exported round (dlpose annotate status shows "
-            "it and the labelme command), then run again"
-        )
-    frames_root = ctx.inputs["frames"]
-    info = training.train_rounds(
+    info = training.train_annotated(
         ctx,
         artifact="segmenter",
-        table=table,
-        params=params,
         fmt=FORMAT,
         what="segmenter",
-        frames_root=frames_root,
         new_trainer=lambda: Trainer(params, ctx.device, params.steps),
-        fit=partial(
-            fit_round,
-            frames_root=frames_root,
-            progress=lambda it, desc: ctx.progress(it, desc=desc),
-        ),
+        fit_round=fit_round,
     )
     info = {"method": "maskrcnn", **info}
     (ctx.out / training.MODEL_FILE).write_text(json.dumps(info, indent=1))
