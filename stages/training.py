@@ -159,6 +159,19 @@ def reusable(previous_chain: list, chain: list) -> int:
 CHECKPOINT, MODEL_FILE, HISTORY = "checkpoint.pt", "model.json", "history.csv"
 
 
+def check_round_settings(params, stage: str, counts: tuple[str, ...] = ()) -> None:
+    """The settings every round trainer shares, checked: `steps`, `epoch_steps`, `batch_size`
+    and the names in `counts` at least 1, `refine_steps` >= 0 (0: later rounds keep round 0's
+    model), `val_fraction` in (0, 1). ValueError naming `stage`.`field`."""
+    if params.refine_steps < 0:
+        raise ValueError(f"{stage}.refine_steps must be >= 0, got {params.refine_steps}")
+    for name in ("steps", "epoch_steps", "batch_size", *counts):
+        if getattr(params, name) < 1:
+            raise ValueError(f"{stage}.{name} must be at least 1, got {getattr(params, name)}")
+    if not 0 < params.val_fraction < 1:
+        raise ValueError(f"{stage}.val_fraction must be in (0, 1), got {params.val_fraction}")
+
+
 def round_file(round_: int) -> str:
     """The weights of one round's model, kept beside the last checkpoint (a baseline or a
     report may need an earlier round's model)."""

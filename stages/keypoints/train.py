@@ -69,17 +69,7 @@ class Params(KeypointConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.refine_steps < 0:
-            raise ValueError(f"train-keypoints.refine_steps must be >= 0, got {self.refine_steps}")
-        for name in ("steps", "epoch_steps", "batch_size"):
-            if getattr(self, name) < 1:
-                raise ValueError(
-                    f"train-keypoints.{name} must be at least 1, got {getattr(self, name)}"
-                )
-        if not 0 < self.val_fraction < 1:
-            raise ValueError(
-                f"train-keypoints.val_fraction must be in (0, 1), got {self.val_fraction}"
-            )
+        training.check_round_settings(self, "train-keypoints")
 
     def model_config(self) -> KeypointConfig:
         return KeypointConfig(**{f.name: getattr(self, f.name) for f in fields(KeypointConfig)})

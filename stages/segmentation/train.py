@@ -75,19 +75,9 @@ class Params(SegmenterConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.refine_steps < 0:
-            raise ValueError(f"train-segmenter.refine_steps must be >= 0, got {self.refine_steps}")
-        for name in ("steps", "epoch_steps", "batch_size", "negative_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(
-                    f"train-segmenter.{name} must be at least 1, got {getattr(self, name)}"
-                )
+        training.check_round_settings(self, "train-segmenter", counts=("negative_every",))
         if not 32 <= self.crop <= self.input_size:
             raise ValueError(f"train-segmenter.crop must be in [32, input_size], got {self.crop}")
-        if not 0 < self.val_fraction < 1:
-            raise ValueError(
-                f"train-segmenter.val_fraction must be in (0, 1), got {self.val_fraction}"
-            )
 
     def model_config(self) -> SegmenterConfig:
         return SegmenterConfig(**{f.name: getattr(self, f.name) for f in fields(SegmenterConfig)})

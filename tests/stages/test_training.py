@@ -257,3 +257,23 @@ def test_the_ledger_has_one_row_per_round(tmp_path, annotated):
     assert ledger["flagged_for_next"].tolist() == [3, 4]
     assert ledger["keypoints_val_nmpjpe"].tolist() == pytest.approx([0.1, 0.05])
     assert (previous / "ledger.png").is_file()
+
+
+@pytest.mark.parametrize(
+    ("stage", "bad", "message"),
+    [
+        ("keypoints", {"refine_steps": -1}, "train-keypoints.refine_steps must be >= 0, got -1"),
+        ("keypoints", {"epoch_steps": 0}, "train-keypoints.epoch_steps must be at least 1"),
+        ("keypoints", {"val_fraction": 1.0}, r"train-keypoints.val_fraction must be in \(0, 1\)"),
+        ("segmenter", {"negative_every": 0}, "train-segmenter.negative_every must be at least 1"),
+        ("segmenter", {"batch_size": 0}, "train-segmenter.batch_size must be at least 1"),
+    ],
+)
+def test_round_settings_are_checked_and_named(stage, bad, message):
+    from stages.keypoints.train import Params as KeypointParams
+    from stages.segmentation.train import Params as SegmenterParams
+
+    params = KeypointParams if stage == "keypoints" else SegmenterParams
+    with pytest.raises(ValueError, match=message):
+        params(**bad)
+    assert params(refine_steps=0).refine_steps == 0  # later rounds keep round 0's model
