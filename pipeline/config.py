@@ -208,8 +208,9 @@ def coerce(value: Any, tp: Any) -> Any:
     """Check `value` (as read from YAML) against the annotation `tp`; convert lists to tuples.
 
     Raises TypeError with the expected type. Supported: bool, int, float, str, tuple[...],
-    Literal[...], X | None, and unions of these. A float takes every spelling float() takes
-    (`1e-3`, `1E-3`, `.001`, `inf`), an int every spelling int() takes, never a float.
+    dict[K, V] (a mapping: values per file, say), Literal[...], X | None, and unions of these.
+    A float takes every spelling float() takes (`1e-3`, `1E-3`, `.001`, `inf`), an int every
+    spelling int() takes, never a float.
     """
     origin = typing.get_origin(tp)
     if tp is Any:
@@ -223,6 +224,9 @@ def coerce(value: Any, tp: Any) -> Any:
         args = typing.get_args(tp)
         if value is None and type(None) in args:
             return None
+        mappings = [arg for arg in args if typing.get_origin(arg) is dict]
+        if isinstance(value, dict) and len(mappings) == 1:
+            return coerce(value, mappings[0])  # its own error names the bad key or value
         errors = []
         for arg in args:
             if arg is type(None):
@@ -241,6 +245,17 @@ def coerce(value: Any, tp: Any) -> Any:
         if len(value) != len(args):
             raise TypeError(f"expected a list of {len(args)} values, got {len(value)}")
         return tuple(coerce(v, a) for v, a in zip(value, args, strict=True))
+    if origin is dict:
+        key_type, value_type = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise TypeError(f"expected a mapping, got {type(value).__name__}")
+        out = {}
+        for key, item in value.items():
+            try:
+                out[coerce(key, key_type)] = coerce(item, value_type)
+            except TypeError as exc:
+                raise TypeError(f"key {key!r}: {exc}") from None
+        return out
     if tp is bool:
         if not isinstance(value, bool):
             raise TypeError(f"expected true or false, got {type(value).__name__}")

@@ -65,14 +65,20 @@ _CHUNK = 1 << 20  # bytes hashed at each end of a file by the quick fingerprint
 
 @dataclass(frozen=True)
 class Params:
-    # Overrides the frame rate of every source (wrong container metadata; image folders and
-    # TIFFs without ImageJ metadata have none). None: use the metadata.
-    fps_override: float | None = None
+    # The frame rate of the sources, over their metadata (wrong container metadata; image
+    # folders and TIFFs without ImageJ metadata have none): a number for every source, or per
+    # source a mapping of its file name or video id to its rate ({dish_b.tif: 100}; the sources
+    # it does not name keep their metadata's). None: the metadata's.
+    fps_override: float | dict[str, float] | None = None
     extensions: tuple[str, ...] = CONTAINER_EXTENSIONS + TIFF_EXTENSIONS
     fingerprint: Literal["quick", "full"] = "quick"
 
     def __post_init__(self):
-        if self.fps_override is not None and not self.fps_override > 0:
+        if isinstance(self.fps_override, dict):
+            for name, fps in self.fps_override.items():
+                if not fps > 0:
+                    raise ValueError(f"ingest.fps_override[{name!r}] must be > 0, got {fps}")
+        elif self.fps_override is not None and not self.fps_override > 0:
             raise ValueError(f"ingest.fps_override must be > 0 or None, got {self.fps_override}")
         for extension in self.extensions:
             if not extension.startswith("."):
@@ -144,12 +150,16 @@ def examine(path: Path, params: Params) -> SourceRecord:
         info = probe(path)
     except VideoProblem as problem:
         return bad(problem.code, str(problem))
-    if params.fps_override is not None:
-        fps, fps_from = Fraction(str(params.fps_override)), "override"
+    override = fps_override_for(path, video, params)
+    if override is not None:
+        fps, fps_from = Fraction(str(override)), "override"
     elif info.fps:
         fps, fps_from = info.fps, "metadata"
     else:
-        return bad("no_fps", "no frame rate in the metadata; set ingest.fps_override")
+        return bad(
+            "no_fps",
+            f"no frame rate in the metadata; set ingest.fps_override ({{{path.name}: FPS}})",
+        )
     return SourceRecord(
         video=video,
         path=str(path.resolve()),
@@ -167,6 +177,14 @@ def examine(path: Path, params: Params) -> SourceRecord:
         can_skip=info.can_skip,
         problem=None,
     )
+
+
+def fps_override_for(path: Path, video: str, params: Params) -> float | None:
+    """The frame rate ingest.fps_override gives this source (by file name, else video id)."""
+    override = params.fps_override
+    if isinstance(override, dict):
+        return override.get(path.name, override.get(video))
+    return override
 
 
 def info_from_record(record: dict) -> VideoInfo:
@@ -191,6 +209,15 @@ def ingest_folder(folder: Path, params: Params) -> list[SourceRecord]:
     entries = sorted(entry for entry in folder.iterdir() if not entry.name.startswith("."))
     if not entries:
         raise InputError(folder, "the videos folder is empty")
+    if isinstance(params.fps_override, dict):
+        known = {e.name for e in entries} | {e.name if e.is_dir() else e.stem for e in entries}
+        unknown = [name for name in params.fps_override if name not in known]
+        if unknown:
+            raise InputError(
+                folder,
+                f"ingest.fps_override names {', '.join(map(repr, unknown))}, not in this folder "
+                f"(its entries: {', '.join(e.name for e in entries)})",
+            )
     records = []
     seen: dict[str, str] = {}
     for entry in entries:

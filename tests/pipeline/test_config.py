@@ -19,6 +19,7 @@ class Demo:
     names: tuple[str, ...] = ()
     override: float | None = None
     on: bool = True
+    per_file: float | dict[str, float] | None = None
 
 
 TYPES = {"demo": Demo}
@@ -46,6 +47,8 @@ def test_defaults_then_file_then_set(tmp_path):
         ("demo.on=1", "expected true or false"),
         ("demo.size=[1, 2, 3]", "expected a list of 2 values, got 3"),
         ("demo.override=abc", "expected a number, got str or null"),
+        ("demo.per_file={a.tif: fast}", r"key 'a.tif': expected a number, got str"),
+        ("demo.per_file={3: 100}", "key 3: expected a string, got int"),
         ("other.key=1", "unknown config section 'other'"),
     ],
 )
@@ -63,6 +66,14 @@ def test_optional_and_variadic_tuples():
     assert cfg.sections["demo"].names == ("a", "b", "c")
     cfg = load_config(TYPES, sets=("demo.override=3",))
     assert cfg.sections["demo"].override == 3.0
+
+
+def test_a_number_or_a_mapping_per_file(tmp_path):
+    assert load_config(TYPES, sets=("demo.per_file=25",)).sections["demo"].per_file == 25.0
+    config = tmp_path / "c.yaml"
+    config.write_text("demo:\n  per_file: {a.tif: 100, b: 29.97}\n")
+    per_file = load_config(TYPES, files=(config,)).sections["demo"].per_file
+    assert per_file == {"a.tif": 100.0, "b": 29.97}
 
 
 def test_parse_set_reads_values_as_yaml():

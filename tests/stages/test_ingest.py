@@ -88,6 +88,42 @@ def test_zero_frames_and_override(tmp_path):
     assert table.loc["s", "fps_exact"] == "2997/100" and table.loc["s", "fps_from"] == "override"
 
 
+def test_fps_override_per_file(tmp_path):
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    write_video(videos / "dish_a.avi", (index_frame(i) for i in range(10)), 30, "mjpeg")
+    for name in ("dish_b", "dish_c"):  # plain TIFF stacks: no frame rate in them
+        tifffile.imwrite(
+            videos / f"{name}.tif", np.zeros((4, 8, 8), np.uint8), photometric="minisblack"
+        )
+    # by file name or by video id; the video it does not name keeps its metadata's rate
+    override = {"dish_b.tif": 100.0, "dish_c": 25.0}
+    run_stage(ingest, {"videos": videos}, tmp_path / "sources", fps_override=override)
+    table = pd.read_csv(tmp_path / "sources" / "sources.csv").set_index("video")
+    assert table["fps"].to_dict() == {"dish_a": 30, "dish_b": 100, "dish_c": 25}
+    assert table["fps_from"].tolist() == ["metadata", "override", "override"]
+
+
+def test_fps_override_errors_name_the_key(tmp_path):
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    tifffile.imwrite(videos / "dish_b.tif", np.zeros((4, 8, 8), np.uint8), photometric="minisblack")
+    with pytest.raises(InputError, match=r"fps_override names 'dish_x.tif', not in this folder "
+                       r"\(its entries: dish_b.tif\)"):  # fmt: skip
+        run_stage(ingest, {"videos": videos}, tmp_path / "s", fps_override={"dish_x.tif": 100})
+    with pytest.raises(ValueError, match=r"fps_override\['dish_b.tif'\] must be > 0, got -5"):
+        ingest.Params(fps_override={"dish_b.tif": -5})
+    # a TIFF the mapping does not name still says how to give it its rate
+    ctx = run_stage(ingest, {"videos": videos}, tmp_path / "t", fps_override={"dish_b": 10})
+    assert ctx.warnings == []
+    tifffile.imwrite(videos / "dish_c.tif", np.zeros((4, 8, 8), np.uint8), photometric="minisblack")
+    ctx = run_stage(ingest, {"videos": videos}, tmp_path / "u", fps_override={"dish_b": 10})
+    assert (
+        "no frame rate in the metadata; set ingest.fps_override ({dish_c.tif: FPS})"
+        in (ctx.warnings[0])
+    )
+
+
 def write_empty_video(path):
     """A valid AVI with a video stream header and no frame in it."""
     with av.open(str(path), "w") as container:
