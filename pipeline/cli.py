@@ -12,7 +12,7 @@ from pathlib import Path
 
 import yaml
 
-from pipeline import bench, dag, registry
+from pipeline import bench, checks, dag, registry
 from pipeline.config import Config, load_config
 from pipeline.dask_executor import GPU, SCHEDULER_ENV, DaskExecutor, local_cluster
 from pipeline.errors import ConfigError, DlposeError
@@ -142,6 +142,11 @@ def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
         "metrics", parents=[common], help="print the headline figures in metrics.json"
     )
     metrics.add_argument("--all", action="store_true", help="every figure, per-video ones too")
+    metrics.add_argument(
+        "--check",
+        action="store_true",
+        help="hold the figures to the issues' bars (pass/FAIL each); exit 1 on a failure",
+    )
 
     for command in reg.commands:
         extra = sub.add_parser(command.name, help=command.help)
@@ -222,15 +227,14 @@ def dispatch(args, reg: registry.Registry) -> int:
         print(f"wrote {out}")
         return 0
     if args.command == "metrics":
-        if not workdir.metrics_file.is_file():
-            raise DlposeError(f"{workdir.metrics_file} does not exist yet: run the pipeline first")
-        figures = json.loads(workdir.metrics_file.read_text())
-        shown = figures if args.all else reg.headline_figures(figures)
-        print(bench.table(shown) if shown else "(none of the headline figures exists yet)")
-        if len(shown) < len(figures):
-            more = len(figures) - len(shown)
-            print(f"({more} more figure{'s' * (more != 1)}: dlpose metrics --all shows them)")
-        return 0
+        figures = print_metrics(workdir, reg, args.all)
+        if not args.check:
+            return 0
+        if not reg.checks:
+            raise DlposeError(f"{reg.module.__name__} sets no CHECKS: nothing to check")
+        lines, passed = checks.report(reg.checks, reg.goals, figures)
+        print("\n".join(lines))
+        return 0 if passed else 1
     if args.command == "status":
         if not args.workdir.exists():
             print(f"(work folder {args.workdir} does not exist yet: nothing has run)")
@@ -241,6 +245,19 @@ def dispatch(args, reg: registry.Registry) -> int:
         return 0
     ok, _ = run_pipeline(args, reg, args.stages, args.until, args.force, args.jobs)
     return 0 if ok else 1
+
+
+def print_metrics(workdir: Workdir, reg: registry.Registry, show_all: bool = False) -> dict:
+    """Print the headline figures of metrics.json (every figure with show_all); returns all."""
+    if not workdir.metrics_file.is_file():
+        raise DlposeError(f"{workdir.metrics_file} does not exist yet: run the pipeline first")
+    figures = json.loads(workdir.metrics_file.read_text())
+    shown = figures if show_all else reg.headline_figures(figures)
+    print(bench.table(shown) if shown else "(none of the headline figures exists yet)")
+    if len(shown) < len(figures):
+        more = len(figures) - len(shown)
+        print(f"({more} more figure{'s' * (more != 1)}: dlpose metrics --all shows them)")
+    return figures
 
 
 def run_pipeline(

@@ -3,7 +3,8 @@
 A registry module exposes STAGES (list of Stage), and may expose COMMANDS (extra subcommands),
 BENCHMARKS (functions returning {key: number}), PRESETS_DIR (a folder of <name>.yaml),
 HEADLINE (the figures `dlpose metrics` shows first: metric keys or fnmatch patterns such as
-"pose.nmpjpe.round*", in print order; without it every figure is shown) and
+"pose.nmpjpe.round*", in print order; without it every figure is shown), CHECKS and GOALS
+(the bars `dlpose metrics --check` holds the figures to, see pipeline/checks.py) and
 SOURCES (artifacts no stage makes, filled by people: they live in the work folder under their
 name unless the config's `inputs:` binds them elsewhere, and the engine only reads them).
 Tests point $DLPOSE_REGISTRY at small test-only stages; a lab can point it at its own module.
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 
+from pipeline import checks as figure_checks
 from pipeline.command import Command
 from pipeline.errors import ConfigError, DlposeError
 from pipeline.stage import Stage
@@ -34,6 +36,8 @@ class Registry:
     presets_dir: Path | None
     headline: tuple[str, ...] | None = None  # None: the registry names no headline figures
     sources: tuple[str, ...] = ()
+    checks: tuple[str, ...] = ()
+    goals: tuple[str, ...] = ()
 
     def preset(self, name: str) -> Path:
         names = sorted(p.stem for p in self.presets_dir.glob("*.yaml")) if self.presets_dir else []
@@ -67,6 +71,14 @@ def load(name: str | None = None) -> Registry:
         isinstance(headline, str) or not all(isinstance(h, str) for h in headline)
     ):
         raise DlposeError(f"{name}.HEADLINE must be a tuple of metric keys or patterns")
+    bars = {}
+    for attr in ("CHECKS", "GOALS"):
+        value = getattr(module, attr, ())
+        if isinstance(value, str) or not all(isinstance(c, str) for c in value):
+            raise DlposeError(f"{name}.{attr} must be a tuple of figure checks")
+        for check in value:
+            figure_checks.parse(check)
+        bars[attr.lower()] = tuple(value)
     return Registry(
         module=module,
         stages=tuple(getattr(module, "STAGES", ())),
@@ -75,4 +87,5 @@ def load(name: str | None = None) -> Registry:
         presets_dir=Path(presets) if presets else None,
         headline=tuple(headline) if headline is not None else None,
         sources=tuple(getattr(module, "SOURCES", ())),
+        **bars,
     )

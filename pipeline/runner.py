@@ -12,6 +12,7 @@ output, so a failing video loses nobody else's work.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import hashlib
 import json
 import logging
@@ -134,6 +135,8 @@ def execute(job: Job) -> Result:
     except Exception as exc:
         for tmp in temps.values():
             shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError) and exc.errno in DISK_FULL:
+            return Result(job.label, False, time.time() - started, error=_disk_full(exc, job))
         expected = isinstance(exc, DlposeError)
         return Result(
             job.label,
@@ -143,6 +146,19 @@ def execute(job: Job) -> Result:
             trace="" if expected else traceback.format_exc(),
             waiting=isinstance(exc, Waiting),
         )
+
+
+#: A full disk (or quota): the job's partial output is removed and the message names where.
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
+def _disk_full(exc: OSError, job: Job) -> str:
+    where = ", ".join(str(final) for final in job.finals.values()) or "its output"
+    file = f" (writing {exc.filename})" if exc.filename else ""
+    return (
+        f"the disk is full{file}: {where} was not written (its partial output is removed); "
+        "free some space and run again"
+    )
 
 
 def _guard_holds(path: str, token: str) -> bool:
@@ -241,6 +257,8 @@ class Runner:
         #: (self.held) did not run, and that is not a failure
         self.waiting: dict[str, str] = {}
         self.held: set[str] = set()
+        #: after run(): the jobs that ran and finished ("segment[larva_00]", "windows", ...)
+        self.ran: list[str] = []
 
     # -- where artifacts are -----------------------------------------------------------
     def artifact(self, name: str) -> Path:
@@ -409,6 +427,7 @@ class Runner:
             reason = "forced" if force else why[job.item]
             self.echo(f"> {job.label}: running ({reason})")
         results = self._execute_all(todo)
+        self.ran.extend(r.label for r in results if r.ok)
         bad = [r.label for r in results if not r.ok and not r.waiting]
         if bad:
             self.echo(f"x {stage.name}: {len(bad)} of {len(states)} failed: {', '.join(bad)}")
@@ -470,8 +489,9 @@ class Runner:
 
     # -- figures -----------------------------------------------------------------------
     def collect_metrics(self) -> dict[str, float]:
-        """Gather every stage's recorded figures into <workdir>/metrics.json (flat)."""
-        metrics: dict[str, float] = {}
+        """Gather every stage's recorded figures, and the run-level ones a command recorded
+        (Workdir.record_figures: `demo.wall_s`), into <workdir>/metrics.json (flat)."""
+        metrics: dict[str, float] = self.workdir.run_figures()
         for name, stage in self.graph.stages.items():
             if name in self.graph.unavailable:
                 continue

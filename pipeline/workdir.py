@@ -7,7 +7,8 @@ Layout:
     <workdir>/.tmp-* and <artifact>/.tmp-*  outputs being written; never read as results
     <workdir>/.dlpose/lock                held by the one run allowed at a time
     <workdir>/.dlpose/hashes.json         content-hash cache keyed by (path, size, mtime)
-    <workdir>/metrics.json                the named figures of all stages, flat name -> number
+    <workdir>/.dlpose/figures.json        run-level figures a command recorded (demo.wall_s)
+    <workdir>/metrics.json                the named figures of all stages and those, flat
 """
 
 from __future__ import annotations
@@ -49,6 +50,24 @@ class Workdir:
     @property
     def metrics_file(self) -> Path:
         return self.root / "metrics.json"
+
+    @property
+    def run_figures_file(self) -> Path:
+        return self.engine_dir / "figures.json"
+
+    def run_figures(self) -> dict[str, float]:
+        """Figures of a whole command rather than of a stage (no stage's manifest holds them)."""
+        try:
+            figures = json.loads(self.run_figures_file.read_text())
+        except (OSError, ValueError):
+            return {}
+        return figures if isinstance(figures, dict) else {}
+
+    def record_figures(self, figures: dict[str, float]) -> None:
+        """Add run-level figures; metrics.json takes them in at its next collection."""
+        self.engine_dir.mkdir(parents=True, exist_ok=True)
+        merged = self.run_figures() | {name: float(value) for name, value in figures.items()}
+        write_json_atomic(self.run_figures_file, merged)
 
     # -- guarding the folder -----------------------------------------------------------
     def open(self) -> None:

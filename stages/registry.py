@@ -3,7 +3,8 @@
 STAGES lists the stage declarations in pipeline order (the engine sorts them topologically
 anyway); COMMANDS the extra `dlpose` subcommands; BENCHMARKS what `make bench` runs; HEADLINE the
 figures `dlpose metrics` (and so `make demo`) prints first, metric keys or fnmatch patterns in
-print order (`dlpose metrics --all` prints every figure, the per-video ones too).
+print order (`dlpose metrics --all` prints every figure, the per-video ones too); CHECKS and GOALS
+the bars the issues set for the demo's figures (`dlpose metrics --check`, pipeline/checks.py).
 """
 
 from pathlib import Path
@@ -11,6 +12,7 @@ from pathlib import Path
 from stages import (
     annotate,
     clips,
+    demo,
     downsample,
     ingest,
     outliers,
@@ -73,6 +75,7 @@ STAGES = [
     report.STAGE,
 ]
 COMMANDS = [
+    demo.COMMAND,
     simulate.COMMAND,
     annotate.ANNOTATE_COMMAND,
     annotate.CLEAN_COMMAND,
@@ -114,4 +117,30 @@ HEADLINE = (
     "eval.path2pose.fp_rate",
     "eval.path2pose.fdd",
     "eval.long.anova_p_path",
+    "demo.wall_s",
+)
+#: The bars the issues set, held against the demo's figures by `dlpose metrics --check` (CI
+#: runs it after `make demo`): a failure, or a figure the run did not make, fails the check.
+CHECKS = (
+    "segment.mask_iou >= 0.90",  # issue 10, on the test larva no annotation came from
+    "segment.box_recall50 == 1.0",  # issue 10
+    "pose.nmpjpe.round0 <= 0.02",  # issue 11, before refinement
+    "pose.swap_rate.round0 < 0.01",  # issue 11
+    "pose.nmpjpe.round0 > pose.nmpjpe.round1",  # issue 12: falls round after round
+    "pose.nmpjpe.round1 > pose.nmpjpe.round2",
+    "pose.nmpjpe.round2 < 0.0105",  # issue 12: below the paper's DLPose after round 2
+    "annotation.fraction_annotated <= 0.05",  # issue 12: at most 5 % of kept frames annotated
+    "outliers.recall >= 0.8",  # issue 12, on injected gross errors
+    "dataset.windows_train > 0",  # issue 14: the dataset has windows on both sides
+    "dataset.windows_test > 0",
+    "path2pose.path_cc >= 0.97",  # issue 15
+    "synthesize.piece4_body_length_ratio >= 0.9",  # issue 15: the body holds over 4 pieces
+    "synthesize.piece4_body_length_ratio <= 1.1",
+)
+#: Bars the issues set that the demo does not meet yet: --check prints them, they fail nothing.
+GOALS = (
+    "demo.wall_s <= 900",  # issue 14: 15 minutes on a 2-core CPU (about 29 min measured)
+    "outliers.precision >= 0.5",  # issue 12: recall 0.8 at precision 0.5
+    "synthesize.drawn10_body_length_ratio_min >= 0.9",  # issue 15: 10 pieces of a drawn path
+    "synthesize.drawn10_body_length_ratio_max <= 1.1",
 )

@@ -123,6 +123,33 @@ def test_failing_video_keeps_the_others_and_names_the_failure(tmp_path, toy_regi
     assert ran(capsys) == ["square[v1]", "total"]
 
 
+def test_a_full_disk_mid_stage_fails_it_names_the_folder_and_leaves_nothing_done(
+    tmp_path, toy_registry, monkeypatch, capsys
+):
+    import errno
+
+    write_text = Path.write_text
+
+    def disk_full_for_v1(path, *args, **kwargs):
+        if path.name == "value.txt" and path.parent.name.startswith(".tmp-v1-"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        return write_text(path, *args, **kwargs)
+
+    assert run(tmp_path, "make-items") == 0
+    with monkeypatch.context() as patch:
+        patch.setattr(Path, "write_text", disk_full_for_v1)
+        assert run(tmp_path) == 1  # square wrote partial.txt into v1's folder, then the disk filled
+    out = capsys.readouterr().out
+    folder = tmp_path / "squares" / "v1"
+    assert f"x square[v1]: failed: the disk is full (writing {folder.parent}/.tmp-v1-" in out
+    assert f"{folder} was not written (its partial output is removed); free some space" in out
+    assert "Traceback" not in out
+    assert not folder.exists() and not list(folder.parent.glob(".tmp-*"))
+    assert (tmp_path / "squares" / "v0" / "value.txt").read_text() == "1"
+    assert run(tmp_path) == 0  # space again: only what failed runs
+    assert ran(capsys) == ["square[v1]", "total"]
+
+
 def test_kill_9_mid_stage_resumes_with_identical_outputs(tmp_path):
     env = {
         **os.environ,
@@ -331,6 +358,43 @@ def test_metrics_prints_the_headline_figures_first_and_the_rest_with_all(
         "square.v2",
         "total.sum",
     ]
+
+
+def test_metrics_check_prints_each_bar_and_fails_on_a_failure_or_a_missing_figure(
+    tmp_path, toy_registry, monkeypatch, capsys
+):
+    import tests.pipeline.toy_stages as toy
+
+    assert run(tmp_path) == 0  # square.v0..v2 = 1, 4, 9; total.sum = 14
+    monkeypatch.setattr(toy, "HEADLINE", (), raising=False)
+    monkeypatch.setattr(toy, "CHECKS", ("total.sum >= 14", "square.v2 > square.v1"), raising=False)
+    monkeypatch.setattr(toy, "GOALS", ("total.sum < 10",), raising=False)
+    capsys.readouterr()
+
+    def check_lines() -> list[str]:  # the lines after the (empty) headline table
+        lines = capsys.readouterr().out.splitlines()
+        return [line for line in lines if line.split()[0] in ("pass", "FAIL", "goal", "figure")]
+
+    assert main(["metrics", "--check", "--workdir", str(tmp_path)]) == 0
+    lines = check_lines()
+    assert [line.split()[:2] for line in lines[:3]] == [
+        ["pass", "total.sum"],
+        ["pass", "square.v2"],
+        ["goal", "total.sum"],
+    ]
+    assert "square.v2 = 9, square.v1 = 4" in lines[1]
+    assert lines[2].endswith("total.sum = 14: not met (a goal: not checked)")
+    assert lines[3] == "figure check: 2 of 2 passed; goals: 0 of 1 met"
+    checks = ("total.sum == 14", "square.v0 > square.v1", "square.v7 > 0")
+    monkeypatch.setattr(toy, "CHECKS", checks, raising=False)
+    assert main(["metrics", "--check", "--workdir", str(tmp_path)]) == 1
+    lines = check_lines()
+    assert [line.split()[0] for line in lines[:3]] == ["pass", "FAIL", "FAIL"]
+    assert lines[2].endswith("missing: square.v7")
+    assert lines[4] == "figure check: 1 of 3 passed; goals: 0 of 1 met; FAILED: 2"
+    monkeypatch.setattr(toy, "CHECKS", ("total.sum => 14",), raising=False)
+    assert main(["metrics", "--check", "--workdir", str(tmp_path)]) == 2
+    assert "figure check 'total.sum => 14': expected 'FIGURE OP BOUND'" in capsys.readouterr().err
 
 
 def test_a_headline_that_is_not_a_tuple_of_strings_is_one_line(
