@@ -11,7 +11,7 @@ JOBS ?= 2
 # each one on every lookup. The filter keeps those lines out of the log and nothing else.
 PIP_NOISE := is ignored: it is neither a file nor a directory
 
-.PHONY: install test demo quality refine reproduce bench lint format clean gpu-check
+.PHONY: install test demo check-demo quality refine reproduce bench lint format clean gpu-check
 
 install: $(STAMP)
 
@@ -24,13 +24,15 @@ $(STAMP): pyproject.toml
 test: install
 	$(BIN)/python -m pytest
 
-# The demo: the refinement rounds first (the simulated annotator annotates each round through
-# the same files and import a person's go through), then the rest of the DAG.
+# The demo (stages/demo.py): the refinement rounds first (the simulated annotator annotates
+# each round through the same files and import a person's go through), then the rest of the
+# DAG, then the headline figures; its wall time is the figure demo.wall_s. `make check-demo`
+# holds the figures to the issues' bars (stages/registry.py CHECKS), as CI does.
 demo: install
-	$(DLPOSE) refine --annotator simulated --preset demo --workdir work/demo --jobs $(JOBS)
-	$(DLPOSE) run --preset demo --workdir work/demo --jobs $(JOBS)
-	$(DLPOSE) metrics --preset demo --workdir work/demo
-	@echo "report: work/demo/report/index.html"
+	$(DLPOSE) demo --preset demo --workdir work/demo --jobs $(JOBS)
+
+check-demo: install
+	$(DLPOSE) metrics --preset demo --workdir work/demo --check
 
 # The demo's data and a Path2Pose close to the paper's size, trained for under an hour on a
 # 2-core CPU (issue 15's figures); niced, as the machine may be shared.

@@ -1,14 +1,24 @@
 """The whole demo on a tiny preset, through the CLI: simulate -> annotation rounds (the
-simulated annotator) -> segmentation -> keypoints -> refinement -> ... -> synthesize."""
+simulated annotator) -> segmentation -> keypoints -> refinement -> ... -> synthesize; killed
+and resumed; rerun with one param changed."""
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
 
 TINY_CONFIG = """
 run: {seed: 3}
@@ -30,7 +40,7 @@ refine-baseline: {holdout_videos: *test}
 windows: {step: 10, test_videos: *test}
 train-path2pose:
   batch_size: 16
-  epochs: 1
+  epochs: 4  # the kill test stops it after its first epoch
   pose_hidden: 16
   pose_out: 16
   mix_hidden: 32
@@ -63,10 +73,11 @@ report: {n_labelled: 1, labelled_frames: 6, labelled_size: 64, animation_size: 6
 
 
 def demo(config, work, *extra: str) -> int:
-    """What `make demo` does: the refinement rounds (the simulated annotator), then the rest."""
-    common = ["--config", str(config), "--workdir", str(work), "-q", *extra]
-    code = main(["refine", "--annotator", "simulated", "--jobs", "2", *common])
-    return code or main(["run", "--jobs", "2", *common])
+    """What `make demo` does (`dlpose demo`): the refinement rounds (the simulated annotator),
+    then the rest, then the figures."""
+    return main(
+        ["demo", "--jobs", "2", "--config", str(config), "--workdir", str(work), "-q", *extra]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -75,13 +86,24 @@ def demo_run(tmp_path_factory):
     config = root / "tiny.yaml"
     config.write_text(TINY_CONFIG)
     work = root / "work"
-    return demo(config, work), config, work
+    started = time.monotonic()
+    code = demo(config, work)
+    (root / "elapsed_s").write_text(str(time.monotonic() - started))  # as the test saw it
+    return code, config, work
 
 
 def test_every_stage_runs_and_records_its_figures(demo_run):
     code, _, work = demo_run
     assert code == 0
     metrics = json.loads((work / "metrics.json").read_text())
+    # the demo's own wall time, within the time the test saw it take
+    assert 0 < metrics["demo.wall_s"] <= float((work.parent / "elapsed_s").read_text())
+    made = {
+        (m["stage"], m["item"])
+        for m in map(json.loads, map(Path.read_text, work.rglob(".manifest.json")))
+    }
+    # every job it made, some several times (a round's retraining, re-estimation)
+    assert metrics["demo.jobs_run"] > len(made) > 30
     for key in (
         "clips.boundary_error_frames",
         "annotation.frames_round0",
@@ -125,11 +147,15 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
 def test_second_run_is_a_no_op(demo_run, capsys):
     code, config, work = demo_run
     assert code == 0
+    before = json.loads((work / "metrics.json").read_text())
     capsys.readouterr()
     assert demo(config, work) == 0
     out = capsys.readouterr().out
     assert "> " not in out and "= report: up to date" in out
     assert "refinement finished" in out
+    # the wall time stays that of the run that did the work
+    assert "demo: every stage was up to date" in out
+    assert json.loads((work / "metrics.json").read_text()) == before
     main(["status", "--config", str(config), "--workdir", str(work)])
     assert "stale" not in capsys.readouterr().out
 
@@ -154,10 +180,30 @@ def test_metrics_prints_the_headline_figures_then_says_how_many_more(demo_run, c
     )
 
 
+def test_the_figure_check_holds_the_run_to_every_bar(demo_run, capsys):
+    from stages.registry import CHECKS, GOALS
+
+    code, config, work = demo_run
+    assert code == 0
+    capsys.readouterr()
+    # the tiny preset's models train for 10 steps: its poses miss the issues' bars
+    assert main(["metrics", "--check", "--config", str(config), "--workdir", str(work)]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    verdicts = [line.split()[:2] for line in lines if line.split()[0] in ("pass", "FAIL", "goal")]
+    assert [name for _, name in verdicts] == [c.split()[0] for c in (*CHECKS, *GOALS)]
+    assert ["FAIL", "pose.nmpjpe.round0"] in verdicts
+    assert ["pass", "dataset.windows_train"] in verdicts
+    assert any(
+        line.startswith("goal  demo.wall_s <= 900") and line.endswith(": met") for line in lines
+    )
+    assert lines[-1].startswith("figure check: ") and "FAILED" in lines[-1]
+
+
 def comparable(work) -> dict[str, object]:
     """Every result file of a run, with what must differ between two runs taken out: the work
     folder's own path (sources.csv names the videos' paths), the wall-clock timings the
-    stages record (simulate.fps, the training history's seconds) and the times of day they
+    stages and the demo record (simulate.fps, the training history's seconds, demo.wall_s,
+    demo.jobs_run: a resumed run's counts what it ran) and the times of day they
     write into text files (a round's `created`, say). A SLEAP file is compared by what it holds:
     sleap-io keeps a left/right symmetry as a set of two nodes, so the order it writes a pair in
     varies run to run."""
@@ -187,7 +233,7 @@ def comparable(work) -> dict[str, object]:
         if rel.as_posix() == "metrics.json":
             figures = json.loads(data)
             figures.pop("simulate.fps", None)
-            data = figures
+            data = {k: v for k, v in figures.items() if not k.startswith("demo.")}
         elif rel.name == "history.csv":
             rows = list(csv.DictReader(io.StringIO(data.decode())))
             data = [{k: v for k, v in row.items() if k != "seconds"} for row in rows]
@@ -218,3 +264,84 @@ def test_the_dask_executor_gives_the_same_outputs(demo_run, dask_scheduler, tmp_
     local, dask = comparable(work), comparable(dask_work)
     assert local.keys() == dask.keys()
     assert [name for name in local if local[name] != dask[name]] == []
+
+
+#: Points in the middle of stages where the kill test stops the demo, in the order the demo
+#: reaches them: a file or folder that exists only while that stage runs (the engine writes a
+#: job's outputs into a .tmp-* folder and renames it into place when the job is done).
+KILL_POINTS = (
+    # the keypoint model's round 0, half trained: its history is written every 5 of 10 steps
+    ".tmp-keypoint_model-*/history.csv",
+    # one video's pose estimation (per-video jobs, in worker processes)
+    "poses/.tmp-larva_0*",
+    # Path2Pose after its first of 4 epochs
+    ".tmp-path2pose-*/history.csv",
+)
+
+
+def test_killed_three_times_mid_stage_the_demo_completes_with_the_same_results(demo_run, tmp_path):
+    """kill -9 of the demo's process group (its worker processes too) at three points, each
+    rerun resuming it; the completed run equals the uninterrupted one. The kill waits for a
+    stage's in-progress output to appear, not for a time."""
+    code, config, reference = demo_run
+    assert code == 0
+    work = tmp_path / "work"
+    # The simulator's videos as the uninterrupted run made them (up to date: same key), so the
+    # test spends its time on the stages it kills, not on simulating them again.
+    for artifact in ("videos", "truth"):
+        shutil.copytree(reference / artifact, work / artifact)
+    command = [sys.executable, "-m", "pipeline.cli", "demo", "--jobs", "2"]
+    command += ["--config", str(config), "--workdir", str(work)]
+    logs = []
+
+    def start() -> subprocess.Popen:
+        logs.append(tmp_path / f"run{len(logs)}.log")
+        with logs[-1].open("w") as log:
+            return subprocess.Popen(
+                command, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+            )
+
+    for point in KILL_POINTS:
+        proc = start()
+        deadline = time.monotonic() + 600
+        while not (found := list(work.glob(point))):
+            assert proc.poll() is None, f"the demo ended before {point}: {logs[-1].read_text()}"
+            assert time.monotonic() < deadline, f"no {point} after 10 minutes"
+            time.sleep(0.01)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        assert all(path.exists() for path in found), f"{point}: the stage ended before the kill"
+    proc = start()
+    assert proc.wait(timeout=600) == 0, logs[-1].read_text()
+    assert "removed the partial output of an interrupted run" in logs[-1].read_text()
+    assert not list(work.rglob(".tmp-*"))
+    done, uninterrupted = comparable(work), comparable(reference)
+    assert done.keys() == uninterrupted.keys()
+    assert [name for name in done if done[name] != uninterrupted[name]] == []
+    # the last run's figures say it resumed: fewer jobs than the uninterrupted run's
+    figures = json.loads((work / "metrics.json").read_text())
+    full = json.loads((reference / "metrics.json").read_text())
+    assert 0 < figures["demo.jobs_run"] < full["demo.jobs_run"]
+
+
+def test_one_param_changed_reruns_exactly_the_stages_downstream_of_it(demo_run, tmp_path, capsys):
+    code, config, reference = demo_run
+    assert code == 0
+    work = tmp_path / "work"
+    shutil.copytree(reference, work, symlinks=True)
+    capsys.readouterr()
+    assert demo(config, work, "--set", "smooth.sigma=0.6") == 0
+    lines = capsys.readouterr().out.splitlines()
+    ran = sorted(line[2:].split(":")[0] for line in lines if line.startswith("> "))
+    assert ran == [
+        "evaluate",
+        "export-poses",
+        "report",
+        "score-smooth",
+        "smooth[larva_00]",
+        "smooth[larva_01]",
+        "synthesize",
+        "train-baselines",
+        "train-path2pose",
+        "windows",
+    ]
