@@ -9,7 +9,17 @@ PersistAD (ADTK) finds an anomaly in those series, are annotated next. Here:
   PCA (scikit-learn, `components`) is fitted on all videos' complete aligned poses; each clip's
   scores are a time series per component, and PersistAD runs on each (`persist_ad` below), and
   on one more series: the pose's distance from the components' subspace (the reconstruction
-  error), since a single keypoint thrown off barely moves the top 5 scores.
+  error), since a single keypoint thrown off barely moves the top 5 scores. PersistAD with
+  window 1 compares a frame with the one before, so a single wrong frame is flagged twice:
+  itself, and the right frame after it, which departs from it as much. A frame is flagged
+  when PersistAD flags it on the series read forwards and backwards (it departs from both
+  neighbours; at a clip's ends, from the one it has). On the demo's injected errors this took
+  the precision from 0.40 to 0.90 at the same recall of the other kinds.
+- Motion: the keypoints' mean step between kept frames, in the larva's body lengths. The pose
+  of a frame some seconds away (a tracker that picked up an older estimate, a frame mismatch)
+  has a plausible shape, so the aligned PCA cannot see it; the larva simply jumps there and
+  back. A frame is flagged when both its steps (in and out) exceed Q3 + c IQR of the video's
+  steps, PersistAD's rule, for the same reason as above.
 - Further signals: the keypoint model's confidence (its mean over the 22 points below
   Q1 - c IQR of all frames'), body-shape plausibility (a segment's log length ratio to the
   larva's own median beyond Q3 + c IQR of that larva's, or a self-intersecting contour) and a
@@ -41,10 +51,10 @@ from pipeline.stage import Context, Stage
 from stages import labels as label_table
 from stages import posetable
 from stages.sample import videos_of
-from stages.skeleton import HEAD, TAIL, segment_lengths
+from stages.skeleton import HEAD, TAIL, body_length, segment_lengths
 
 QUEUE_FILE = "queue.csv"
-SIGNALS = ("pca", "confidence", "shape", "flip")
+SIGNALS = ("pca", "motion", "confidence", "shape", "flip")
 
 
 # --- PersistAD -----------------------------------------------------------------------------
@@ -94,6 +104,19 @@ def persist_ad(
 
 
 # --- the signals ---------------------------------------------------------------------------
+def both_ways(forward: np.ndarray, backward: np.ndarray) -> np.ndarray:
+    """(n,) bool: flagged against the frame before and the frame after (`forward` and `backward`
+    per frame, 1.0 / 0.0 / NaN where undefined); against the one defined where the other is not."""
+    defined_f, defined_b = ~np.isnan(forward), ~np.isnan(backward)
+    hit_f, hit_b = np.nan_to_num(forward) > 0, np.nan_to_num(backward) > 0
+    return (hit_f | ~defined_f) & (hit_b | ~defined_b) & (defined_f | defined_b)
+
+
+def exceeds(x: np.ndarray, bar: float) -> np.ndarray:
+    """1.0 where x > bar, 0.0 where not, NaN where x is (as persist_ad's output)."""
+    return np.where(np.isnan(x), np.nan, np.nan_to_num(x, nan=-np.inf) > bar)
+
+
 def aligned(kp: np.ndarray) -> np.ndarray:
     """Poses (n, 22, 2) moved to their centroid and turned so tail -> head points along +x."""
     centred = kp - kp.mean(axis=1, keepdims=True)
@@ -166,11 +189,31 @@ def signals(poses: pd.DataFrame, p: Params) -> pd.DataFrame:
             ordered = rows.sort_values("frame").index
             position = poses.index.get_indexer(ordered)
             for k in range(p.components + 1):
-                flags = persist_ad(scores[position, k], p.window, p.c, p.side, p.agg)
-                hit = np.nan_to_num(flags) > 0
+                x = scores[position, k]
+                forward = persist_ad(x, p.window, p.c, p.side, p.agg)
+                backward = persist_ad(x[::-1], p.window, p.c, p.side, p.agg)[::-1]
+                hit = both_ways(forward, backward)
                 out.loc[ordered[hit], "pca"] = True
-                jump = np.abs(np.diff(scores[position, k], prepend=np.nan)) / max(spread[k], 1e-9)
+                step = np.abs(np.diff(x)) / max(spread[k], 1e-9)
+                jump = np.fmin(np.r_[np.nan, step], np.r_[step, np.nan])  # the smaller way
                 out.loc[ordered, "strength"] += np.where(hit, np.nan_to_num(jump), 0.0)
+    steps_in = np.full(len(kp), np.nan)  # the keypoints' mean step from the frame before, BL
+    steps_out = np.full(len(kp), np.nan)  # to the frame after
+    for _, rows in poses.groupby(["video", "clip"], sort=False):
+        index = poses.index.get_indexer(rows.sort_values("frame").index)
+        step = np.linalg.norm(np.diff(kp[index], axis=0), axis=2).mean(axis=1)
+        step /= np.nanmedian(body_length(kp[index]))
+        steps_in[index[1:]], steps_out[index[:-1]] = step, step
+    for _, rows in poses.groupby("video", sort=False):
+        index = poses.index.get_indexer(rows.index)
+        if not np.isfinite(steps_in[index]).any():
+            continue
+        q1, q3 = np.nanquantile(steps_in[index], [0.25, 0.75])
+        bar = q3 + p.c * (q3 - q1)
+        jumped = both_ways(exceeds(steps_in[index], bar), exceeds(steps_out[index], bar))
+        out.loc[rows.index, "motion"] = jumped
+        smaller = np.fmin(steps_in[index], steps_out[index]) / bar
+        out.loc[rows.index, "strength"] += np.where(jumped, np.nan_to_num(smaller), 0.0)
     conf = posetable.confidences(poses)
     if conf is not None and np.isfinite(conf).any():
         # A heatmap's confidence depends on the model and its heatmap size (the demo's HRNet

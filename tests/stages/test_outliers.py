@@ -65,6 +65,20 @@ def test_persist_ad_refuses_bad_settings(bad, match):
         persist_ad(np.zeros(5), **bad)
 
 
+def test_a_frame_is_flagged_where_it_departs_from_both_neighbours():
+    # PersistAD on the series forwards flags the spike at 6 and the return at 7; backwards, 6
+    # and 5; both ways: the spike alone. At the ends, the one direction defined decides.
+    x = np.array([0, 1, 0, 1, 0, 1, 10, 1, 0, 1, 0, 1], float)
+    forward, backward = persist_ad(x), persist_ad(x[::-1])[::-1]
+    assert list(np.flatnonzero(outliers.both_ways(forward, backward))) == [6]
+    y = np.tile([0.0, 1.0], 15)
+    y[[0, 6]] = 10  # the first frame: only the step after it is defined
+    forward, backward = persist_ad(y), persist_ad(y[::-1])[::-1]
+    assert list(np.flatnonzero(outliers.both_ways(forward, backward))) == [0, 6]
+    nothing = np.full(3, NAN)
+    assert not outliers.both_ways(nothing, nothing).any()
+
+
 def crawling_table(rng) -> pd.DataFrame:
     """Two videos of a crawling larva with 1 % estimation jitter, 3 clips each."""
     parts = []
@@ -99,6 +113,10 @@ def test_injected_gross_errors_are_found():
     assert figures["outliers.recall"] >= 0.8, figures
     assert figures["outliers.precision"] >= 0.5, figures
     assert figures["outliers.recall_head_tail"] == 1.0, figures
+    # a neighbour's pose has a plausible shape: the jump there and back gives it away
+    assert figures["outliers.recall_neighbour"] >= 0.8, figures
+    wrong_motion = flags["motion"].to_numpy() & (kind != score_outliers.KINDS.index("neighbour"))
+    assert not (wrong_motion & (kind < 0)).any()  # the frames around a jump are not flagged
 
 
 def test_low_confidence_is_judged_against_the_models_own_confidences():
