@@ -1,15 +1,16 @@
 """`make bench` figures of the pose stages: frames per second from a stored frame to its pose.
 
-Per frame, as the stages do it: read the stored PNG (decode), Mask R-CNN on the reduced frame
-with the mask pasted back at full resolution (segment), the body axis and a rotated crop
-(crop), HRNet on the crop with the flip test (estimate). The models have the demo preset's
-sizes and untrained weights: the cost of a forward pass does not depend on the weights, and the
-score threshold is 0 so that every frame's best detection is pasted and cropped, as a trained
-model's is. Frames are the simulator's (mild nuisances) at 384 x 384, and the same frames
-scaled to 2000 x 2000 (the paper's size: the detector still sees 192 px, the mask and crop are
-made at full size). The classical segmenter on the same frames is the baseline run in the same
-process (`segment.speed_vs_classical`); torch uses the engine's threads (2 here).
-"""
+Per frame, as the stages do it: read the stored PNG (decoded while the batch before is
+segmented), the segment stage's Mask R-CNN segmenter (the reduced frame through the model, the
+best detection's mask pasted back at full resolution and its edge redrawn there), the body axis
+and a rotated crop (crop), HRNet on the crop with the flip test (estimate). The models have the
+demo preset's sizes and untrained weights: the cost of a forward pass does not depend on the
+weights, and the score threshold is 0 so that every frame's best detection is pasted and
+cropped, as a trained model's is. Frames are the simulator's (mild nuisances) at 384 x 384, and
+the same frames scaled to 2000 x 2000 (the paper's size: the detector still sees 192 px, the
+mask and crop are made at full size). The classical segmenter on the same frames is the baseline
+run in the same process (`segment.speed_vs_classical`); torch uses the engine's threads (2
+here)."""
 
 from __future__ import annotations
 
@@ -24,9 +25,10 @@ import torch
 from stages.keypoints.model import HeatmapNet, KeypointConfig
 from stages.keypoints.train import predict
 from stages.segmentation.crop import Params as CropParams
-from stages.segmentation.crop import body_axis, crop_transform, video_scale, warp
-from stages.segmentation.model import SegmenterConfig, build_maskrcnn, detect, full_mask, reduce
-from stages.segmentation.segment import ClassicalSegmenter
+from stages.segmentation.crop import crop_transform, video_scale, warp
+from stages.segmentation.model import SegmenterConfig, build_maskrcnn
+from stages.segmentation.segment import ClassicalSegmenter, MaskRCNNSegmenter, prefetched
+from stages.segmentation.segment import Params as SegmentParams
 
 DEMO_SEGMENTER = SegmenterConfig(backbone="resnet18", input_size=192)
 DEMO_KEYPOINTS = KeypointConfig(backbone="hrnet_w18_small", crop_size=(128, 64))
@@ -57,14 +59,19 @@ def _stored(frames: list[np.ndarray], folder: Path) -> list[Path]:
     return paths
 
 
-def _segment_and_crop(paths: list[Path], segment, crop_size) -> tuple[list[np.ndarray], float]:
-    """Crops of the stored frames, and the seconds from reading to the crops."""
+def _segment_and_crop(paths: list[Path], segmenter, crop_size) -> tuple[list[np.ndarray], float]:
+    """Crops of the stored frames, and the seconds from reading to the crops, the frames read
+    as the segment stage reads them (the next batch decoded while one is segmented)."""
     started = time.perf_counter()
     crops = []
-    for start in range(0, len(paths), BATCH):
-        images = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in paths[start : start + BATCH]]
-        for image, mask in zip(images, segment(images), strict=True):
-            axis = body_axis(mask) if mask is not None and mask.any() else None
+    segmenter.reset()
+    folder = paths[0].parent
+    batches = [
+        [p.name for p in paths[start : start + BATCH]] for start in range(0, len(paths), BATCH)
+    ]
+    for images in prefetched(folder, batches):
+        for image, found in zip(images, segmenter(images), strict=True):
+            axis = found[0].axis() if found is not None else None
             if axis is None:
                 continue
             (cx, cy), angle, length = axis
@@ -79,20 +86,10 @@ def benchmark() -> dict[str, float]:
     torch.manual_seed(0)
     detector = build_maskrcnn(DEMO_SEGMENTER).eval()
     keypoints = HeatmapNet(DEMO_KEYPOINTS).eval()
+    # the stage's segmenters; the best detection whatever its score, the edge redrawn
+    margin = SegmentParams().refine_margin  # the demo's
+    maskrcnn = MaskRCNNSegmenter(detector, DEMO_SEGMENTER, "cpu", 0.0, margin)
     classical = ClassicalSegmenter()
-
-    def maskrcnn(images):
-        reduced = [reduce(image, DEMO_SEGMENTER.input_size)[0] for image in images]
-        with torch.inference_mode():
-            outputs = detect(detector, reduced, [i.shape[:2] for i in images], "cpu")
-        masks = []
-        for image, out in zip(images, outputs, strict=True):  # the best, whatever its score
-            best = int(torch.argmax(out["scores"])) if len(out["scores"]) else None
-            masks.append(None if best is None else full_mask(out, best, image.shape))
-        return masks
-
-    def classical_masks(images):
-        return [None if r is None else r[0] for r in classical(images)]
 
     frames = _frames(24)
     results = {}
@@ -105,7 +102,7 @@ def benchmark() -> dict[str, float]:
             _segment_and_crop(paths[:BATCH], maskrcnn, DEMO_KEYPOINTS.crop_size)  # warm-up
             crops, seconds = _segment_and_crop(paths, maskrcnn, DEMO_KEYPOINTS.crop_size)
             results[f"segment.frames_per_s{suffix}"] = len(paths) / seconds
-            _, classical_s = _segment_and_crop(paths, classical_masks, DEMO_KEYPOINTS.crop_size)
+            _, classical_s = _segment_and_crop(paths, classical, DEMO_KEYPOINTS.crop_size)
             results[f"segment.speed_vs_classical{suffix}"] = classical_s / seconds
             if size == 384:
                 batch = np.stack(crops).astype(np.float32) / 255.0

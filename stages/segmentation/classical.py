@@ -11,6 +11,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from stages.segmentation.mask import FrameMask
+
 #: A bright object beside the largest counts as another object from this share of its area up
 #: (debris, a food clump); smaller specks are the camera's noise crossing the threshold.
 OTHER_MIN_AREA = 0.1
@@ -65,30 +67,33 @@ def classical_segment(
 REFINE_AREA_TOLERANCE = 0.3
 
 
-def refined_mask(image: np.ndarray, mask: np.ndarray, margin_px: float) -> np.ndarray:
+def refined_mask(image: np.ndarray, mask: FrameMask, margin_px: float) -> FrameMask:
     """A detector's mask with its boundary redrawn at full resolution: the classical segmenter
     run only on the pixels within `margin_px` of the mask (everything else set to black).
 
     The detector says where the larva is, and is not fooled by debris, the rim or a food clump
     elsewhere in the dish; inside that neighbourhood the larva is the one bright object, and
     the threshold draws its edge to the pixel, which the mask head (a 28 x 28 grid over the box,
-    from features at a quarter of the reduced frame) cannot."""
+    from features at a quarter of the reduced frame) cannot. The work is done on the mask's
+    patch widened by the margin, never on the whole frame."""
     margin = int(np.ceil(margin_px))
-    if margin < 1 or not mask.any():
+    mask = mask.tight()
+    if margin < 1 or not mask.area:
         return mask
-    near = cv2.dilate(mask.astype(np.uint8), np.ones((2 * margin + 1,) * 2, np.uint8)) > 0
-    ys, xs = np.nonzero(near)
-    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    region = near[y0:y1, x0:x1]
+    height, width = mask.shape
+    h, w = mask.patch.shape
+    y0, x0 = max(mask.y0 - margin, 0), max(mask.x0 - margin, 0)
+    y1, x1 = min(mask.y0 + h + margin, height), min(mask.x0 + w + margin, width)
+    inside = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    inside[mask.y0 - y0 : mask.y0 - y0 + h, mask.x0 - x0 : mask.x0 - x0 + w] = mask.patch
+    near = cv2.dilate(inside, np.ones((2 * margin + 1,) * 2, np.uint8)) > 0
     # the bright object the detector's mask covers most: a food clump or debris reaching into
     # the margin may be larger, and must not take the larva's place
-    found = classical_segment(np.where(region, image[y0:y1, x0:x1], 0), near=mask[y0:y1, x0:x1])[0]
-    found &= region
-    if abs(found.sum() / mask.sum() - 1.0) > REFINE_AREA_TOLERANCE:
+    found = classical_segment(np.where(near, image[y0:y1, x0:x1], 0), near=inside > 0)[0]
+    found &= near
+    if abs(found.sum() / mask.area - 1.0) > REFINE_AREA_TOLERANCE:
         return mask
-    out = np.zeros_like(mask, dtype=bool)
-    out[y0:y1, x0:x1] = found
-    return out
+    return FrameMask(found, int(x0), int(y0), mask.shape)
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> float:

@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from pipeline.errors import InputError
+from stages.segmentation.mask import FrameMask
 from stages.training import read_torch_file
 
 #: Gray level statistics of GCaMP frames (a dark field, a bright larva): the input normalization.
@@ -136,10 +137,10 @@ def reduce(image: np.ndarray, input_size: int) -> tuple[np.ndarray, float]:
     """A gray frame reduced so its long side is `input_size` (never enlarged; OpenCV's area
     interpolation), float32 in [0, 1], and the factor (reduced px per frame px)."""
     factor = reduce_factor(image.shape, input_size)
-    small = image.astype(np.float32)
-    if factor < 1:
-        small = cv2.resize(small, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA)
-    return small / 255.0, factor
+    small = image
+    if factor < 1:  # on the stored 8 bits: converting a 2,000 px frame first cost 6 ms more
+        small = cv2.resize(image, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA)
+    return small.astype(np.float32) / 255.0, factor
 
 
 def as_input(image: np.ndarray, device) -> torch.Tensor:
@@ -147,9 +148,12 @@ def as_input(image: np.ndarray, device) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(image)).to(device)[None].expand(3, -1, -1)
 
 
-def paste_mask(probability: np.ndarray, box: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+def paste_region(
+    probability: np.ndarray, box: np.ndarray, size: tuple[int, int]
+) -> tuple[np.ndarray, int, int]:
     """The mask head's (m, m) probabilities over `box` (x0, y0, x1, y1; pixel i spans [i, i + 1))
-    as a full-frame (h, w) probability map, bilinear at exact sub-pixel positions.
+    resampled onto the frame's pixels, bilinear at exact sub-pixel positions, within the part
+    of a frame of `size` (h, w) the box touches: (probabilities there, its left, its top).
 
     Written here because torchvision's paste_masks_in_image truncates the box to whole pixels
     and widens it by one (Detectron's legacy "+ 1" box width): masks land up to a pixel off and
@@ -161,15 +165,14 @@ def paste_mask(probability: np.ndarray, box: np.ndarray, size: tuple[int, int]) 
     # the region of the frame the box touches, one pixel of margin for the interpolation
     left, top = max(int(np.floor(x0)) - 1, 0), max(int(np.floor(y0)) - 1, 0)
     right, bottom = min(int(np.ceil(x1)) + 1, width), min(int(np.ceil(y1)) + 1, height)
-    out = np.zeros((height, width), np.float32)
     if right <= left or bottom <= top or sx <= 0 or sy <= 0:
-        return out
+        return np.zeros((0, 0), np.float32), 0, 0
     # frame pixel centre x = i + 0.5 lies at mask coordinate u with x = x0 + (u + 0.5) sx
     # (cv2's pixel centres are the integers): i = sx u + x0 + sx / 2 - 1 / 2, in the region
     to_frame = np.array(
         [[sx, 0, x0 + sx / 2 - 0.5 - left], [0, sy, y0 + sy / 2 - 0.5 - top]], np.float64
     )
-    out[top:bottom, left:right] = cv2.warpAffine(
+    region = cv2.warpAffine(
         probability.astype(np.float32),
         to_frame,
         (right - left, bottom - top),
@@ -177,6 +180,14 @@ def paste_mask(probability: np.ndarray, box: np.ndarray, size: tuple[int, int]) 
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=0.0,
     )
+    return region, left, top
+
+
+def paste_mask(probability: np.ndarray, box: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """paste_region's probabilities as a full-frame (h, w) map (zero outside the box)."""
+    region, left, top = paste_region(probability, box, size)
+    out = np.zeros(size, np.float32)
+    out[top : top + region.shape[0], left : left + region.shape[1]] = region
     return out
 
 
@@ -184,8 +195,9 @@ def paste_mask(probability: np.ndarray, box: np.ndarray, size: tuple[int, int]) 
 def detect(model: nn.Module, reduced: list[np.ndarray], full_sizes: list[tuple[int, int]], device):
     """Detections of reduced frames, mapped to their full sizes: torchvision's detection dicts
     (boxes, scores, masks) with boxes in full-resolution pixels and `masks` the mask head's
-    (n, 1, m, m) probabilities over their boxes; `full_mask` pastes one into the frame (only
-    the detection a caller keeps: at 2000 x 2000 pasting all of them cost most of the time)."""
+    (n, 1, m, m) probabilities over their boxes; `detection_mask` pastes one into the frame
+    (only the detection a caller keeps: at 2000 x 2000 pasting all of them cost most of the
+    time)."""
     from torchvision.models.detection.transform import resize_boxes
 
     images, _ = model.transform([as_input(r, device) for r in reduced])
@@ -197,8 +209,14 @@ def detect(model: nn.Module, reduced: list[np.ndarray], full_sizes: list[tuple[i
     return detections
 
 
-def full_mask(detection: dict, index: int, size: tuple[int, int]) -> np.ndarray:
-    """Detection `index`'s mask in the full frame of `size` (h, w), as a boolean array."""
+def detection_mask(detection: dict, index: int, size: tuple[int, int]) -> FrameMask:
+    """Detection `index`'s mask in a frame of `size` (h, w), held as the patch of its box."""
     probability = detection["masks"][index, 0].float().cpu().numpy()
     box = detection["boxes"][index].float().cpu().numpy()
-    return paste_mask(probability, box, size) > 0.5
+    region, left, top = paste_region(probability, box, size)
+    return FrameMask(region > 0.5, left, top, (int(size[0]), int(size[1])))
+
+
+def full_mask(detection: dict, index: int, size: tuple[int, int]) -> np.ndarray:
+    """Detection `index`'s mask as a full-frame (h, w) boolean array."""
+    return detection_mask(detection, index, size).full()

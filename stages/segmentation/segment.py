@@ -32,8 +32,8 @@ from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
 from stages.sample import clip_frames
 from stages.segmentation.classical import classical_segment, refined_mask
-from stages.segmentation.crop import body_axis
-from stages.segmentation.model import detect, full_mask, reduce, reduce_factor
+from stages.segmentation.mask import FrameMask
+from stages.segmentation.model import detect, detection_mask, reduce, reduce_factor
 
 SEGMENTS_FILE, META_FILE, MASKS = "segments.csv", "segment.json", "masks"
 COLUMNS = [
@@ -86,15 +86,21 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> float:
 class MaskRCNNSegmenter:
     """A trained Mask R-CNN run on reduced frames in batches; masks back at full resolution."""
 
-    def __init__(
-        self, checkpoint: Path, device: str, score_threshold: float, refine_margin: float = 0.0
-    ):
-        from stages.segmentation.train import load_model
-
-        self.model, self.cfg = load_model(checkpoint, device)
+    def __init__(self, model, cfg, device: str, score_threshold: float, refine_margin: float = 0.0):
+        self.model, self.cfg = model, cfg
         self.device, self.threshold = device, score_threshold
         self.refine_margin = refine_margin
         self.last: tuple[np.ndarray, float] | None = None  # the larva's centre and length
+
+    @classmethod
+    def load(
+        cls, checkpoint: Path, device: str, score_threshold: float, refine_margin: float = 0.0
+    ) -> MaskRCNNSegmenter:
+        """The segmenter of a train-segmenter checkpoint."""
+        from stages.segmentation.train import load_model
+
+        model, cfg = load_model(checkpoint, device)
+        return cls(model, cfg, device, score_threshold, refine_margin)
 
     def reset(self) -> None:
         """Forget the larva of the frames before (a new video starts)."""
@@ -124,19 +130,17 @@ class MaskRCNNSegmenter:
                 if near.any():
                     best = keep[np.argmax(near)]
             others = sum(box_iou(boxes[i], boxes[best]) < 0.5 for i in keep if i != best)
-            mask = full_mask(out, best, image.shape[:2])
+            mask = detection_mask(out, best, image.shape[:2])
             if self.refine_margin > 0:  # in detector pixels: the frame's are 1 / factor times
                 factor = reduce_factor(image.shape, self.cfg.input_size)
                 mask = refined_mask(image, mask, self.refine_margin / factor)
-            axis = body_axis(mask)
+            mask = mask.tight()
+            axis = mask.axis()
             if axis is not None:
                 self.last = (np.asarray(axis[0], np.float64), float(axis[2]))
             # the larva's box is its mask's (the redrawn edge may reach past the detector's box)
-            ys, xs = np.nonzero(mask)
-            box = boxes[best]
-            if len(xs):
-                box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
-            results.append((mask, float(scores[best]), box, int(others)))
+            box = mask.box()
+            results.append((mask, float(scores[best]), boxes[best] if box is None else box, others))
         return results
 
 
@@ -150,13 +154,9 @@ class ClassicalSegmenter:
     def __call__(self, images: list[np.ndarray]):
         results = []
         for image in images:
-            mask, others = classical_segment(image)
-            if not mask.any():
-                results.append(None)
-                continue
-            ys, xs = np.nonzero(mask)
-            box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
-            results.append((mask, 1.0, box, others))
+            full, others = classical_segment(image)
+            mask = FrameMask.from_full(full)
+            results.append(None if not mask.area else (mask, 1.0, mask.box(), others))
         return results
 
 
@@ -170,10 +170,36 @@ def load_segmenter(folder: Path, device: str, params: Params):
     info = json.loads(info_path.read_text())
     if info["method"] == "classical":
         return ClassicalSegmenter(), info
-    segmenter = MaskRCNNSegmenter(
+    segmenter = MaskRCNNSegmenter.load(
         folder / CHECKPOINT, device, params.score_threshold, params.refine_margin
     )
     return segmenter, info
+
+
+def read_frames(folder: Path, files: list[str]) -> list[np.ndarray]:
+    """The stored gray frames `files` of `folder`; InputError naming one that cannot be read."""
+    images = []
+    for file in files:
+        image = cv2.imread(str(folder / file), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise InputError(folder / file, "cannot read the stored frame")
+        images.append(image)
+    return images
+
+
+def prefetched(folder: Path, batches: list[list[str]]):
+    """Each batch of frames, read while the batch before is segmented: a PNG's decoding
+    (41 ms at 2,000 x 2,000 px) runs in a thread (OpenCV releases the GIL) on the core the
+    detector leaves idle between its multi-threaded layers and during the mask's steps."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(read_frames, folder, batches[0]) if batches else None
+        for k in range(len(batches)):
+            images = pending.result()
+            if k + 1 < len(batches):
+                pending = pool.submit(read_frames, folder, batches[k + 1])
+            yield images
 
 
 def segment_video(
@@ -184,16 +210,13 @@ def segment_video(
     (out / MASKS).mkdir()
     segmenter.reset()
     rows = []
-    for start in progress(range(0, len(todo), params.batch_size)):
+    starts = range(0, len(todo), params.batch_size)
+    batches = [list(todo["file"].iloc[start : start + params.batch_size]) for start in starts]
+    images = prefetched(frames_dir, batches)
+    for start in progress(starts):
         chunk = todo.iloc[start : start + params.batch_size]
-        images = []
-        for file in chunk["file"]:
-            image = cv2.imread(str(frames_dir / file), cv2.IMREAD_GRAYSCALE)
-            if image is None:
-                raise InputError(frames_dir / file, "cannot read the stored frame")
-            images.append(image)
-        for row, found in zip(chunk.itertuples(index=False), segmenter(images), strict=True):
-            axis = body_axis(found[0]) if found is not None else None
+        for row, found in zip(chunk.itertuples(index=False), segmenter(next(images)), strict=True):
+            axis = found[0].axis() if found is not None else None
             if found is None or axis is None:
                 rows.append((row.frame, row.source_frame, "missing", *[np.nan] * 10, 0))
                 continue
@@ -201,9 +224,10 @@ def segment_video(
             (cx, cy), angle, length = axis
             x0, y0 = int(np.floor(box[0])), int(np.floor(box[1]))
             x1, y1 = int(np.ceil(box[2])), int(np.ceil(box[3]))
+            x0, y0 = max(x0, 0), max(y0, 0)
             cv2.imwrite(
                 str(out / MASKS / f"{int(row.frame):06d}.png"),
-                mask[max(y0, 0) : y1, max(x0, 0) : x1].astype(np.uint8) * 255,
+                mask.window(x0, y0, x1, y1).astype(np.uint8) * 255,
             )
             rows.append(
                 (
@@ -211,11 +235,11 @@ def segment_video(
                     row.source_frame,
                     "ok",
                     score,
-                    max(x0, 0),
-                    max(y0, 0),
+                    x0,
+                    y0,
                     x1,
                     y1,
-                    int(mask.sum()),
+                    mask.area,
                     cx,
                     cy,
                     angle,

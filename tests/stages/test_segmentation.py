@@ -19,6 +19,7 @@ from stages import training
 from stages.segmentation import segment
 from stages.segmentation import train as seg_train
 from stages.segmentation.classical import mask_iou
+from stages.segmentation.mask import FrameMask
 from stages.segmentation.model import (
     SegmenterConfig,
     build_maskrcnn,
@@ -93,7 +94,7 @@ def test_a_trained_mask_rcnn_finds_a_larva_it_never_saw(trained):
     assert "segmenter.val_mask_iou.round0" in trained.metrics
     # New larvae, drawn with other noise: the best detection (any score; 200 steps leave the
     # classifier unsure) covers each larva.
-    segmenter = MaskRCNNSegmenter(out / seg_train.CHECKPOINT, "cpu", score_threshold=0.0)
+    segmenter = MaskRCNNSegmenter.load(out / seg_train.CHECKPOINT, "cpu", score_threshold=0.0)
     poses = random_poses(np.random.default_rng(7), 6)
     found = segmenter([draw(p, (SIZE, SIZE), seed=50 + i) for i, p in enumerate(poses)])
     boxes, masks = [], []
@@ -103,7 +104,7 @@ def test_a_trained_mask_rcnn_finds_a_larva_it_never_saw(trained):
         mask, score, box, _ = result
         assert mask.shape == (SIZE, SIZE) and 0 < score <= 1
         boxes.append(box_iou(box, truth_box(truth)))
-        masks.append(mask_iou(mask, truth))
+        masks.append(mask_iou(mask.full(), truth))
     # measured: box IoU 0.35-0.63 (median 0.55), mask IoU 0.67-0.79 (mean 0.74); a box or mask
     # off the larva scores 0
     assert min(boxes) > 0.25 and np.median(boxes) > 0.45, boxes
@@ -284,13 +285,20 @@ def test_a_coarse_mask_is_redrawn_to_the_larvas_edge_and_debris_stays_out():
     true = body_mask(pose, 64, 96)
     image[5:15, 80:90] = 255  # debris far from the larva
     coarse = cv2.dilate(true.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0  # a pixel too fat
-    refined = refined_mask(image, coarse, margin_px=3)
+    refined = refined_mask(image, FrameMask.from_full(coarse), margin_px=3).full()
     assert mask_iou(refined, true) > mask_iou(coarse, true) + 0.05
     assert not refined[5:15, 80:90].any()
     # a mask the threshold cannot confirm (nothing bright near it) is kept as the detector drew it
     empty_region = np.zeros_like(true)
     empty_region[40:50, 5:15] = True
-    np.testing.assert_array_equal(refined_mask(image, empty_region, 3), empty_region)
+    kept = refined_mask(image, FrameMask.from_full(empty_region), 3)
+    np.testing.assert_array_equal(kept.full(), empty_region)
+    # a mask at the frame's edge: the margin is cut to the frame, the larva's edge still found
+    edge = straight_pose(centre=(20.0, 30.0), angle_deg=0.0, length=36.0, half_width=6.0)
+    at_edge = draw(edge, (64, 96))
+    coarse = cv2.dilate(body_mask(edge, 64, 96).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    redrawn = refined_mask(at_edge, FrameMask.from_full(coarse), margin_px=5).full()
+    assert mask_iou(redrawn, body_mask(edge, 64, 96)) > mask_iou(coarse, body_mask(edge, 64, 96))
 
 
 def test_the_larva_is_followed_from_frame_to_frame_not_a_brighter_clump(monkeypatch, trained):
@@ -315,11 +323,14 @@ def test_the_larva_is_followed_from_frame_to_frame_not_a_brighter_clump(monkeypa
         return out
 
     monkeypatch.setattr(segment, "detect", fake_detect)
-    segmenter = MaskRCNNSegmenter(trained.out / seg_train.CHECKPOINT, "cpu", score_threshold=0.3)
+    segmenter = MaskRCNNSegmenter.load(
+        trained.out / seg_train.CHECKPOINT, "cpu", score_threshold=0.3
+    )
     frames = [np.zeros((64, 64), np.uint8)] * 3
     found = segmenter(frames)
-    assert all(mask[20, 20] and not mask[52, 52] for mask, *_ in found)  # the larva's box
+    masks = [mask.full() for mask, *_ in found]
+    assert all(mask[20, 20] and not mask[52, 52] for mask in masks)  # the larva's box
     assert [others for *_, others in found] == [1, 1, 1]
     segmenter.reset()  # a new video: nothing to follow, the best score wins
-    mask = segmenter(frames[:1])[0][0]
+    mask = segmenter(frames[:1])[0][0].full()
     assert mask[52, 52] and not mask[20, 20]
