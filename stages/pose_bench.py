@@ -10,7 +10,7 @@ cropped, as a trained model's is. Frames are the simulator's (mild nuisances) at
 the same frames scaled to 2000 x 2000 (the paper's size: the detector still sees 192 px, the
 mask and crop are made at full size). The classical segmenter on the same frames is the baseline
 run in the same process (`segment.speed_vs_classical`); torch uses the engine's threads (2
-here)."""
+here). Each timing is the best of REPEATS passes: the machine may be shared."""
 
 from __future__ import annotations
 
@@ -33,6 +33,7 @@ from stages.segmentation.segment import Params as SegmentParams
 DEMO_SEGMENTER = SegmenterConfig(backbone="resnet18", input_size=192)
 DEMO_KEYPOINTS = KeypointConfig(backbone="hrnet_w18_small", crop_size=(128, 64))
 BATCH = 4  # segment.batch_size
+REPEATS = 2
 
 
 def _frames(n: int) -> list[np.ndarray]:
@@ -100,16 +101,25 @@ def benchmark() -> dict[str, float]:
             scaled = [cv2.resize(f, (size, size), interpolation=cv2.INTER_LINEAR) for f in frames]
             paths = _stored(scaled, folder)
             _segment_and_crop(paths[:BATCH], maskrcnn, DEMO_KEYPOINTS.crop_size)  # warm-up
-            crops, seconds = _segment_and_crop(paths, maskrcnn, DEMO_KEYPOINTS.crop_size)
+            # each timing is the best of REPEATS (the machine may be shared)
+            runs = [
+                _segment_and_crop(paths, maskrcnn, DEMO_KEYPOINTS.crop_size) for _ in range(REPEATS)
+            ]
+            crops, seconds = min(runs, key=lambda run: run[1])
             results[f"segment.frames_per_s{suffix}"] = len(paths) / seconds
-            _, classical_s = _segment_and_crop(paths, classical, DEMO_KEYPOINTS.crop_size)
+            classical_s = min(
+                _segment_and_crop(paths, classical, DEMO_KEYPOINTS.crop_size)[1]
+                for _ in range(REPEATS)
+            )
             results[f"segment.speed_vs_classical{suffix}"] = classical_s / seconds
             if size == 384:
                 batch = np.stack(crops).astype(np.float32) / 255.0
                 predict(keypoints, batch[:8], DEMO_KEYPOINTS, "cpu", flip_test=True)  # warm-up
-                started = time.perf_counter()
-                predict(keypoints, batch, DEMO_KEYPOINTS, "cpu", flip_test=True)
-                estimate_s = time.perf_counter() - started
+                estimate_s = np.inf
+                for _ in range(REPEATS):
+                    started = time.perf_counter()
+                    predict(keypoints, batch, DEMO_KEYPOINTS, "cpu", flip_test=True)
+                    estimate_s = min(estimate_s, time.perf_counter() - started)
                 results["keypoints.crops_per_s"] = len(batch) / estimate_s
                 results["pose.frames_per_s"] = len(paths) / (
                     seconds + estimate_s * len(paths) / len(batch)
