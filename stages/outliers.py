@@ -25,9 +25,13 @@ PersistAD (ADTK) finds an anomaly in those series, are annotated next. Here:
   larva's own median beyond Q3 + c IQR of that larva's, or a self-intersecting contour) and a
   head/tail flip against both neighbouring frames (the head nearer each neighbour's tail than
   its head).
-- Frames are ranked by how many signals flag them, then by how strongly; frames within
-  `min_gap` kept frames of an already chosen one in the same clip are dropped (near
-  duplicates), and the top `queue_size` are queued, with the signals that flagged each.
+- Each continuous signal is measured as a ratio to its bar (1 = on it), so frames are ranked
+  by how many signals flag them, then by their largest ratio; frames within `min_gap` kept
+  frames of an already chosen one in the same clip are dropped (near duplicates), and the top
+  `queue_size` are queued, with the signals that flagged each. When fewer frames are flagged
+  than the queue holds (a good model), the rest of the queue is the frames nearest to being
+  flagged, queued with no signal named: a round's annotation budget is the person's, and the
+  frames the model finds hardest are the most useful of the rest.
   Frames already annotated, and videos held out (`holdout_videos`), are never queued.
 - `strategy: random` queues as many frames chosen uniformly at random instead: the baseline
   the detector must beat.
@@ -58,6 +62,31 @@ SIGNALS = ("pca", "motion", "confidence", "shape", "flip")
 
 
 # --- PersistAD -----------------------------------------------------------------------------
+def _check_persist_ad(window: int, side: str, agg: str) -> None:
+    if window < 1:
+        raise ValueError(f"persist_ad: window must be at least 1, got {window}")
+    if side not in ("both", "positive", "negative"):
+        raise ValueError(f"persist_ad: side must be both, positive or negative, got {side!r}")
+    if agg not in ("median", "mean"):
+        raise ValueError(f"persist_ad: agg must be median or mean, got {agg!r}")
+
+
+def _deviation(
+    x: np.ndarray, window: int, c: float, agg: str, min_periods: int | None
+) -> tuple[np.ndarray, float]:
+    """PersistAD's d(t) (NaN where undefined) and its threshold Q3 + c (Q3 - Q1) of |d|."""
+    series = pd.Series(np.asarray(x, dtype=np.float64))
+    past = series.shift(1).rolling(
+        window, min_periods=window if min_periods is None else min_periods
+    )
+    level = past.median() if agg == "median" else past.mean()
+    d = (series - level).to_numpy()
+    if np.isnan(d).all():
+        return d, np.nan
+    q1, q3 = np.nanquantile(np.abs(d), [0.25, 0.75])
+    return d, float(q3 + c * (q3 - q1))
+
+
 def persist_ad(
     x: np.ndarray,
     window: int = 1,
@@ -76,25 +105,13 @@ def persist_ad(
     numpy compute them); anomaly where |d(t)| > Q3 + c (Q3 - Q1), and for side "positive" only
     where d(t) > 0, for "negative" only where d(t) < 0.
     """
-    if window < 1:
-        raise ValueError(f"persist_ad: window must be at least 1, got {window}")
-    if side not in ("both", "positive", "negative"):
-        raise ValueError(f"persist_ad: side must be both, positive or negative, got {side!r}")
-    if agg not in ("median", "mean"):
-        raise ValueError(f"persist_ad: agg must be median or mean, got {agg!r}")
-    series = pd.Series(np.asarray(x, dtype=np.float64))
-    past = series.shift(1).rolling(
-        window, min_periods=window if min_periods is None else min_periods
-    )
-    level = past.median() if agg == "median" else past.mean()
-    d = (series - level).to_numpy()
+    _check_persist_ad(window, side, agg)
+    d, threshold = _deviation(x, window, c, agg, min_periods)
     undefined = np.isnan(d)
     out = np.full(len(d), np.nan)
     if undefined.all():
         return out
-    size = np.abs(d)
-    q1, q3 = np.nanquantile(size, [0.25, 0.75])
-    flag = size > q3 + c * (q3 - q1)
+    flag = np.abs(d) > threshold
     if side == "positive":
         flag &= d > 0
     elif side == "negative":
@@ -103,18 +120,43 @@ def persist_ad(
     return out
 
 
+def persist_ad_ratio(
+    x: np.ndarray,
+    window: int = 1,
+    c: float = 3.0,
+    side: Literal["both", "positive", "negative"] = "both",
+    agg: Literal["median", "mean"] = "median",
+    min_periods: int | None = None,
+) -> np.ndarray:
+    """|d(t)| over PersistAD's threshold (0 where `side` excludes d(t), NaN where undefined):
+    above 1 exactly where persist_ad flags, up to rounding; below 1 it still ranks the frames
+    PersistAD lets pass (the queue is filled from them when fewer are flagged)."""
+    _check_persist_ad(window, side, agg)
+    d, threshold = _deviation(x, window, c, agg, min_periods)
+    size = np.abs(d)
+    if side == "positive":
+        size = np.where(d > 0, size, np.where(np.isnan(d), np.nan, 0.0))
+    elif side == "negative":
+        size = np.where(d < 0, size, np.where(np.isnan(d), np.nan, 0.0))
+    return over(size, threshold)
+
+
 # --- the signals ---------------------------------------------------------------------------
+def over(value: np.ndarray, bar: float) -> np.ndarray:
+    """value / bar for values >= 0: a signal's size against the bar it must pass (1 = on it);
+    NaN stays NaN; a zero bar makes any positive value infinitely far past it."""
+    value = np.asarray(value, np.float64)
+    if not np.isfinite(bar) or bar <= 0:
+        return np.where(value > 0, np.inf, np.where(np.isnan(value), np.nan, 0.0))
+    return value / bar
+
+
 def both_ways(forward: np.ndarray, backward: np.ndarray) -> np.ndarray:
-    """(n,) bool: flagged against the frame before and the frame after (`forward` and `backward`
-    per frame, 1.0 / 0.0 / NaN where undefined); against the one defined where the other is not."""
-    defined_f, defined_b = ~np.isnan(forward), ~np.isnan(backward)
-    hit_f, hit_b = np.nan_to_num(forward) > 0, np.nan_to_num(backward) > 0
-    return (hit_f | ~defined_f) & (hit_b | ~defined_b) & (defined_f | defined_b)
-
-
-def exceeds(x: np.ndarray, bar: float) -> np.ndarray:
-    """1.0 where x > bar, 0.0 where not, NaN where x is (as persist_ad's output)."""
-    return np.where(np.isnan(x), np.nan, np.nan_to_num(x, nan=-np.inf) > bar)
+    """A signal's ratio against the frame before and the frame after (NaN where undefined) as
+    one ratio per frame: the smaller of the two, or the one defined at a clip's ends. Above 1,
+    the frame departs from both neighbours; a single wrong frame then stands out alone, not
+    the right frame after it too (which PersistAD, comparing with the frame before, flags)."""
+    return np.fmin(forward, backward)
 
 
 def aligned(kp: np.ndarray) -> np.ndarray:
@@ -168,13 +210,15 @@ class Params:
 
 
 def signals(poses: pd.DataFrame, p: Params) -> pd.DataFrame:
-    """Per frame of a pose table (all videos): each signal's flag and strength, and a score."""
+    """Per frame of a pose table (all videos): each signal's flag, and `strength`: the largest
+    of the continuous signals' ratios to their bars (above 1 where one flags the frame; below
+    1 it ranks the frames no signal flags)."""
     kp = posetable.keypoints(poses).astype(np.float64)
     complete = np.isfinite(kp).all(axis=(1, 2))
     out = pd.DataFrame(index=poses.index)
     for name in SIGNALS:
         out[name] = False
-    out["strength"] = 0.0
+    ratios = {name: np.zeros(len(poses)) for name in ("pca", "motion", "confidence", "shape")}
     if complete.sum() > p.components:
         shape = aligned(kp[complete]).reshape(int(complete.sum()), -1)
         # the top components' scores, and what they leave out: the distance of the pose from
@@ -184,19 +228,14 @@ def signals(poses: pd.DataFrame, p: Params) -> pd.DataFrame:
         scores[complete, :-1] = pca.transform(shape)
         residual = shape - pca.inverse_transform(scores[complete, :-1])
         scores[complete, -1] = np.linalg.norm(residual, axis=1)
-        spread = np.nanstd(scores, axis=0)
         for _, rows in poses.groupby(["video", "clip"], sort=False):
-            ordered = rows.sort_values("frame").index
-            position = poses.index.get_indexer(ordered)
+            position = poses.index.get_indexer(rows.sort_values("frame").index)
             for k in range(p.components + 1):
                 x = scores[position, k]
-                forward = persist_ad(x, p.window, p.c, p.side, p.agg)
-                backward = persist_ad(x[::-1], p.window, p.c, p.side, p.agg)[::-1]
-                hit = both_ways(forward, backward)
-                out.loc[ordered[hit], "pca"] = True
-                step = np.abs(np.diff(x)) / max(spread[k], 1e-9)
-                jump = np.fmin(np.r_[np.nan, step], np.r_[step, np.nan])  # the smaller way
-                out.loc[ordered, "strength"] += np.where(hit, np.nan_to_num(jump), 0.0)
+                forward = persist_ad_ratio(x, p.window, p.c, p.side, p.agg)
+                backward = persist_ad_ratio(x[::-1], p.window, p.c, p.side, p.agg)[::-1]
+                ratio = np.nan_to_num(both_ways(forward, backward))
+                ratios["pca"][position] = np.maximum(ratios["pca"][position], ratio)
     steps_in = np.full(len(kp), np.nan)  # the keypoints' mean step from the frame before, BL
     steps_out = np.full(len(kp), np.nan)  # to the frame after
     for _, rows in poses.groupby(["video", "clip"], sort=False):
@@ -206,27 +245,24 @@ def signals(poses: pd.DataFrame, p: Params) -> pd.DataFrame:
         steps_in[index[1:]], steps_out[index[:-1]] = step, step
     for _, rows in poses.groupby("video", sort=False):
         index = poses.index.get_indexer(rows.index)
-        if not np.isfinite(steps_in[index]).any():
-            continue
-        q1, q3 = np.nanquantile(steps_in[index], [0.25, 0.75])
-        bar = q3 + p.c * (q3 - q1)
-        jumped = both_ways(exceeds(steps_in[index], bar), exceeds(steps_out[index], bar))
-        out.loc[rows.index, "motion"] = jumped
-        smaller = np.fmin(steps_in[index], steps_out[index]) / bar
-        out.loc[rows.index, "strength"] += np.where(jumped, np.nan_to_num(smaller), 0.0)
+        if np.isfinite(steps_in[index]).any():
+            q1, q3 = np.nanquantile(steps_in[index], [0.25, 0.75])
+            bar = q3 + p.c * (q3 - q1)
+            ratio = both_ways(over(steps_in[index], bar), over(steps_out[index], bar))
+            ratios["motion"][index] = np.nan_to_num(ratio)
     conf = posetable.confidences(poses)
     if conf is not None and np.isfinite(conf).any():
         # A heatmap's confidence depends on the model and its heatmap size (the demo's HRNet
         # gives 0.29-0.45 for poses that are all right), so no fixed bar fits: a frame is
-        # flagged when its mean confidence lies below Q1 - c IQR of all frames', PersistAD's rule.
+        # flagged when its mean confidence lies below Q1 - c IQR of all frames', PersistAD's
+        # rule; the ratio is its shortfall below Q1 over c IQR.
         mean_conf = np.nanmean(conf, axis=1)
         q1, q3 = np.nanquantile(mean_conf, [0.25, 0.75])
-        bar = q1 - p.c * (q3 - q1)
-        low = mean_conf < bar
-        out["confidence"] = low
-        out["strength"] += np.where(low, (bar - mean_conf) / max(q3 - q1, 1e-9), 0.0)
+        shortfall = np.clip(q1 - mean_conf, 0.0, None)
+        ratios["confidence"] = np.nan_to_num(over(shortfall, p.c * (q3 - q1)))
     lengths = segment_lengths(kp)
-    for video, rows in poses.groupby("video", sort=False):
+    crossing = np.zeros(len(poses), bool)
+    for _, rows in poses.groupby("video", sort=False):
         index = poses.index.get_indexer(rows.index)
         own = np.nanmedian(lengths[index], axis=0)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -235,10 +271,12 @@ def signals(poses: pd.DataFrame, p: Params) -> pd.DataFrame:
         # one by about 13 %, so no fixed tolerance fits: the larva's own spread decides, with
         # PersistAD's rule (beyond Q3 + c IQR)
         q1, q3 = np.nanquantile(off, [0.25, 0.75]) if np.isfinite(off).any() else (0.0, 0.0)
-        bad = (off > q3 + p.c * (q3 - q1)) | self_intersecting(np.nan_to_num(kp[index]))
-        out.loc[rows.index, "shape"] = bad & complete[index]
-        out.loc[rows.index, "strength"] += np.where(bad, np.nan_to_num(off), 0.0)
-        del video
+        ratios["shape"][index] = np.nan_to_num(over(off, q3 + p.c * (q3 - q1))) * complete[index]
+        crossing[index] = self_intersecting(np.nan_to_num(kp[index])) & complete[index]
+    for name, ratio in ratios.items():
+        out[name] = ratio > 1
+    out["shape"] |= crossing
+    out["strength"] = np.max(np.stack(list(ratios.values())), axis=0)
     for _, rows in poses.groupby(["video", "clip"], sort=False):
         ordered = rows.sort_values("frame").index
         index = poses.index.get_indexer(ordered)
@@ -275,9 +313,9 @@ def choose(
         picks = rng.choice(len(candidates), size=min(p.queue_size, len(candidates)), replace=False)
         chosen = candidates.iloc[np.sort(picks)]
     else:
-        ranked = candidates[candidates["count"] > 0].sort_values(
-            ["count", "strength"], ascending=False, kind="stable"
-        )
+        # the flagged frames first (by how many signals, then how far past their bars), then,
+        # while the queue has room, the frames nearest to being flagged
+        ranked = candidates.sort_values(["count", "strength"], ascending=False, kind="stable")
         taken: dict[tuple, list[int]] = {}
         keep = []
         for index, row in ranked.iterrows():
@@ -316,6 +354,7 @@ def run(ctx: Context) -> None:
         "frames": len(poses),
         "queued": len(queue),
         "flagged": int((flags["count"] > 0).sum()),
+        "queued_flagged": int((queue["signals"] != "").sum()),
         "flagged_by": counts,
         "model": json.loads((ctx.inputs["keypoint_model"] / "model.json").read_text())["model"],
     }
