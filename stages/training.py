@@ -218,6 +218,11 @@ def train_rounds(
     if previous is not None and (previous / MODEL_FILE).is_file():
         info = json.loads((previous / MODEL_FILE).read_text())
         done = reusable(info.get("chain", []), chain)
+        if done == len(chain) < len(info.get("chain", [])):
+            # rounds were taken away since (a round's annotations deleted): the previous
+            # output's checkpoint is a later round's, so the last round kept is trained again
+            # (from its own seeded streams: the same model it was)
+            done -= 1
     for round_, _ in chain[:done]:  # the weights of the rounds reused
         shutil.copyfile(previous / round_file(round_), out / round_file(round_))
     if done == len(chain):

@@ -210,6 +210,28 @@ def test_a_corrected_round_retrains_from_the_round_before_it(tmp_path, annotated
     assert not torch.equal(fits[0][2], weights(first / training.CHECKPOINT))
 
 
+def test_a_round_taken_away_leaves_the_model_of_the_last_round_kept(tmp_path, annotated):
+    # rounds 1 and 2 deleted: the output is round 0's model again, not the previous output's
+    # checkpoint (round 2's); round 0 trains again from its own seeded streams, to the same
+    # weights
+    frames, table = annotated
+    first, _ = run_rounds(tmp_path, "a", frames, table([0, 0]))
+    second, _ = run_rounds(tmp_path, "b", frames, table([0, 0, 1, 2]), first)
+    fits: list = []
+    third, info = run_rounds(tmp_path, "c", frames, table([0, 0]), second, fits)
+    assert [f[0] for f in fits] == [0] and info["round"] == 0 and len(info["chain"]) == 1
+    assert torch.equal(weights(third / training.CHECKPOINT), weights(first / training.CHECKPOINT))
+    assert not (third / training.round_file(2)).exists()
+    # round 2 alone taken away: round 1 trains again, from round 0's model
+    fits.clear()
+    fourth, info = run_rounds(tmp_path, "d", frames, table([0, 0, 1]), second, fits)
+    assert [f[0] for f in fits] == [1] and info["round"] == 1
+    assert torch.equal(fits[0][2], weights(second / training.round_file(0)))
+    assert torch.equal(
+        weights(fourth / training.CHECKPOINT), weights(second / training.round_file(1))
+    )
+
+
 # --- the ledger -------------------------------------------------------------------------------
 def ledger_inputs(tmp_path, table: pd.DataFrame, round_: int, chain: list) -> dict:
     inputs = {}
