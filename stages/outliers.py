@@ -30,7 +30,7 @@ PersistAD (ADTK) finds an anomaly in those series, are annotated next. Here:
   frames of an already chosen one in the same clip are dropped (near duplicates), and the top
   `queue_size` are queued, with the signals that flagged each. When fewer frames are flagged
   than the queue holds (a good model), the rest of the queue is the frames nearest to being
-  flagged, queued with no signal named: a round's annotation budget is the person's, and the
+  flagged, queued as `nearest`: a round's annotation budget is the person's, and the
   frames the model finds hardest are the most useful of the rest.
   Frames already annotated, and videos held out (`holdout_videos`), are never queued.
 - `strategy: random` queues as many frames chosen uniformly at random instead: the baseline
@@ -59,6 +59,8 @@ from stages.skeleton import HEAD, TAIL, body_length, segment_lengths
 
 QUEUE_FILE = "queue.csv"
 SIGNALS = ("pca", "motion", "confidence", "shape", "flip")
+#: What a queued frame no signal flagged is queued for: it is among the nearest to a bar.
+NEAREST = "nearest"
 
 
 # --- PersistAD -----------------------------------------------------------------------------
@@ -327,7 +329,10 @@ def choose(
             if len(keep) == p.queue_size:
                 break
         chosen = ranked.loc[keep]
-    names = chosen[list(SIGNALS)].apply(lambda r: ",".join(s for s in SIGNALS if r[s]), axis=1)
+    unflagged = NEAREST if p.strategy == "detector" else "random"
+    names = chosen[list(SIGNALS)].apply(
+        lambda r: ",".join(s for s in SIGNALS if r[s]) or unflagged, axis=1
+    )
     out = chosen[["video", posetable.SOURCE_COLUMN, "frame", "clip"]].copy()
     out["score"] = chosen["count"] + np.tanh(chosen["strength"])
     out["signals"] = names if len(chosen) else pd.Series(dtype=str)
@@ -354,7 +359,7 @@ def run(ctx: Context) -> None:
         "frames": len(poses),
         "queued": len(queue),
         "flagged": int((flags["count"] > 0).sum()),
-        "queued_flagged": int((queue["signals"] != "").sum()),
+        "queued_flagged": int((~queue["signals"].isin([NEAREST, "random"])).sum()),
         "flagged_by": counts,
         "model": json.loads((ctx.inputs["keypoint_model"] / "model.json").read_text())["model"],
     }

@@ -147,6 +147,7 @@ def run_ledger(ctx: Context) -> None:
         "annotated_total": len(upto.drop_duplicates(["video", "source_frame"])),
         "flagged_for_next": queue["flagged"],
         "queued_for_next": queue["queued"],
+        "queued_flagged_for_next": queue["queued_flagged"],
         **{f"flagged_by_{k}": v for k, v in queue["flagged_by"].items()},
         "segmenter_model": seg_chain.get(current, segmenter.get("model")),
         "keypoint_model": keypoints["model"],

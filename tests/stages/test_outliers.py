@@ -166,7 +166,7 @@ def test_low_confidence_is_judged_against_the_models_own_confidences():
 
 def test_the_queue_takes_the_flagged_frames_first_then_the_nearest_to_a_bar():
     # one gross error in a clean table: it leads the queue with the signals that found it, and
-    # the rest of the queue is filled by the frames nearest to being flagged, none named
+    # the rest of the queue is filled by the frames nearest to being flagged, as `nearest`
     poses = crawling_table(np.random.default_rng(2))
     kp = posetable.keypoints(poses).copy()
     kp[40] = kp[40][HEAD_TAIL_SWAP]
@@ -177,7 +177,7 @@ def test_the_queue_takes_the_flagged_frames_first_then_the_nearest_to_a_bar():
     queue = outliers.choose(table, flags, params, set(), np.random.default_rng(0))
     assert len(queue) == 6 and queue.loc[0, "frame"] == table.loc[40, "frame"]
     assert "flip" in queue.loc[0, "signals"].split(",")
-    assert (queue.loc[1:, "signals"] == "").all()
+    assert (queue.loc[1:, "signals"] == outliers.NEAREST).all()
     assert queue["score"].is_monotonic_decreasing
     ranked = flags.drop(index=40)["strength"].sort_values(ascending=False)
     assert queue.loc[1, "frame"] == table.loc[ranked.index[0], "frame"]  # the nearest first

@@ -245,7 +245,7 @@ def ledger_inputs(tmp_path, table: pd.DataFrame, round_: int, chain: list) -> di
     (inputs["segmenter"] / "model.json").write_text(
         json.dumps({"method": "classical", "model": "classical"})
     )
-    queue = {"flagged": 3 + round_, "queued": 2, "flagged_by": {"pca": 2, "persist": 1 + round_}}
+    queue = {"flagged": 3 + round_, "queued": 2, "queued_flagged": 1, "flagged_by": {"pca": 2}}
     (inputs["queue"] / "queue.json").write_text(json.dumps(queue))
     (inputs["pose_evaluation"] / "scores.json").write_text(json.dumps({"nmpjpe": 0.05}))
     return inputs
@@ -277,6 +277,7 @@ def test_the_ledger_has_one_row_per_round(tmp_path, annotated):
     assert ledger["annotated_total"].tolist() == [2, 3]
     assert ledger["keypoint_model"].tolist() == ["aaaa", "bbbb"]
     assert ledger["flagged_for_next"].tolist() == [3, 4]
+    assert ledger["queued_flagged_for_next"].tolist() == [1, 1]
     assert ledger["keypoints_val_nmpjpe"].tolist() == pytest.approx([0.1, 0.05])
     assert (previous / "ledger.png").is_file()
 
