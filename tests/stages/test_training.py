@@ -210,6 +210,28 @@ def test_a_corrected_round_retrains_from_the_round_before_it(tmp_path, annotated
     assert not torch.equal(fits[0][2], weights(first / training.CHECKPOINT))
 
 
+def test_a_round_taken_away_leaves_the_model_of_the_last_round_kept(tmp_path, annotated):
+    # rounds 1 and 2 deleted: the output is round 0's model again, not the previous output's
+    # checkpoint (round 2's); round 0 trains again from its own seeded streams, to the same
+    # weights
+    frames, table = annotated
+    first, _ = run_rounds(tmp_path, "a", frames, table([0, 0]))
+    second, _ = run_rounds(tmp_path, "b", frames, table([0, 0, 1, 2]), first)
+    fits: list = []
+    third, info = run_rounds(tmp_path, "c", frames, table([0, 0]), second, fits)
+    assert [f[0] for f in fits] == [0] and info["round"] == 0 and len(info["chain"]) == 1
+    assert torch.equal(weights(third / training.CHECKPOINT), weights(first / training.CHECKPOINT))
+    assert not (third / training.round_file(2)).exists()
+    # round 2 alone taken away: round 1 trains again, from round 0's model
+    fits.clear()
+    fourth, info = run_rounds(tmp_path, "d", frames, table([0, 0, 1]), second, fits)
+    assert [f[0] for f in fits] == [1] and info["round"] == 1
+    assert torch.equal(fits[0][2], weights(second / training.round_file(0)))
+    assert torch.equal(
+        weights(fourth / training.CHECKPOINT), weights(second / training.round_file(1))
+    )
+
+
 # --- the ledger -------------------------------------------------------------------------------
 def ledger_inputs(tmp_path, table: pd.DataFrame, round_: int, chain: list) -> dict:
     inputs = {}
@@ -223,7 +245,7 @@ def ledger_inputs(tmp_path, table: pd.DataFrame, round_: int, chain: list) -> di
     (inputs["segmenter"] / "model.json").write_text(
         json.dumps({"method": "classical", "model": "classical"})
     )
-    queue = {"flagged": 3 + round_, "queued": 2, "flagged_by": {"pca": 2, "persist": 1 + round_}}
+    queue = {"flagged": 3 + round_, "queued": 2, "queued_flagged": 1, "flagged_by": {"pca": 2}}
     (inputs["queue"] / "queue.json").write_text(json.dumps(queue))
     (inputs["pose_evaluation"] / "scores.json").write_text(json.dumps({"nmpjpe": 0.05}))
     return inputs
@@ -255,6 +277,7 @@ def test_the_ledger_has_one_row_per_round(tmp_path, annotated):
     assert ledger["annotated_total"].tolist() == [2, 3]
     assert ledger["keypoint_model"].tolist() == ["aaaa", "bbbb"]
     assert ledger["flagged_for_next"].tolist() == [3, 4]
+    assert ledger["queued_flagged_for_next"].tolist() == [1, 1]
     assert ledger["keypoints_val_nmpjpe"].tolist() == pytest.approx([0.1, 0.05])
     assert (previous / "ledger.png").is_file()
 
