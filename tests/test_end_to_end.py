@@ -131,7 +131,13 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
         assert np.isfinite(metrics[key]), key
     # what the truth lets us check already on a 50 s video
     assert metrics["clips.boundary_error_frames"] <= 1
-    assert metrics["annotation.frames_round1"] == metrics["annotation.frames_round2"] == 4
+    # each refinement round is exported filled to outliers.queue_size; what imports is that,
+    # less the files the import refused (the simulated annotator's slips it caught)
+    report = {r["round"]: r for r in json.loads((work / "labels" / "report.json").read_text())}
+    for r in (1, 2):
+        assert report[f"round_0{r}"]["exported"] == 4
+        imported = report[f"round_0{r}"]["exported"] - report[f"round_0{r}"]["rejected"]
+        assert metrics[f"annotation.frames_round{r}"] == imported >= 3
     assert 0.009 < metrics["annotation.label_nmpjpe"] < 0.02
     ledger = (work / "ledger" / "ledger.csv").read_text().splitlines()
     assert [line.split(",")[0] for line in ledger[1:]] == ["0", "1", "2"]
