@@ -192,13 +192,10 @@ def run_baseline(ctx: Context) -> None:
     from round 0's keypoint model as train-keypoints trains round 1; then every kept frame of
     the held-out larvae is estimated and scored against the truth, as score-poses does."""
     from pipeline.errors import Waiting
-    from stages import posetable, training
+    from stages import training
     from stages.keypoints import train as kp
-    from stages.keypoints.evaluate import pose_errors
+    from stages.keypoints.evaluate import score_crops
     from stages.sample import clip_frames, videos_of
-    from stages.segmentation.crop import AFFINE, read_crops, to_frame
-    from stages.simulate import load_truth
-    from stages.simulation.annotator import click
 
     p: BaselineParams = ctx.params
     table = label_table.read(ctx.inputs["labels"])
@@ -223,29 +220,8 @@ def run_baseline(ctx: Context) -> None:
     ]
     candidates = candidates[fresh].reset_index(drop=True)
     picks = candidates.iloc[np.sort(rng.choice(len(candidates), len(round1), replace=False))]
-    rows = []
-    for row in picks.itertuples(index=False):
-        truth = load_truth(ctx.inputs["truth"] / row.video)
-        pose = truth.keypoints[int(row.source_frame)]
-        clicked, _ = click(pose, (truth.width, truth.height), rng)
-        rows.append(
-            {
-                "video": row.video,
-                "source_frame": int(row.source_frame),
-                "frame": int(row.frame),
-                "round": 1,
-                **dict(zip(posetable.COORD_COLUMNS, clicked.ravel(), strict=True)),
-                "polygon": "",
-                "annotator": "simulated",
-                "file": "",
-                "file_sha256": "",
-                "imported_at": "",
-                "superseded": 0,
-            }
-        )
-    training_rows = pd.concat(
-        [training.rows_of_round(table, 0), pd.DataFrame(rows)], ignore_index=True
-    )
+    rows = simulated_labels(picks, ctx.inputs["truth"], rng, round_=1)
+    training_rows = pd.concat([training.rows_of_round(table, 0), rows], ignore_index=True)
     trainer = kp.Trainer(params, ctx.device, params.refine_steps)
     start = training.load_checkpoint(
         ctx.inputs["keypoint_model"] / training.round_file(0), kp.FORMAT, "keypoint"
@@ -264,23 +240,9 @@ def run_baseline(ctx: Context) -> None:
         progress=lambda it, desc: ctx.progress(it, desc=desc),
     )
     held_out = [v for v in videos_of(ctx.inputs["crops"]) if v in p.holdout_videos] or videos
-    estimate, reference = [], []
-    for video in held_out:
-        crops, crop_table, _ = read_crops(ctx.inputs["crops"] / video)
-        truth = load_truth(ctx.inputs["truth"] / video)
-        ok = np.flatnonzero((crop_table["status"] == "ok").to_numpy())
-        points, _ = kp.predict(
-            trainer.model,
-            crops[ok].astype(np.float32) / 255.0,
-            trainer.cfg,
-            ctx.device,
-            flip_test=True,
-        )
-        for i, row in enumerate(ok):
-            affine = crop_table.loc[row, AFFINE].to_numpy(np.float64).reshape(2, 3)
-            estimate.append(to_frame(points[i], affine))
-            reference.append(truth.keypoints[int(crop_table.loc[row, "source_frame"])])
-    result = pose_errors(np.stack(estimate), np.stack(reference))
+    result = score_crops(
+        trainer.model, trainer.cfg, ctx.inputs["crops"], ctx.inputs["truth"], held_out, ctx.device
+    )
     scores = {
         "frames_random": len(rows),
         "videos": held_out,
@@ -290,6 +252,39 @@ def run_baseline(ctx: Context) -> None:
     }
     (ctx.out / "scores.json").write_text(json.dumps(scores, indent=1))
     ctx.metric("refine.random_nmpjpe.round1", result["nmpjpe"])
+
+
+def simulated_labels(
+    picks: pd.DataFrame, truth_root: Path, rng: np.random.Generator, round_: int
+) -> pd.DataFrame:
+    """Annotation-table rows for frames (video, source_frame, frame) that the simulated
+    annotator labelled from the truth (its click noise and slips), as of round `round_`."""
+    from stages import posetable
+    from stages.simulate import load_truth
+    from stages.simulation.annotator import click
+
+    truths, rows = {}, []
+    for row in picks.itertuples(index=False):
+        if row.video not in truths:
+            truths[row.video] = load_truth(Path(truth_root) / row.video)
+        truth = truths[row.video]
+        clicked, _ = click(truth.keypoints[int(row.source_frame)], (truth.width, truth.height), rng)
+        rows.append(
+            {
+                "video": row.video,
+                "source_frame": int(row.source_frame),
+                "frame": int(row.frame),
+                "round": round_,
+                **dict(zip(posetable.COORD_COLUMNS, clicked.ravel(), strict=True)),
+                "polygon": "",
+                "annotator": "simulated",
+                "file": "",
+                "file_sha256": "",
+                "imported_at": "",
+                "superseded": 0,
+            }
+        )
+    return pd.DataFrame(rows)
 
 
 def _tuples(values: dict) -> dict:
@@ -302,7 +297,7 @@ BASELINE_STAGE = Stage(
     inputs=("labels", "keypoint_model", "crops", "frames", "clips", "truth"),
     outputs=("refine_baseline",),
     params=BaselineParams,
-    code=("stages.keypoints.train", "stages.training"),
+    code=("stages.keypoints.train", "stages.keypoints.evaluate", "stages.training"),
     doc="demo: round 1 with as many frames chosen at random instead of by the detector",
     gpu=True,
 )

@@ -189,6 +189,7 @@ def train_rounds(
     frames_root: Path,
     new_trainer,
     fit,
+    pretrained: Path | None = None,
 ) -> dict:
     """Train (or reuse) one model per annotation round into ctx.outputs[artifact].
 
@@ -196,7 +197,8 @@ def train_rounds(
     `model_config()`); `new_trainer()` builds a trainer with state(), load_state(ckpt,
     model_only), reset_schedule(steps), load_weights(path) and `device`; `fit(trainer, rows,
     steps, round_, first_step, rng, history, save)` trains one round on its rows and returns the
-    round's figures. Round 0 starts from random weights of the seed (or `weights`) and trains
+    round's figures. Round 0 starts from random weights of the seed (or `weights`, or the
+    `pretrained` weights of the pretrain stage, checked by the caller) and trains
     `steps`; each later round starts from the round before and trains `refine_steps` (0: later
     rounds keep round 0's model). The
     output keeps the last round's checkpoint, model.json (the chain of round keys, figures per
@@ -208,6 +210,8 @@ def train_rounds(
     out = ctx.outputs[artifact]
     plain = {k: v for k, v in asdict(params).items() if k != "resume"}
     start = f"weights:{params.weights}" if params.weights else f"seed:{ctx.seed}"
+    if pretrained is not None:
+        start = "pretrained:" + hashlib.sha256(Path(pretrained).read_bytes()).hexdigest()
     chain = chain_keys(table, plain, start, frames_root)
     if params.refine_steps == 0:
         # later rounds do not retrain this model: round 0's stays, byte for byte, and so do
@@ -247,11 +251,10 @@ def train_rounds(
     elif done:  # from the last reused round's model (the previous output may hold later ones)
         start_from = load_checkpoint(previous / round_file(kept), fmt, what)
         trainer.load_state(start_from, model_only=True)
-    elif params.weights:
-        missing = trainer.load_weights(params.weights)
-        ctx.log.info(
-            "%s: %s loaded, %d tensors stay random", ctx.stage, params.weights, len(missing)
-        )
+    elif params.weights or pretrained is not None:
+        source = pretrained if pretrained is not None else params.weights
+        missing = trainer.load_weights(source)
+        ctx.log.info("%s: %s loaded, %d tensors stay random", ctx.stage, source, len(missing))
 
     for index in range(done, len(chain)):
         round_, key = chain[index]
@@ -303,10 +306,12 @@ def train_rounds(
     return info
 
 
-def train_annotated(ctx, *, artifact: str, fmt: str, what: str, new_trainer, fit_round) -> dict:
+def train_annotated(
+    ctx, *, artifact: str, fmt: str, what: str, new_trainer, fit_round, pretrained=None
+) -> dict:
     """train_rounds on the annotation table (`labels`) and the stored frames (`frames`), each
-    round fitted by fit_round(..., frames_root=, progress=); waits for a person while nothing
-    is annotated yet."""
+    round fitted by fit_round(..., frames_root=, progress=), round 0 from `pretrained` weights
+    when given; waits for a person while nothing is annotated yet."""
     from functools import partial
 
     from pipeline.errors import Waiting
@@ -328,6 +333,7 @@ def train_annotated(ctx, *, artifact: str, fmt: str, what: str, new_trainer, fit
         what=what,
         frames_root=frames_root,
         new_trainer=new_trainer,
+        pretrained=pretrained,
         fit=partial(
             fit_round,
             frames_root=frames_root,

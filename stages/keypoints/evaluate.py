@@ -72,6 +72,28 @@ def pose_errors(estimate: np.ndarray, reference: np.ndarray) -> dict:
     }
 
 
+def score_crops(model, cfg, crops_root: Path, truth_root: Path, videos, device) -> dict:
+    """pose_errors of `model` on every segmented crop of `videos` (the crop stage's, from the
+    segmenter's masks: what `estimate` sees), with the flip test, against the simulator's
+    truth: how the demo scores a keypoint model that never made a `poses` artifact."""
+    from stages.keypoints.train import predict
+    from stages.segmentation.crop import AFFINE, read_crops, to_frame
+    from stages.simulate import load_truth
+
+    estimate, reference = [], []
+    for video in videos:
+        crops, table, _ = read_crops(Path(crops_root) / video)
+        truth = load_truth(Path(truth_root) / video)
+        ok = np.flatnonzero((table["status"] == "ok").to_numpy())
+        batch = crops[ok].astype(np.float32) / 255.0
+        points, _ = predict(model, batch, cfg, device, flip_test=True)
+        for i, row in enumerate(ok):
+            affine = table.loc[row, AFFINE].to_numpy(np.float64).reshape(2, 3)
+            estimate.append(to_frame(points[i], affine))
+            reference.append(truth.keypoints[int(table.loc[row, "source_frame"])])
+    return pose_errors(np.stack(estimate), np.stack(reference))
+
+
 def write_results(out: Path, result: dict, frames: pd.DataFrame, title: str) -> dict:
     """scores.json, keypoints.csv, frames.csv and error_over_time.png; returns the scores."""
     import matplotlib

@@ -13,7 +13,8 @@ A share of the annotated frames (by a hash of video and source frame, stable acr
 held out: their NMPJPE (the paper's: mean keypoint error over the annotated body length) is
 measured after every epoch of `epoch_steps` steps (history.csv). Rounds and their reuse as in
 stages/training.py: round 0 trains `steps` from random weights (or `weights`), each later round
-`refine_steps` from the round before.
+`refine_steps` from the round before; with `pretrain` on, round 0 starts from the weights it
+pretrained on simulated larvae (stages/pretrain.py).
 
 Output `keypoint_model/`: model.json, checkpoint.pt (model, optimizer, scheduler, step,
 config, params, RNG states, history; `resume` continues it), history.csv.
@@ -31,7 +32,7 @@ import pandas as pd
 import torch
 import torch.nn.functional as F
 
-from pipeline.errors import InputError
+from pipeline.errors import ConfigError, InputError
 from pipeline.stage import Context, Stage
 from stages import labels as label_table
 from stages import training
@@ -312,6 +313,19 @@ def fit_round(
             f"and {len(val_set)} held out; train-keypoints.val_fraction cannot split them: "
             "annotate more frames, or change it",
         )
+    fit(trainer, train_set, val_set, steps, round_, first_step, rng, history, save, progress)
+    return {
+        "frames": len(train_set),
+        "held_out": len(val_set),
+        "val_nmpjpe": history[-1]["val_nmpjpe"],
+    }
+
+
+def fit(trainer, train_set, val_set, steps, round_, first_step, rng, history, save, progress):
+    """Train steps first_step..steps on augmented crops of `train_set`; every `epoch_steps`
+    (and at the end) a history row (mean loss, NMPJPE of `val_set`, NaN when it is empty) and
+    save(step). Shared by the annotation rounds and pretraining on rendered larvae."""
+    p = trainer.params
     augment = Augment(p, rng)
     losses = []
     for step in progress(range(first_step, steps), f"round {round_} steps"):
@@ -326,17 +340,12 @@ def fit_round(
                     "round": round_,
                     "step": step + 1,
                     "loss": float(np.mean(losses)),
-                    "val_nmpjpe": validate(trainer, val_set),
+                    "val_nmpjpe": validate(trainer, val_set) if val_set else float("nan"),
                     "lr": trainer.opt.param_groups[0]["lr"],
                 }
             )
             losses = []
             save(step + 1)
-    return {
-        "frames": len(train_set),
-        "held_out": len(val_set),
-        "val_nmpjpe": history[-1]["val_nmpjpe"],
-    }
 
 
 def load_model(folder: Path, device: str, round_: int | None = None):
@@ -363,7 +372,15 @@ def load_model(folder: Path, device: str, round_: int | None = None):
 
 
 def run(ctx: Context) -> None:
+    from stages.pretrain import pretrained_weights
+
     params: Params = ctx.params
+    pretrained = pretrained_weights(ctx.inputs["pretrained"], params.model_config(), ctx.stage)
+    if pretrained is not None and params.weights:
+        raise ConfigError(
+            f"train-keypoints.weights = {params.weights!r} and pretrain.enabled: round 0 starts "
+            "from one of them; unset train-keypoints.weights or set pretrain.enabled: false"
+        )
     info = training.train_annotated(
         ctx,
         artifact="keypoint_model",
@@ -371,6 +388,7 @@ def run(ctx: Context) -> None:
         what="keypoint",
         new_trainer=lambda: Trainer(params, ctx.device, params.steps),
         fit_round=fit_round,
+        pretrained=pretrained,
     )
     last = info["rounds"][str(info["round"])]
     ctx.metric(f"keypoints.val_nmpjpe.round{info['round']}", last["val_nmpjpe"])
@@ -379,7 +397,7 @@ def run(ctx: Context) -> None:
 STAGE = Stage(
     name="train-keypoints",
     run=run,
-    inputs=("labels", "frames"),
+    inputs=("labels", "frames", "pretrained"),
     outputs=("keypoint_model",),
     params=Params,
     code=("stages.keypoints.model", "stages.training", "stages.segmentation.crop"),
