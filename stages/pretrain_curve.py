@@ -156,8 +156,11 @@ def run(ctx: Context) -> None:
                     "nmpjpe": result["nmpjpe"],
                     "pck05": result["pck05"],
                     "swap_rate": result["swap_rate"],
-                    "train_s": round(time.perf_counter() - start, 1),
                 }
+            )
+            # logged, not written: the outputs of a run are the same on every machine
+            ctx.log.info(
+                "pretrain-curve: %d frames took %.0f s", count, time.perf_counter() - start
             )
     table = pd.DataFrame(results)
     write_curve(ctx.out, table, held_out)

@@ -300,6 +300,7 @@ def train_rounds(
         "config": asdict(params.model_config()),
         "params": {k: v for k, v in asdict(params).items() if k != "resume"},
         "chain": [list(c) for c in chain],
+        "start": start,  # what round 0 started from: seed:N, weights:FILE or pretrained:SHA256
         "rounds": rounds_info,
     }
     (out / MODEL_FILE).write_text(json.dumps(info, indent=1))

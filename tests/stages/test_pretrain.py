@@ -106,3 +106,13 @@ def test_renders_are_procedural_larvae_of_their_own_seeds_with_keypoints_on_the_
     assert len(video_ids(100)) < DOMAIN_STREAM  # never one of simulate's (seed, video) streams
     examples = pretrain.rendered_examples(samples, kp.Params(crop_size=(64, 32)), "sim")
     assert len(examples) == 6 and examples[0].affine.shape == (2, 3)
+
+
+def test_train_keypoints_refuses_a_weights_file_beside_pretraining(tmp_path):
+    from pipeline.stage import Context
+
+    folder = _pretrained_folder(tmp_path / "pretrained", (64, 32))
+    params = kp.Params(backbone="hrnet_w18_small", crop_size=(64, 32), weights="mine.pt")
+    ctx = Context("train-keypoints", params, {"pretrained": folder}, {}, "cpu", 0)
+    with pytest.raises(ConfigError, match=r"train-keypoints\.weights = 'mine\.pt' and pretrain"):
+        kp.run(ctx)
