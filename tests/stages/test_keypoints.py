@@ -176,6 +176,9 @@ def trained(tmp_path_factory):
     labels = write_labels(tmp / "labels", labels_table("vid", np.stack(poses)))
     out = tmp / "keypoint_model"
     out.mkdir()
+    pretrained = tmp / "pretrained"  # the pretrain stage's output when it is off
+    pretrained.mkdir()
+    (pretrained / "pretrain.json").write_text('{"enabled": false}')
     params = kp_train.Params(
         **{**CFG.__dict__},
         steps=30,
@@ -188,7 +191,7 @@ def trained(tmp_path_factory):
     ctx = Context(
         stage="train-keypoints",
         params=params,
-        inputs={"labels": labels, "frames": tmp / "frames"},
+        inputs={"labels": labels, "frames": tmp / "frames", "pretrained": pretrained},
         outputs={"keypoint_model": out},
         device="cpu",
         seed=0,
