@@ -300,6 +300,8 @@ STAGE = Stage(
     params=Params,
     code=(
         "stages.target_look",
+        "stages.segmentation.classical",
+        "stages.segmentation.crop",
         "stages.simulation.domain",
         "stages.simulation.render",
         "stages.simulation.behaviour",

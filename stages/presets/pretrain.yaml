@@ -19,10 +19,11 @@ pretrain:
   batch_size: 16
   epoch_steps: 500
 
-# Every point of the curve trains the same steps (300 of 16 crops) with and without
-# pretraining; the test larva is never annotated.
+# Every point of the curve trains the same steps (200 of 8 crops: the 8 trainings fit in about
+# half an hour of one shared core) with and without pretraining; the test larva is never
+# annotated. The demo's own round 0 trains 600 steps of 32 from random weights.
 pretrain-curve:
   annotated: [0, 15, 30, 60, 120]
-  steps: 300
-  batch_size: 16
+  steps: 200
+  batch_size: 8
   holdout_videos: [larva_03]
