@@ -27,12 +27,6 @@ train-keypoints:
 outliers: {queue_size: 4, holdout_videos: *test}
 export-queue: {max_rounds: 2}
 refine-baseline: {holdout_videos: *test}
-# pretraining on simulated larvae (issue 19) at toy size: the stages and the hand-over of the
-# weights to train-keypoints, not what they are worth
-pretrain:
-  {enabled: true, backbone: hrnet_w18_small, crop_size: [64, 32], frames: 16, sequences: 4,
-   val_frames: 4, steps: 2, batch_size: 4, epoch_steps: 2, look_frames: 4}
-pretrain-curve: {annotated: [0, 4], steps: 2, batch_size: 4, holdout_videos: *test}
 windows: {step: 10, test_videos: *test}
 train-path2pose:
   batch_size: 16
@@ -103,10 +97,6 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
         "pose.pck05.round2",
         "pose.swap_rate.round2",
         "refine.random_nmpjpe.round1",
-        "pretrain.nmpjpe.annotated_0",
-        "pretrain.nmpjpe.annotated_4",
-        "pretrain.nmpjpe_baseline.annotated_4",
-        "pretrain.look.length_px",
         "smooth.nmpjpe_before",
         "smooth.nmpjpe_after",
         "dataset.windows_train",
@@ -121,10 +111,6 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
     assert metrics["clips.boundary_error_frames"] <= 1
     assert metrics["annotation.frames_round1"] == metrics["annotation.frames_round2"] == 4
     assert 0.009 < metrics["annotation.label_nmpjpe"] < 0.02
-    # the pretrained weights were round 0's start (a 64 px larva in the 256 px frames)
-    model = json.loads((work / "keypoint_model" / "model.json").read_text())
-    assert model["start"].startswith("pretrained:")
-    assert 50 < metrics["pretrain.look.length_px"] < 80
     ledger = (work / "ledger" / "ledger.csv").read_text().splitlines()
     assert [line.split(",")[0] for line in ledger[1:]] == ["0", "1", "2"]
     train = np.load(work / "dataset" / "train.npy", allow_pickle=False)
@@ -134,6 +120,35 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
     assert (work / "poses" / "larva_00" / "poses.csv").is_file()
     assert (work / "exports" / "smoothed.slp").is_file()
     assert "Tables 1 and 2" in (work / "report" / "index.html").read_text()
+
+
+PRETRAIN_CONFIG = """
+pretrain:
+  {enabled: true, backbone: hrnet_w18_small, crop_size: [64, 32], frames: 16, sequences: 4,
+   val_frames: 4, steps: 2, batch_size: 4, epoch_steps: 2, look_frames: 4}
+pretrain-curve: {annotated: [0, 4], steps: 2, batch_size: 4, holdout_videos: [larva_01]}
+"""
+
+
+def test_pretraining_on_a_finished_run_and_its_hand_over_to_train_keypoints(demo_run, tmp_path):
+    """What `make pretrain-curve` does (a finished run's artifacts bound read-only into another
+    work folder), at toy size: the look, the curve's figures, and round 0 of train-keypoints
+    started from the pretrained weights."""
+    code, config, work = demo_run
+    assert code == 0
+    extra = tmp_path / "pretrain.yaml"
+    extra.write_text(PRETRAIN_CONFIG)
+    bound = [f"inputs.{a}={work / a}" for a in ("frames", "clips", "crops", "truth", "labels")]
+    args = ["--config", str(config), "--config", str(extra), "--workdir", str(tmp_path / "w")]
+    args += [x for b in bound for x in ("--set", b)] + ["-q"]
+    assert main(["run", "pretrain-curve", "train-keypoints", *args]) == 0
+    metrics = json.loads((tmp_path / "w" / "metrics.json").read_text())
+    for key in ("annotated_0", "annotated_4"):
+        assert np.isfinite(metrics[f"pretrain.nmpjpe.{key}"])
+    assert np.isfinite(metrics["pretrain.nmpjpe_baseline.annotated_4"])
+    assert 50 < metrics["pretrain.look.length_px"] < 80  # a 64 px larva in the 256 px frames
+    model = json.loads((tmp_path / "w" / "keypoint_model" / "model.json").read_text())
+    assert model["start"].startswith("pretrained:")
 
 
 def test_second_run_is_a_no_op(demo_run, capsys):
