@@ -89,6 +89,16 @@ def _deviation(
     return d, float(q3 + c * (q3 - q1))
 
 
+def _counted(d: np.ndarray, side: str) -> np.ndarray:
+    """Where d(t)'s sign counts for `side`: everywhere for "both", d > 0 for "positive", d < 0
+    for "negative" (False where d is NaN, except for "both")."""
+    if side == "positive":
+        return d > 0
+    if side == "negative":
+        return d < 0
+    return np.ones(len(d), bool)
+
+
 def persist_ad(
     x: np.ndarray,
     window: int = 1,
@@ -113,11 +123,7 @@ def persist_ad(
     out = np.full(len(d), np.nan)
     if undefined.all():
         return out
-    flag = np.abs(d) > threshold
-    if side == "positive":
-        flag &= d > 0
-    elif side == "negative":
-        flag &= d < 0
+    flag = (np.abs(d) > threshold) & _counted(d, side)
     out[~undefined] = flag[~undefined].astype(np.float64)
     return out
 
@@ -135,11 +141,7 @@ def persist_ad_ratio(
     PersistAD lets pass (the queue is filled from them when fewer are flagged)."""
     _check_persist_ad(window, side, agg)
     d, threshold = _deviation(x, window, c, agg, min_periods)
-    size = np.abs(d)
-    if side == "positive":
-        size = np.where(d > 0, size, np.where(np.isnan(d), np.nan, 0.0))
-    elif side == "negative":
-        size = np.where(d < 0, size, np.where(np.isnan(d), np.nan, 0.0))
+    size = np.where(_counted(d, side) | np.isnan(d), np.abs(d), 0.0)
     return over(size, threshold)
 
 
