@@ -77,16 +77,17 @@ clean:
 	rm -rf .pytest_cache .ruff_cache build *.egg-info
 	find . -name __pycache__ -type d -prune -not -path './.venv/*' -exec rm -rf {} +
 
-# Issue 19, measured: pose NMPJPE against annotated frames, with and without pretraining on
-# simulated larvae (stages/presets/pretrain.yaml), on a finished demo's frames, crops and truth
-# (DEMO=work/demo: `make demo` first; they are read, not changed), in work/pretrain. About 45
-# minutes of one core; niced, one torch thread, as the machine may be shared.
+# Issue 19, measured: pose NMPJPE and the segmenter's mask IoU against annotated frames, with
+# and without pretraining on simulated larvae (stages/presets/pretrain.yaml), on a finished
+# demo's frames, crops and truth (DEMO=work/demo: `make demo` first; they are read, not
+# changed), in work/pretrain. About 75 minutes of one core; niced, one torch thread, as the
+# machine may be shared.
 DEMO ?= work/demo
 PRETRAIN = --preset demo --config stages/presets/pretrain.yaml --workdir work/pretrain \
 	$(foreach a,frames clips crops truth,--set inputs.$(a)=$(abspath $(DEMO))/$(a))
 .PHONY: pretrain-curve
 pretrain-curve: install
 	@if [ ! -d "$(DEMO)/crops" ]; then echo "DEMO=$(DEMO): no finished demo there (make demo first)" >&2; exit 2; fi
-	DLPOSE_TORCH_THREADS=1 nice -n 19 $(DLPOSE) run pretrain-curve $(PRETRAIN)
+	DLPOSE_TORCH_THREADS=1 nice -n 19 $(DLPOSE) run pretrain-curve pretrain-segmenter-curve $(PRETRAIN)
 	$(DLPOSE) metrics $(PRETRAIN)
-	@echo "curve: work/pretrain/pretrain_curve/curve.md and curve.png"
+	@echo "curves: work/pretrain/pretrain_curve/curve.md, curve.png, pretrain_segmenter_curve/curve.md"

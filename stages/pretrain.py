@@ -14,16 +14,24 @@ Stage `pretrain` (`pretrain.enabled: true`; off, it writes only pretrain.json sa
 3. The keypoint model (train-keypoints' HeatmapNet, its augmentation and loss) trained `steps`
    on crops of them cut as train-keypoints cuts an annotated frame (the axis from the truth's
    mask, one scale per larva), the NMPJPE of the held-out renders every `epoch_steps`.
+4. The segmenter (train-segmenter's Mask R-CNN, its augmentation and loss) trained
+   `segmenter_steps` on `segmenter_frames` of the same renders (spread over every sequence)
+   with the truth's exact body mask, the mask IoU and box AP50 of the held-out renders every
+   `epoch_steps`. The renders are reduced by the factor the target frames are reduced by
+   (their long side to `segmenter_input_size`), not to the detector's size: the larva is as
+   many detector pixels long as in the target frames, whatever the rendered view's size.
 Output `pretrained/`: pretrain.json, look.json, keypoints.pt (a keypoint checkpoint: model,
 optimizer, scheduler, step, config, params, RNG states, history; `resume` continues it),
-history.csv, samples.png (rendered crops beside crops of target frames). The renders live only
-in memory; nothing rendered is written but the picture.
+history.csv, segmenter.pt (a segmenter checkpoint, the same fields; `segmenter_resume`
+continues it), segmenter_history.csv, samples.png (rendered crops beside crops of target
+frames). The renders live only in memory; nothing rendered is written but the picture.
 
-With pretrain on, `train-keypoints` starts round 0 from keypoints.pt instead of random weights
-(`pretrained_weights` checks that the two models are the same: another crop size is an error).
-The segmenter is not pretrained (yet): train-segmenter starts as before.
+With pretrain on, `train-keypoints` starts round 0 from keypoints.pt and `train-segmenter`
+from segmenter.pt instead of random weights (`pretrained_weights` and `pretrained_segmenter`
+check that the models are the same: another crop size, backbone or input size is an error).
 
-Stage `pretrain-curve` (stages/pretrain_curve.py) measures what it is worth.
+Stages `pretrain-curve` (stages/pretrain_curve.py) and `pretrain-segmenter-curve`
+(stages/pretrain_segmenter_curve.py) measure what it is worth.
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -43,14 +52,17 @@ from stages import training
 from stages.keypoints import train as kp
 from stages.keypoints.model import KeypointConfig
 from stages.sample import clip_frames, videos_of
+from stages.segmentation import train as seg
 from stages.segmentation.crop import body_axis, crop_transform, warp
+from stages.segmentation.model import SegmenterConfig, reduce_factor
 from stages.simulation.domain import Ranges, render_samples
 from stages.skeleton import body_mask
 from stages.target_look import estimate_look
 
 INFO_FILE, LOOK_FILE, WEIGHTS_FILE = "pretrain.json", "look.json", "keypoints.pt"
-#: The numpy stream of the training draws (train-keypoints' rounds use 17).
-STREAM = 23
+SEGMENTER_FILE, SEGMENTER_HISTORY = "segmenter.pt", "segmenter_history.csv"
+#: The numpy streams of the training draws (train-keypoints' and train-segmenter's rounds use 17).
+STREAM, SEGMENTER_STREAM = 23, 29
 
 
 @dataclass(frozen=True)
@@ -84,11 +96,25 @@ class Params(KeypointConfig):
     jpeg_range: tuple[float, float] = Ranges.jpeg
     nuisances: tuple[str, ...] = Ranges.nuisances
     resume: str | None = None
+    # The segmenter: train-segmenter's model fields (set them as its section sets its own, or
+    # the weights do not fit it), and its pretraining budget
+    segmenter_backbone: Literal["resnet18", "resnet34", "resnet50"] = SegmenterConfig.backbone
+    segmenter_input_size: int = SegmenterConfig.input_size
+    segmenter_box_head: int = SegmenterConfig.box_head
+    segmenter_mask_head: int = SegmenterConfig.mask_head
+    segmenter_detections: int = SegmenterConfig.detections
+    segmenter_group_norm_groups: int = SegmenterConfig.group_norm_groups
+    segmenter_frames: int = 4000  # of the rendered training frames, spread over the sequences
+    segmenter_steps: int = 4000  # train-segmenter's round 0 from scratch (paper preset)
+    segmenter_batch_size: int = 8
+    segmenter_crop: int = 384  # training crops at the detector's scale (<= its input size)
+    segmenter_lr: float = 1e-3
+    segmenter_resume: str | None = None
 
     def __post_init__(self):
         super().__post_init__()
         if self.enabled:
-            for name in ("steps", "frames"):
+            for name in ("steps", "frames", "segmenter_steps", "segmenter_frames"):
                 if getattr(self, name) < 1:
                     raise ValueError(
                         f"pretrain.{name} = {getattr(self, name)}: a pretraining budget of zero "
@@ -101,6 +127,15 @@ class Params(KeypointConfig):
             self.ranges()
         except ValueError as exc:
             raise ValueError(f"pretrain: {exc}") from None
+        if not 32 <= self.segmenter_crop <= self.segmenter_input_size:
+            raise ValueError(
+                f"pretrain.segmenter_crop must be in [32, segmenter_input_size], got "
+                f"{self.segmenter_crop}"
+            )
+        try:
+            self.segmenter_params()
+        except ValueError as exc:  # SegmenterConfig's own checks, named as this section's
+            raise ValueError(f"pretrain.segmenter_*: {exc}") from None
 
     def ranges(self) -> Ranges:
         return Ranges(
@@ -121,6 +156,20 @@ class Params(KeypointConfig):
         shared = ("steps", "epoch_steps", "batch_size", "lr", "weight_decay", "margin")
         shared += ("rotate_deg", "scale_jitter", "shift_jitter", "amp")
         return kp.Params(**model, **{name: getattr(self, name) for name in shared})
+
+    def segmenter_params(self) -> seg.Params:
+        """train-segmenter's Params with this segmenter and its pretraining settings."""
+        model = {f.name: getattr(self, f"segmenter_{f.name}") for f in fields(SegmenterConfig)}
+        return seg.Params(
+            **model,
+            steps=max(1, self.segmenter_steps),  # 0 is refused above when enabled
+            batch_size=self.segmenter_batch_size,
+            crop=self.segmenter_crop,
+            lr=self.segmenter_lr,
+            weight_decay=self.weight_decay,
+            epoch_steps=self.epoch_steps,
+            amp=self.amp,
+        )
 
 
 # --- the target's frames ----------------------------------------------------------------------
@@ -161,6 +210,30 @@ def rendered_examples(samples, params: kp.Params, name: str) -> list[kp.Example]
             larva = f"{name}_{index:04d}"
             out.append(kp.Example(larva, t, image, points.astype(np.float64), affine))
     return out
+
+
+def rendered_masks(samples, input_size: int, factor: float, count: int, name: str):
+    """Segmenter examples of `count` rendered frames spread over all sequences (every sequence's
+    frames in turn, evenly): the frame reduced by `factor` (the target frames'), the truth's
+    body mask (as score-segment scores a mask). Frames with the larva out of view are left out."""
+    index = [(i, t) for i, (images, _, _) in enumerate(samples) for t in range(len(images))]
+    picks = np.unique(np.linspace(0, len(index) - 1, min(count, len(index))).round().astype(int))
+    out = []
+    for k in picks:
+        i, t = index[k]
+        images, keypoints, _ = samples[i]
+        mask = body_mask(keypoints[t], *images.shape[1:])
+        if mask.sum() < 4:
+            continue
+        out.append(seg.example_of(f"{name}_{i:04d}", t, images[t], mask, input_size, factor))
+    return out
+
+
+def target_factor(targets: dict, input_size: int) -> float:
+    """The detector's reduction of the target frames (the median over videos): reduced px per
+    frame px of a frame reduced to `input_size` on its long side."""
+    factors = [reduce_factor(images[0].shape, input_size) for images in targets.values() if images]
+    return float(np.median(factors))
 
 
 def samples_picture(path: Path, rendered: list[kp.Example], targets: dict, size) -> None:
@@ -206,6 +279,82 @@ def pretrained_weights(folder: Path, model: KeypointConfig, stage: str) -> Path 
     return path
 
 
+def pretrained_segmenter(folder: Path, model: SegmenterConfig, stage: str) -> Path | None:
+    """The pretrain stage's segmenter weights, when pretrain is on (None when off), after checking
+    that they are of the model `stage` trains: another backbone or input size (or any other
+    model field) is an InputError naming the file and both sections' values."""
+    folder = Path(folder)
+    info = json.loads((folder / INFO_FILE).read_text())
+    if not info.get("enabled"):
+        return None
+    path = folder / SEGMENTER_FILE
+    ckpt = training.load_checkpoint(path, seg.FORMAT, "segmenter")
+    stored = (ckpt["config"]["backbone"], int(ckpt["config"]["input_size"]))
+    wanted = (model.backbone, int(model.input_size))
+    if stored != wanted:
+        raise InputError(
+            path,
+            f"a segmenter pretrained as {stored[0]} at input_size {stored[1]} "
+            f"(pretrain.segmenter_backbone, pretrain.segmenter_input_size) but {stage} has "
+            f"backbone {wanted[0]}, input_size {wanted[1]}: set the two sections the same",
+        )
+    training.check_config(ckpt, asdict(model), path)
+    return path
+
+
+def pretrain_segmenter(ctx: Context, p: Params, train_samples, val_samples, factor: float):
+    """Step 4 of the module docstring: segmenter.pt, segmenter_history.csv; the last figures."""
+    params = p.segmenter_params()
+    train_set = rendered_masks(train_samples, params.input_size, factor, p.segmenter_frames, "sim")
+    val_set = rendered_masks(val_samples, params.input_size, factor, p.val_frames, "sim_val")
+    if not train_set or not val_set:
+        raise ConfigError(
+            f"pretrain: no rendered larva in view for the segmenter ({len(train_set)} training "
+            f"and {len(val_set)} held-out frames); raise pretrain.segmenter_frames"
+        )
+    # seeded before the model is built: its random weights are drawn from torch's generator
+    stream = np.random.SeedSequence([ctx.seed, SEGMENTER_STREAM])
+    torch.manual_seed(int(stream.generate_state(1)[0]))
+    rng = np.random.default_rng([ctx.seed, SEGMENTER_STREAM])
+    trainer = seg.Trainer(params, ctx.device, params.steps)
+    history: list[dict] = []
+    first_step = 0
+    if p.segmenter_resume:
+        ckpt = training.load_checkpoint(p.segmenter_resume, seg.FORMAT, "segmenter")
+        training.check_config(ckpt, asdict(params.model_config()), p.segmenter_resume)
+        trainer.load_state(ckpt)
+        training.set_rng_state(ckpt["rng"], trainer.device, rng)
+        history, first_step = list(ckpt["history"]), int(ckpt["step"])
+
+    def save(step: int) -> None:
+        ckpt = {
+            "format": seg.FORMAT,
+            "round": -1,  # before round 0
+            "step": step,
+            "config": asdict(params.model_config()),
+            "params": {k: v for k, v in asdict(p).items() if not k.endswith("resume")},
+            **trainer.state(),
+            "rng": training.rng_state(trainer.device, rng),
+            "history": history,
+        }
+        training.save_checkpoint(ctx.out / SEGMENTER_FILE, ckpt)
+        pd.DataFrame(history).to_csv(ctx.out / SEGMENTER_HISTORY, index=False)
+
+    seg.fit(
+        trainer, train_set, val_set, params.steps, -1, first_step, rng, history, save,
+        lambda it, desc: ctx.progress(it, desc="segmenter pretraining steps"),
+    )  # fmt: skip
+    last = history[-1]
+    return {
+        "frames": len(train_set),
+        "held_out": len(val_set),
+        "steps": params.steps,
+        "reduce_factor": factor,
+        "val_mask_iou_sim": last["val_mask_iou"],
+        "val_box_ap50_sim": last["val_box_ap50"],
+    }
+
+
 def run(ctx: Context) -> None:
     from stages.path2pose.train import use_threads
 
@@ -225,15 +374,13 @@ def run(ctx: Context) -> None:
     params = p.keypoint_params()
     ranges = p.ranges()
     ctx.log.info("pretrain: rendering %d + %d frames around %s", p.frames, p.val_frames, look)
-    train_set = rendered_examples(
-        render_samples(look, ranges, p.sequences, p.frames, ctx.seed), params, "sim"
-    )
+    train_samples = render_samples(look, ranges, p.sequences, p.frames, ctx.seed)
+    train_set = rendered_examples(train_samples, params, "sim")
     val_sequences = max(1, p.sequences * p.val_frames // p.frames)
-    val_set = rendered_examples(
-        render_samples(look, ranges, val_sequences, p.val_frames, ctx.seed, first=p.sequences),
-        params,
-        "sim_val",
+    val_samples = render_samples(
+        look, ranges, val_sequences, p.val_frames, ctx.seed, first=p.sequences
     )
+    val_set = rendered_examples(val_samples, params, "sim_val")
     if not train_set or not val_set:
         raise ConfigError(
             f"pretrain: no rendered larva in view ({len(train_set)} training and "
@@ -279,17 +426,26 @@ def run(ctx: Context) -> None:
         save,
         lambda it, desc: ctx.progress(it, desc=desc.replace("round -1", "pretraining")),
     )
+    # after the keypoint model, seeded on its own: the keypoint model's training is what it
+    # was before the segmenter was pretrained too, and the segmenter's does not depend on it
+    counts = len(train_set), len(val_set)
+    del train_set, val_set
+    factor = target_factor(targets, p.segmenter_input_size)
+    segmenter = pretrain_segmenter(ctx, p, train_samples, val_samples, factor)
     info = {
         "enabled": True,
-        "frames": len(train_set),
-        "held_out": len(val_set),
+        "frames": counts[0],
+        "held_out": counts[1],
         "sequences": p.sequences,
         "steps": p.steps,
         "look": asdict(look),
         "val_nmpjpe_sim": history[-1]["val_nmpjpe"],
+        "segmenter": segmenter,
     }
     (out / INFO_FILE).write_text(json.dumps(info, indent=1))
     ctx.metric("pretrain.val_nmpjpe_sim", info["val_nmpjpe_sim"])
+    ctx.metric("pretrain.segmenter.val_mask_iou_sim", segmenter["val_mask_iou_sim"])
+    ctx.metric("pretrain.segmenter.val_box_ap50_sim", segmenter["val_box_ap50_sim"])
 
 
 STAGE = Stage(
@@ -308,9 +464,11 @@ STAGE = Stage(
         "stages.simulation.nuisance",
         "stages.keypoints.train",
         "stages.keypoints.model",
+        "stages.segmentation.train",
+        "stages.segmentation.model",
         "stages.training",
     ),
-    doc="off unless chosen: the keypoint model pretrained on simulated larvae that look like "
-    "the target recordings",
+    doc="off unless chosen: the keypoint model and the segmenter pretrained on simulated larvae "
+    "that look like the target recordings",
     gpu=True,
 )

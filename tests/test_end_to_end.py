@@ -153,15 +153,22 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
 PRETRAIN_CONFIG = """
 pretrain:
   {enabled: true, backbone: hrnet_w18_small, crop_size: [64, 32], frames: 16, sequences: 4,
-   val_frames: 4, steps: 2, batch_size: 4, epoch_steps: 2, look_frames: 4}
+   val_frames: 4, steps: 2, batch_size: 4, epoch_steps: 2, look_frames: 4,
+   segmenter_backbone: resnet18, segmenter_input_size: 64, segmenter_crop: 48,
+   segmenter_frames: 4, segmenter_steps: 2, segmenter_batch_size: 2}
 pretrain-curve: {annotated: [0, 4], steps: 2, batch_size: 4, holdout_videos: [larva_01]}
+pretrain-segmenter-curve:
+  {annotated: [0, 2], steps: 1, batch_size: 2, crop: 48, holdout_videos: [larva_01]}
+train-segmenter:
+  {method: maskrcnn, backbone: resnet18, input_size: 64, crop: 48, steps: 2, refine_steps: 0,
+   batch_size: 2, epoch_steps: 2, val_fraction: 0.5}
 """
 
 
 def test_pretraining_on_a_finished_run_and_its_hand_over_to_train_keypoints(demo_run, tmp_path):
     """What `make pretrain-curve` does (a finished run's artifacts bound read-only into another
-    work folder), at toy size: the look, the curve's figures, and round 0 of train-keypoints
-    started from the pretrained weights."""
+    work folder), at toy size: the look, the curves' figures, and round 0 of train-keypoints
+    and of train-segmenter started from the pretrained weights."""
     code, config, work = demo_run
     assert code == 0
     extra = tmp_path / "pretrain.yaml"
@@ -169,14 +176,19 @@ def test_pretraining_on_a_finished_run_and_its_hand_over_to_train_keypoints(demo
     bound = [f"inputs.{a}={work / a}" for a in ("frames", "clips", "crops", "truth", "labels")]
     args = ["--config", str(config), "--config", str(extra), "--workdir", str(tmp_path / "w")]
     args += [x for b in bound for x in ("--set", b)] + ["-q"]
-    assert main(["run", "pretrain-curve", "train-keypoints", *args]) == 0
+    targets = ["pretrain-curve", "pretrain-segmenter-curve", "train-keypoints", "train-segmenter"]
+    assert main(["run", *targets, *args]) == 0
     metrics = json.loads((tmp_path / "w" / "metrics.json").read_text())
     for key in ("annotated_0", "annotated_4"):
         assert np.isfinite(metrics[f"pretrain.nmpjpe.{key}"])
     assert np.isfinite(metrics["pretrain.nmpjpe_baseline.annotated_4"])
     assert 50 < metrics["pretrain.look.length_px"] < 80  # a 64 px larva in the 256 px frames
-    model = json.loads((tmp_path / "w" / "keypoint_model" / "model.json").read_text())
-    assert model["start"].startswith("pretrained:")
+    seg_keys = ("mask_iou.annotated_0", "box_recall50.annotated_2", "mask_iou_baseline.annotated_2")
+    for key in seg_keys:
+        assert 0 <= metrics[f"pretrain.{key}"] <= 1
+    for artifact in ("keypoint_model", "segmenter"):
+        model = json.loads((tmp_path / "w" / artifact / "model.json").read_text())
+        assert model["start"].startswith("pretrained:"), artifact
 
 
 def test_second_run_is_a_no_op(demo_run, capsys):

@@ -1,8 +1,8 @@
 # Pretraining on simulated larvae (issue 19), layered over the demo preset:
 #   dlpose run pretrain-curve --preset demo --config stages/presets/pretrain.yaml ...
 # (`make pretrain-curve` runs it on a finished demo's work folder; niced, one thread).
-# With this file `train-keypoints` starts round 0 from the pretrained weights, so a
-# `dlpose refine` with it trains the pipeline's own model that way too. Not in the demo itself:
+# With this file `train-keypoints` and `train-segmenter` start round 0 from the pretrained
+# weights, so a `dlpose refine` with it trains the pipeline's own models that way too. Not in the demo itself:
 # the demo already takes ~30 minutes on 2 cores, and this adds ~30 more.
 
 # The keypoint model must be the one train-keypoints trains (the demo's: HRNet-W18-small on
@@ -18,6 +18,15 @@ pretrain:
   steps: 1500
   batch_size: 16
   epoch_steps: 500
+  # The segmenter must be the one train-segmenter trains (the demo's: ResNet-18 Mask R-CNN at
+  # 192 px): another backbone or input size is refused. 1,000 of the rendered frames (10 of
+  # each larva), 300 steps of 4 crops of 128 px: as many as the demo's own round 0.
+  segmenter_backbone: resnet18
+  segmenter_input_size: 192
+  segmenter_crop: 128
+  segmenter_frames: 1000
+  segmenter_steps: 300
+  segmenter_batch_size: 4
 
 # Every point of the curve trains the same steps (200 of 8 crops: the 8 trainings fit in about
 # half an hour of one shared core) with and without pretraining; the test larva is never
@@ -26,4 +35,15 @@ pretrain-curve:
   annotated: [0, 15, 30, 60, 120]
   steps: 200
   batch_size: 8
+  holdout_videos: [larva_03]
+
+# The segmenter's curve: the same annotated frames (the keypoint curve's draw), each point
+# trained 300 steps of 4 crops from the pretrained weights and from random ones (the demo's
+# round 0: 300 steps of 4 on 32 frames), its masks found as the demo's segment stage finds them.
+pretrain-segmenter-curve:
+  annotated: [0, 15, 30]
+  steps: 300
+  batch_size: 4
+  crop: 128
+  score_threshold: 0.3
   holdout_videos: [larva_03]

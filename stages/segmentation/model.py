@@ -133,10 +133,13 @@ def reduce_factor(shape: tuple[int, ...], input_size: int) -> float:
     return min(1.0, input_size / max(shape[:2]))
 
 
-def reduce(image: np.ndarray, input_size: int) -> tuple[np.ndarray, float]:
+def reduce(
+    image: np.ndarray, input_size: int, factor: float | None = None
+) -> tuple[np.ndarray, float]:
     """A gray frame reduced so its long side is `input_size` (never enlarged; OpenCV's area
-    interpolation), float32 in [0, 1], and the factor (reduced px per frame px)."""
-    factor = reduce_factor(image.shape, input_size)
+    interpolation), float32 in [0, 1], and the factor (reduced px per frame px). `factor` given
+    (at most 1): reduced by it instead (a rendered frame brought to the target frames' scale)."""
+    factor = reduce_factor(image.shape, input_size) if factor is None else min(1.0, factor)
     small = image
     if factor < 1:  # on the stored 8 bits: converting a 2,000 px frame first cost 6 ms more
         small = cv2.resize(image, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA)

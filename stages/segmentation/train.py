@@ -13,7 +13,8 @@ are not larvae), gain (bleaching and a dimmer larva), and camera noise. Training
 the same scale as inference costs a fraction of full frames: the backbone is convolutional.
 
 Rounds: round r's model starts from round r - 1's (warm start) and trains `refine_steps`;
-round 0 starts from random weights (or `weights`, a local file) and trains `steps`. The output
+round 0 starts from random weights (or `weights`, a local file, or with `pretrain` on the
+segmenter it pretrained on simulated larvae: stages/pretrain.py) and trains `steps`. The output
 keeps the last round's checkpoint and the chain of round keys (stages/training.py): when only a
 new round of annotations arrived, the earlier rounds are not trained again.
 
@@ -35,7 +36,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pipeline.errors import InputError
+from pipeline.errors import ConfigError, InputError
 from pipeline.stage import Context, Stage
 from stages import labels as label_table
 from stages import training
@@ -116,12 +117,21 @@ def load_examples(rows: pd.DataFrame, frames_root: Path, input_size: int) -> lis
         mask = label_table.mask(row, *image.shape)
         if mask is None:  # a keypoint not clicked and no polygon: no mask to learn from
             continue
-        small, factor = reduce(image, input_size)
-        small_mask = cv2.resize(
-            mask.astype(np.float32), (small.shape[1], small.shape[0]), interpolation=cv2.INTER_AREA
-        )
-        out.append(Example(video, int(row["source_frame"]), small, small_mask > 0.5, mask, factor))
+        out.append(example_of(video, int(row["source_frame"]), image, mask, input_size))
     return out
+
+
+def example_of(
+    video: str, source_frame: int, image: np.ndarray, mask: np.ndarray, input_size: int,
+    factor: float | None = None,
+) -> Example:  # fmt: skip
+    """An example of a full-resolution frame and its larva's mask, at the detector's scale
+    (`factor`: reduced by it instead, as model.reduce)."""
+    small, factor = reduce(image, input_size, factor)
+    small_mask = cv2.resize(
+        mask.astype(np.float32), (small.shape[1], small.shape[0]), interpolation=cv2.INTER_AREA
+    )
+    return Example(video, source_frame, small, small_mask > 0.5, mask, factor)
 
 
 class Augment:
@@ -301,13 +311,28 @@ def fit_round(
             f"{len(train_set)} to train on and {len(val_set)} held out; "
             "train-segmenter.val_fraction cannot split them: annotate more frames, or change it",
         )
+    fit(trainer, train_set, val_set, steps, round_, first_step, rng, history, save, progress)
+    last = history[-1]
+    return {
+        "frames": len(train_set),
+        "held_out": len(val_set),
+        "val_mask_iou": last["val_mask_iou"],
+        "val_box_ap50": last["val_box_ap50"],
+    }
+
+
+def fit(trainer, train_set, val_set, steps, round_, first_step, rng, history, save, progress):
+    """Train steps first_step..steps on random crops of train_set; after every `epoch_steps`
+    (and the last) validate on val_set (skipped when empty), append to history and call
+    save(step). Shared by the annotation rounds and pretraining on rendered larvae."""
+    p = trainer.params
     augment = Augment(p, rng)
     for step in progress(range(first_step, steps), f"round {round_} steps"):
         picks = rng.integers(len(train_set), size=p.batch_size)
         crops = [augment(train_set[i]) for i in picks]
         losses = trainer.step([c[0] for c in crops], [c[1] for c in crops])
         if (step + 1) % p.epoch_steps == 0 or step + 1 == steps:
-            scores = validate(trainer.model, val_set, trainer.device)
+            scores = validate(trainer.model, val_set, trainer.device) if val_set else {}
             history.append(
                 {
                     "round": round_,
@@ -318,13 +343,6 @@ def fit_round(
                 }
             )
             save(step + 1)
-    last = history[-1]
-    return {
-        "frames": len(train_set),
-        "held_out": len(val_set),
-        "val_mask_iou": last["val_mask_iou"],
-        "val_box_ap50": last["val_box_ap50"],
-    }
 
 
 def run(ctx: Context) -> None:
@@ -333,6 +351,14 @@ def run(ctx: Context) -> None:
         info = {"method": "classical", "model": "classical"}
         (ctx.out / training.MODEL_FILE).write_text(json.dumps(info, indent=1))
         return
+    from stages.pretrain import pretrained_segmenter
+
+    pretrained = pretrained_segmenter(ctx.inputs["pretrained"], params.model_config(), ctx.stage)
+    if pretrained is not None and params.weights:
+        raise ConfigError(
+            f"train-segmenter.weights = {params.weights!r} and pretrain.enabled: round 0 starts "
+            "from one of them; unset train-segmenter.weights or set pretrain.enabled: false"
+        )
     info = training.train_annotated(
         ctx,
         artifact="segmenter",
@@ -340,6 +366,7 @@ def run(ctx: Context) -> None:
         what="segmenter",
         new_trainer=lambda: Trainer(params, ctx.device, params.steps),
         fit_round=fit_round,
+        pretrained=pretrained,
     )
     info = {"method": "maskrcnn", **info}
     (ctx.out / training.MODEL_FILE).write_text(json.dumps(info, indent=1))
@@ -351,7 +378,7 @@ def run(ctx: Context) -> None:
 STAGE = Stage(
     name="train-segmenter",
     run=run,
-    inputs=("labels", "frames"),
+    inputs=("labels", "frames", "pretrained"),
     outputs=("segmenter",),
     params=Params,
     code=("stages.segmentation.model", "stages.training"),

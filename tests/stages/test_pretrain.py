@@ -116,3 +116,117 @@ def test_train_keypoints_refuses_a_weights_file_beside_pretraining(tmp_path):
     ctx = Context("train-keypoints", params, {"pretrained": folder}, {}, "cpu", 0)
     with pytest.raises(ConfigError, match=r"train-keypoints\.weights = 'mine\.pt' and pretrain"):
         kp.run(ctx)
+
+
+# --- the segmenter ----------------------------------------------------------------------------
+def _pretrained_segmenter_folder(folder: Path, backbone: str, input_size: int) -> Path:
+    from stages.segmentation import train as seg
+    from stages.segmentation.model import SegmenterConfig
+
+    folder.mkdir()
+    (folder / pretrain.INFO_FILE).write_text(json.dumps({"enabled": True}))
+    config = asdict(SegmenterConfig(backbone=backbone, input_size=input_size))
+    torch.save({"format": seg.FORMAT, "config": config}, folder / pretrain.SEGMENTER_FILE)
+    return folder
+
+
+def test_a_segmenter_pretrained_at_another_input_size_or_backbone_is_refused(tmp_path):
+    from stages.segmentation.model import SegmenterConfig
+
+    folder = _pretrained_segmenter_folder(tmp_path / "pretrained", "resnet18", 192)
+    for wanted in (SegmenterConfig("resnet18", 512), SegmenterConfig("resnet50", 192)):
+        with pytest.raises(InputError) as info:
+            pretrain.pretrained_segmenter(folder, wanted, "train-segmenter")
+        message = str(info.value)
+        assert "segmenter.pt" in message and "\n" not in message
+        assert "as resnet18 at input_size 192 (pretrain.segmenter_backbone" in message
+        has = f"train-segmenter has backbone {wanted.backbone}, input_size {wanted.input_size}"
+        assert has in message
+    # any other model field: check_config's line names it
+    with pytest.raises(InputError, match=r"mask_head \(checkpoint 128, requested 64\)"):
+        pretrain.pretrained_segmenter(
+            folder, SegmenterConfig("resnet18", 192, mask_head=64), "train-segmenter"
+        )
+    same = SegmenterConfig("resnet18", 192)
+    found = pretrain.pretrained_segmenter(folder, same, "train-segmenter")
+    assert found == folder / pretrain.SEGMENTER_FILE
+    off = tmp_path / "off"
+    off.mkdir()
+    (off / pretrain.INFO_FILE).write_text(json.dumps({"enabled": False}))
+    assert pretrain.pretrained_segmenter(off, same, "train-segmenter") is None
+
+
+def test_train_segmenter_refuses_a_weights_file_beside_pretraining(tmp_path):
+    from pipeline.stage import Context
+    from stages.segmentation import train as seg
+
+    folder = _pretrained_segmenter_folder(tmp_path / "pretrained", "resnet18", 192)
+    params = seg.Params(backbone="resnet18", input_size=192, crop=128, weights="mine.pt")
+    ctx = Context("train-segmenter", params, {"pretrained": folder}, {}, "cpu", 0)
+    with pytest.raises(ConfigError, match=r"train-segmenter\.weights = 'mine\.pt' and pretrain"):
+        seg.run(ctx)
+
+
+def test_the_segmenter_settings_are_checked_as_the_pretrain_sections():
+    with pytest.raises(ValueError, match=r"pretrain\.segmenter_crop must be in \[32, segmen"):
+        pretrain.Params(segmenter_input_size=192, segmenter_crop=384)
+    with pytest.raises(ValueError, match=r"pretrain\.segmenter_\*: input_size must be at least"):
+        pretrain.Params(segmenter_input_size=48, segmenter_crop=40)
+    stages = registry.load("stages.registry")
+    for field in ("segmenter_steps", "segmenter_frames"):
+        sets = ("pretrain.enabled=true", f"pretrain.{field}=0")
+        with pytest.raises(ConfigError, match=rf"pretrain\.{field} = 0: a pretraining budget"):
+            load_config(stages.param_types(), sets=sets)
+
+
+def test_the_segmenter_learns_the_truths_masks_at_the_target_frames_scale():
+    from stages.skeleton import body_mask
+
+    look = TargetLook(60.0, 120.0, 4.0, 1.0, 1.0)
+    samples = render_samples(look, None, 2, 6, seed=0)
+    examples = pretrain.rendered_masks(samples, 192, 0.5, 4, "sim")
+    assert len(examples) == 4 and {e.video for e in examples} == {"sim_0000", "sim_0001"}
+    for ex in examples:
+        i, t = int(ex.video[-4:]), ex.source_frame
+        images, keypoints, _ = samples[i]
+        # the exact truth, and the frame at half its size whatever the detector's input size
+        assert np.array_equal(ex.full_mask, body_mask(keypoints[t], *images.shape[1:]))
+        assert ex.factor == 0.5 and ex.image.shape == tuple(round(s / 2) for s in images.shape[1:])
+        assert ex.mask.sum() == pytest.approx(ex.full_mask.sum() / 4, rel=0.15)
+        assert ex.image[ex.mask].mean() > np.median(ex.image) + 20 / 255  # on the larva
+    # the factor is the target frames' (the median over videos), not the renders' own
+    targets = {"a": [np.zeros((384, 384), np.uint8)], "b": [np.zeros((1000, 500), np.uint8)]}
+    assert pretrain.target_factor(targets, 192) == pytest.approx((0.5 + 0.192) / 2)
+    assert pretrain.target_factor({"a": [np.zeros((100, 80), np.uint8)]}, 192) == 1.0
+
+
+def test_the_pretrained_segmenter_is_seeded_on_its_own(tmp_path):
+    """The same seed gives the same segmenter whatever ran before it in the process (the
+    keypoint model's pretraining), and its checkpoint is what train-segmenter starts from."""
+    from pipeline.stage import Context
+    from stages.segmentation.model import SegmenterConfig
+
+    look = TargetLook(40.0, 120.0, 4.0, 1.0, 1.0)
+    samples = render_samples(look, Ranges(), 2, 4, seed=0)
+    params = pretrain.Params(
+        enabled=True, segmenter_backbone="resnet18", segmenter_input_size=64, segmenter_crop=48,
+        segmenter_steps=2, segmenter_batch_size=2, segmenter_frames=4, val_frames=2,
+        epoch_steps=2,
+    )  # fmt: skip
+    states = []
+    for before in (1, 2):
+        out = tmp_path / f"run{before}"
+        out.mkdir()
+        torch.manual_seed(before)
+        ctx = Context("pretrain", params, {}, {"pretrained": out}, "cpu", seed=7)
+        figures = pretrain.pretrain_segmenter(ctx, params, samples, samples[:1], 0.4)
+        assert figures["frames"] == 4 and figures["held_out"] == 2 and figures["steps"] == 2
+        assert 0 <= figures["val_mask_iou_sim"] <= 1
+        (out / pretrain.INFO_FILE).write_text(json.dumps({"enabled": True}))
+        wanted = SegmenterConfig(backbone="resnet18", input_size=64)
+        path = pretrain.pretrained_segmenter(out, wanted, "train-segmenter")
+        ckpt = torch.load(path, weights_only=True)
+        assert ckpt["round"] == -1 and ckpt["step"] == 2 and len(ckpt["history"]) == 1
+        assert {"optimizer", "scheduler", "rng"} <= set(ckpt)  # resumable
+        states.append(ckpt["model"])
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
