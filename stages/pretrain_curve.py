@@ -145,7 +145,7 @@ def run(ctx: Context) -> None:
                 )  # fmt: skip
             result = score_crops(
                 trainer.model, trainer.cfg, ctx.inputs["crops"], ctx.inputs["truth"], held_out,
-                ctx.device,
+                ctx.device, params.cpu_precision,
             )  # fmt: skip
             key = "nmpjpe" if pretrained else "nmpjpe_baseline"
             ctx.metric(f"pretrain.{key}.annotated_{count}", result["nmpjpe"])

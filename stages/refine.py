@@ -249,7 +249,13 @@ def run_baseline(ctx: Context) -> None:
     )
     held_out = [v for v in videos_of(ctx.inputs["crops"]) if v in p.holdout_videos] or videos
     result = score_crops(
-        trainer.model, trainer.cfg, ctx.inputs["crops"], ctx.inputs["truth"], held_out, ctx.device
+        trainer.model,
+        trainer.cfg,
+        ctx.inputs["crops"],
+        ctx.inputs["truth"],
+        held_out,
+        ctx.device,
+        params.cpu_precision,
     )
     scores = {
         "frames_random": len(rows),

@@ -20,7 +20,7 @@ import pandas as pd
 
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
-from stages import posetable
+from stages import posetable, training
 from stages.keypoints.train import load_model, predict
 from stages.sample import clip_frames
 from stages.segmentation.crop import AFFINE, read_crops, to_frame
@@ -30,14 +30,19 @@ from stages.segmentation.crop import AFFINE, read_crops, to_frame
 class Params:
     batch_size: int = 64
     flip_test: bool = True  # average with the mirrored crop: better, twice the work
+    # On the CPU, "bf16" runs the keypoint model under bfloat16 autocast (training.cpu_autocast:
+    # 2.7x faster on AMX, the demo's NMPJPE 0.00747 either way); "fp32" is plain float32.
+    cpu_precision: str = "fp32"
 
     def __post_init__(self):
         if self.batch_size < 1:
             raise ValueError(f"estimate.batch_size must be at least 1, got {self.batch_size}")
+        training.check_cpu_precision(self.cpu_precision, "estimate")
 
 
 def run(ctx: Context) -> None:
     params: Params = ctx.params
+    training.warn_cpu_precision(ctx, params.cpu_precision)
     model, cfg = load_model(ctx.inputs["keypoint_model"], ctx.device)
     crops, table, meta = read_crops(ctx.inputs["crops"])
     if tuple(meta["size"]) != tuple(cfg.crop_size):
@@ -54,7 +59,9 @@ def run(ctx: Context) -> None:
     for start in ctx.progress(range(0, len(index), params.batch_size), desc="batches"):
         rows = index[start : start + params.batch_size]
         batch = crops[rows].astype(np.float32) / 255.0
-        points, c = predict(model, batch, cfg, ctx.device, len(rows), params.flip_test)
+        points, c = predict(
+            model, batch, cfg, ctx.device, len(rows), params.flip_test, params.cpu_precision
+        )
         for i, row in enumerate(rows):
             affine = table.loc[row, AFFINE].to_numpy(np.float64).reshape(2, 3)
             keypoints[row] = to_frame(points[i], affine)

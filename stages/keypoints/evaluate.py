@@ -72,7 +72,9 @@ def pose_errors(estimate: np.ndarray, reference: np.ndarray) -> dict:
     }
 
 
-def score_crops(model, cfg, crops_root: Path, truth_root: Path, videos, device) -> dict:
+def score_crops(
+    model, cfg, crops_root: Path, truth_root: Path, videos, device, cpu_precision: str = "fp32"
+) -> dict:
     """pose_errors of `model` on every segmented crop of `videos` (the crop stage's, from the
     segmenter's masks: what `estimate` sees), with the flip test, against the simulator's
     truth: how the demo scores a keypoint model that never made a `poses` artifact."""
@@ -86,7 +88,7 @@ def score_crops(model, cfg, crops_root: Path, truth_root: Path, videos, device) 
         truth = load_truth(Path(truth_root) / video)
         ok = np.flatnonzero((table["status"] == "ok").to_numpy())
         batch = crops[ok].astype(np.float32) / 255.0
-        points, _ = predict(model, batch, cfg, device, flip_test=True)
+        points, _ = predict(model, batch, cfg, device, flip_test=True, cpu_precision=cpu_precision)
         for i, row in enumerate(ok):
             affine = table.loc[row, AFFINE].to_numpy(np.float64).reshape(2, 3)
             estimate.append(to_frame(points[i], affine))

@@ -64,13 +64,17 @@ class Params(KeypointConfig):
     scale_jitter: float = 0.15
     shift_jitter: float = 0.06  # of the crop's size
     val_fraction: float = 0.15
-    amp: bool = True
+    amp: bool = True  # mixed precision on CUDA
+    # On the CPU, "bf16" trains under bfloat16 autocast (training.cpu_autocast: 1.7x faster a
+    # step on AMX); "fp32" is plain float32.
+    cpu_precision: str = "fp32"
     weights: str | None = None
     resume: str | None = None
 
     def __post_init__(self):
         super().__post_init__()
         training.check_round_settings(self, "train-keypoints")
+        training.check_cpu_precision(self.cpu_precision, "train-keypoints")
 
     def model_config(self) -> KeypointConfig:
         return KeypointConfig(**{f.name: getattr(self, f.name) for f in fields(KeypointConfig)})
@@ -192,7 +196,9 @@ class Trainer:
             self.model.parameters(), lr=params.lr, weight_decay=params.weight_decay
         )
         self.reset_schedule(total_steps)
-        self.autocast, self.scaler = training.autocast(self.device, params.amp)
+        self.autocast, self.scaler = training.autocast(
+            self.device, params.amp, params.cpu_precision
+        )
 
     def reset_schedule(self, total_steps: int) -> None:
         for group in self.opt.param_groups:
@@ -256,17 +262,24 @@ def predict(
     device,
     batch: int = 64,
     flip_test: bool = False,
+    cpu_precision: str = "fp32",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Keypoints (n, 22, 2) in crop px and confidences (n, 22) of crops (n, h, w) in [0, 1].
 
-    With `flip_test`, the mirrored crop's heatmaps (sides swapped back) are averaged in."""
+    With `flip_test`, the mirrored crop's heatmaps (sides swapped back) are averaged in. The
+    network runs at `cpu_precision` on the CPU (training.cpu_autocast); the heatmaps are
+    decoded in float32."""
     model.eval()
     points, conf = [], []
+    precision = training.cpu_autocast(device, cpu_precision)
     for start in range(0, len(crops), batch):
         x = torch.from_numpy(np.ascontiguousarray(crops[start : start + batch])[:, None]).to(device)
-        heat = probabilities(model(x).float())
+        with precision:
+            logits = model(x)
+            mirrored_logits = model(torch.flip(x, dims=[-1])) if flip_test else None
+        heat = probabilities(logits.float())
         if flip_test:
-            mirrored = probabilities(model(torch.flip(x, dims=[-1])).float())
+            mirrored = probabilities(mirrored_logits.float())
             # Mirrored heatmap cell u stands for crop pixel (w - 1) - pixel(u): flip back, and
             # swap the two sides' channels.
             heat = 0.5 * (heat + torch.flip(mirrored, dims=[-1])[:, torch.from_numpy(MIRROR)])
@@ -291,7 +304,13 @@ def validate(trainer: Trainer, examples: list[Example]) -> float:
     """Mean NMPJPE of the held-out annotated frames, in frame pixels."""
     cfg = trainer.cfg
     crops = np.stack([warp(e.image, e.affine, cfg.crop_size) for e in examples]) / 255.0
-    points, _ = predict(trainer.model, crops.astype(np.float32), cfg, trainer.device)
+    points, _ = predict(
+        trainer.model,
+        crops.astype(np.float32),
+        cfg,
+        trainer.device,
+        cpu_precision=trainer.params.cpu_precision,
+    )
     frame_points = np.stack([to_frame(p, e.affine) for p, e in zip(points, examples, strict=True)])
     reference = np.stack([e.keypoints for e in examples])
     trainer.model.train()
@@ -375,6 +394,7 @@ def run(ctx: Context) -> None:
     from stages.pretrain import pretrained_weights
 
     params: Params = ctx.params
+    training.warn_cpu_precision(ctx, params.cpu_precision)
     pretrained = pretrained_weights(ctx.inputs["pretrained"], params.model_config(), ctx.stage)
     if pretrained is not None and params.weights:
         raise ConfigError(

@@ -15,6 +15,11 @@ simulate:
 sample:
   holdout_videos: &test [larva_03]
 
+# bfloat16 on the CPU (`cpu_precision: bf16`, training.cpu_autocast) for the vision models:
+# training and inference: on this machine's AMX 1.5-2.8x faster, the figures unchanged (the
+# same trained models scored both ways: mask IoU 0.9333 / 0.9331, NMPJPE 0.00747 / 0.00747).
+# A CPU without native bfloat16 runs them in float32, with a warning.
+
 # Mask R-CNN at demo size: a ResNet-18 FPN that sees frames reduced to 192 px (the larva is
 # then ~48 px long) and trains on 128 px crops; 300 steps reach a mask IoU of ~0.90 on the
 # test larva. Later rounds keep round 0's segmenter (refine_steps 0): re-segmenting every kept
@@ -28,12 +33,14 @@ train-segmenter:
   steps: 300
   refine_steps: 0
   epoch_steps: 100
+  cpu_precision: bf16
 
 # A 300-step detector's scores sit lower than a fully trained one's: at 0.5, 2 of the test
 # larva's 416 frames (in view and sharp) went missing; one larva per dish, so the best
 # detection near where the larva was is taken down to 0.3.
 segment:
   score_threshold: 0.3
+  cpu_precision: bf16
 
 # 2:1 crops at half the paper's size: the larva is ~96 px long in the frame, ~98 px in the crop
 crop:
@@ -46,6 +53,10 @@ train-keypoints:
   steps: 600
   refine_steps: 200
   epoch_steps: 200
+  cpu_precision: bf16
+
+estimate:
+  cpu_precision: bf16
 
 # Two refinement rounds of 15 frames each: at most 5 % of kept frames ever annotated
 outliers:

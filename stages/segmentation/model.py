@@ -33,7 +33,7 @@ from torch import nn
 
 from pipeline.errors import InputError
 from stages.segmentation.mask import FrameMask
-from stages.training import read_torch_file
+from stages.training import cpu_autocast, read_torch_file
 
 #: Gray level statistics of GCaMP frames (a dark field, a bright larva): the input normalization.
 IMAGE_MEAN = 0.05
@@ -192,19 +192,31 @@ def paste_mask(probability: np.ndarray, box: np.ndarray, size: tuple[int, int]) 
 
 
 @torch.inference_mode()
-def detect(model: nn.Module, reduced: list[np.ndarray], full_sizes: list[tuple[int, int]], device):
+def detect(
+    model: nn.Module,
+    reduced: list[np.ndarray],
+    full_sizes: list[tuple[int, int]],
+    device,
+    cpu_precision: str = "fp32",
+):
     """Detections of reduced frames, mapped to their full sizes: torchvision's detection dicts
     (boxes, scores, masks) with boxes in full-resolution pixels and `masks` the mask head's
     (n, 1, m, m) probabilities over their boxes; `detection_mask` pastes one into the frame
     (only the detection a caller keeps: at 2000 x 2000 pasting all of them cost most of the
-    time)."""
+    time). The network runs at `cpu_precision` on the CPU (training.cpu_autocast); the
+    detections come back in float32 (box decoding adds the bfloat16 deltas to float32
+    anchors, so boxes keep float32's resolution)."""
     from torchvision.models.detection.transform import resize_boxes
 
     images, _ = model.transform([as_input(r, device) for r in reduced])
-    features = model.backbone(images.tensors)
-    proposals, _ = model.rpn(images, features)
-    detections, _ = model.roi_heads(features, proposals, images.image_sizes)
+    with cpu_autocast(device, cpu_precision):
+        features = model.backbone(images.tensors)
+        proposals, _ = model.rpn(images, features)
+        detections, _ = model.roi_heads(features, proposals, images.image_sizes)
     for det, small, full in zip(detections, images.image_sizes, full_sizes, strict=True):
+        for key, value in det.items():
+            if value.is_floating_point():
+                det[key] = value.float()
         det["boxes"] = resize_boxes(det["boxes"], small, full)
     return detections
 

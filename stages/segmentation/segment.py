@@ -34,6 +34,7 @@ from stages.sample import clip_frames
 from stages.segmentation.classical import classical_segment, refined_mask
 from stages.segmentation.mask import FrameMask
 from stages.segmentation.model import detect, detection_mask, reduce, reduce_factor
+from stages.training import check_cpu_precision, warn_cpu_precision
 
 SEGMENTS_FILE, META_FILE, MASKS = "segments.csv", "segment.json", "masks"
 COLUMNS = [
@@ -62,10 +63,14 @@ class Params:
     # the mask head's mask (0: the mask head's mask as it is). On the demo's test larva: mask
     # IoU 0.88 as the mask head draws it, 0.94 redrawn (stages/segmentation/classical.py).
     refine_margin: float = 2.0
+    # On the CPU, "bf16" runs Mask R-CNN under bfloat16 autocast (training.cpu_autocast: 2.1x
+    # faster on AMX, the demo's mask IoU 0.9333 -> 0.9331); "fp32" is plain float32.
+    cpu_precision: str = "fp32"
 
     def __post_init__(self):
         if self.batch_size < 1:
             raise ValueError(f"segment.batch_size must be at least 1, got {self.batch_size}")
+        check_cpu_precision(self.cpu_precision, "segment")
         if self.refine_margin < 0:
             raise ValueError(f"segment.refine_margin must be >= 0, got {self.refine_margin}")
         if not 0 <= self.score_threshold < 1:
@@ -86,21 +91,34 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> float:
 class MaskRCNNSegmenter:
     """A trained Mask R-CNN run on reduced frames in batches; masks back at full resolution."""
 
-    def __init__(self, model, cfg, device: str, score_threshold: float, refine_margin: float = 0.0):
+    def __init__(
+        self,
+        model,
+        cfg,
+        device: str,
+        score_threshold: float,
+        refine_margin: float = 0.0,
+        cpu_precision: str = "fp32",
+    ):
         self.model, self.cfg = model, cfg
         self.device, self.threshold = device, score_threshold
-        self.refine_margin = refine_margin
+        self.refine_margin, self.cpu_precision = refine_margin, cpu_precision
         self.last: tuple[np.ndarray, float] | None = None  # the larva's centre and length
 
     @classmethod
     def load(
-        cls, checkpoint: Path, device: str, score_threshold: float, refine_margin: float = 0.0
+        cls,
+        checkpoint: Path,
+        device: str,
+        score_threshold: float,
+        refine_margin: float = 0.0,
+        cpu_precision: str = "fp32",
     ) -> MaskRCNNSegmenter:
         """The segmenter of a train-segmenter checkpoint."""
         from stages.segmentation.train import load_model
 
         model, cfg = load_model(checkpoint, device)
-        return cls(model, cfg, device, score_threshold, refine_margin)
+        return cls(model, cfg, device, score_threshold, refine_margin, cpu_precision)
 
     def reset(self) -> None:
         """Forget the larva of the frames before (a new video starts)."""
@@ -113,7 +131,8 @@ class MaskRCNNSegmenter:
         in a third of a second, and a food clump the detector also likes stays where it is);
         the best-scoring one when none is near (the first frame, or after the larva was lost)."""
         reduced = [reduce(image, self.cfg.input_size)[0] for image in images]
-        outputs = detect(self.model, reduced, [i.shape[:2] for i in images], self.device)
+        sizes = [i.shape[:2] for i in images]
+        outputs = detect(self.model, reduced, sizes, self.device, self.cpu_precision)
         results = []
         for image, out in zip(images, outputs, strict=True):
             scores = out["scores"].cpu().numpy()
@@ -171,7 +190,11 @@ def load_segmenter(folder: Path, device: str, params: Params):
     if info["method"] == "classical":
         return ClassicalSegmenter(), info
     segmenter = MaskRCNNSegmenter.load(
-        folder / CHECKPOINT, device, params.score_threshold, params.refine_margin
+        folder / CHECKPOINT,
+        device,
+        params.score_threshold,
+        params.refine_margin,
+        params.cpu_precision,
     )
     return segmenter, info
 
@@ -269,6 +292,7 @@ def read_mask(folder: Path, row, shape: tuple[int, int]) -> np.ndarray | None:
 
 def run(ctx: Context) -> None:
     params: Params = ctx.params
+    warn_cpu_precision(ctx, params.cpu_precision)
     segmenter, info = load_segmenter(ctx.inputs["segmenter"], ctx.device, params)
     started = time.perf_counter()
     table = segment_video(

@@ -70,12 +70,16 @@ class Params(SegmenterConfig):
     weight_decay: float = 1e-4
     val_fraction: float = 0.15  # annotated frames held out for validation
     amp: bool = True  # mixed precision on CUDA
+    # On the CPU, "bf16" trains under bfloat16 autocast (training.cpu_autocast: 1.5x faster a
+    # step on AMX); "fp32" is plain float32.
+    cpu_precision: str = "fp32"
     weights: str | None = None  # a local weights file to start round 0 from (never downloaded)
     resume: str | None = None  # a checkpoint.pt to continue (same config)
 
     def __post_init__(self):
         super().__post_init__()
         training.check_round_settings(self, "train-segmenter", counts=("negative_every",))
+        training.check_cpu_precision(self.cpu_precision, "train-segmenter")
         if not 32 <= self.crop <= self.input_size:
             raise ValueError(f"train-segmenter.crop must be in [32, input_size], got {self.crop}")
 
@@ -184,12 +188,14 @@ def target_of(mask: np.ndarray) -> dict:
 
 # --- validation ---------------------------------------------------------------------------
 @torch.inference_mode()
-def validate(model, examples: list[Example], device: torch.device) -> dict[str, float]:
+def validate(
+    model, examples: list[Example], device: torch.device, cpu_precision: str = "fp32"
+) -> dict[str, float]:
     """Mask IoU of the best detection (0 when none) and box AP50 over the held-out frames."""
     model.eval()
     ious, detections = [], []
     for ex in examples:
-        out = detect(model, [ex.image], [ex.full_mask.shape], device)[0]
+        out = detect(model, [ex.image], [ex.full_mask.shape], device, cpu_precision)[0]
         ys, xs = np.nonzero(ex.full_mask)
         truth_box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
         scores = out["scores"].cpu().numpy()
@@ -236,7 +242,9 @@ class Trainer:
             self.model.parameters(), lr=params.lr, weight_decay=params.weight_decay
         )
         self.reset_schedule(total_steps)
-        self.autocast, self.scaler = training.autocast(self.device, params.amp)
+        self.autocast, self.scaler = training.autocast(
+            self.device, params.amp, params.cpu_precision
+        )
 
     def reset_schedule(self, total_steps: int) -> None:
         """One cycle per round: warm up over the first tenth, then cosine down."""
@@ -307,7 +315,7 @@ def fit_round(
         crops = [augment(train_set[i]) for i in picks]
         losses = trainer.step([c[0] for c in crops], [c[1] for c in crops])
         if (step + 1) % p.epoch_steps == 0 or step + 1 == steps:
-            scores = validate(trainer.model, val_set, trainer.device)
+            scores = validate(trainer.model, val_set, trainer.device, p.cpu_precision)
             history.append(
                 {
                     "round": round_,
@@ -329,6 +337,7 @@ def fit_round(
 
 def run(ctx: Context) -> None:
     params: Params = ctx.params
+    training.warn_cpu_precision(ctx, params.cpu_precision)
     if params.method == "classical":
         info = {"method": "classical", "model": "classical"}
         (ctx.out / training.MODEL_FILE).write_text(json.dumps(info, indent=1))

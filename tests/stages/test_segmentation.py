@@ -310,7 +310,7 @@ def test_the_larva_is_followed_from_frame_to_frame_not_a_brighter_clump(monkeypa
 
     seen = []
 
-    def fake_detect(model, reduced, sizes, device):
+    def fake_detect(model, reduced, sizes, device, cpu_precision):
         out = []
         for _ in reduced:  # the very first frame: the larva scores higher; then the clump does
             scores = [0.9, 0.6] if not seen else [0.6, 0.9]
