@@ -300,3 +300,95 @@ def test_round_settings_are_checked_and_named(stage, bad, message):
     with pytest.raises(ValueError, match=message):
         params(**bad)
     assert params(refine_steps=0).refine_steps == 0  # later rounds keep round 0's model
+
+
+# --- bfloat16 on the CPU --------------------------------------------------------------------
+native_bf16 = pytest.mark.skipif(
+    not training.cpu_bf16_native(), reason="this CPU has no native bfloat16"
+)
+
+
+@pytest.mark.parametrize("section", ["train-keypoints", "train-segmenter", "segment", "estimate"])
+def test_cpu_precision_is_checked_and_named(section):
+    from stages.keypoints.estimate import Params as EstimateParams
+    from stages.keypoints.train import Params as KeypointParams
+    from stages.segmentation.segment import Params as SegmentParams
+    from stages.segmentation.train import Params as SegmenterParams
+
+    params = {
+        "train-keypoints": KeypointParams,
+        "train-segmenter": SegmenterParams,
+        "segment": SegmentParams,
+        "estimate": EstimateParams,
+    }[section]
+    with pytest.raises(
+        ValueError, match=f"{section}.cpu_precision must be 'fp32' or 'bf16', got 'fp16'"
+    ):
+        params(cpu_precision="fp16")
+    assert params(cpu_precision="bf16").cpu_precision == "bf16"
+
+
+@native_bf16
+def test_bf16_runs_convolutions_in_bfloat16_and_fp32_does_not():
+    conv = nn.Conv2d(1, 4, 3)
+    x = torch.rand(2, 1, 8, 8)
+    with training.cpu_autocast("cpu", "bf16"):
+        assert conv(x).dtype == torch.bfloat16
+    with training.cpu_autocast("cpu", "fp32"):
+        assert conv(x).dtype == torch.float32
+    context, scaler = training.autocast(torch.device("cpu"), amp=True, cpu_precision="bf16")
+    with context:
+        assert conv(x).dtype == torch.bfloat16
+    assert not scaler.is_enabled()  # bfloat16 has float32's range: no loss scaling
+
+
+def test_without_native_bf16_it_runs_float32_and_the_stage_says_so(monkeypatch):
+    monkeypatch.setattr(training, "cpu_bf16_native", lambda: False)
+    conv = nn.Conv2d(1, 4, 3)
+    with training.cpu_autocast("cpu", "bf16"):
+        assert conv(torch.rand(1, 1, 8, 8)).dtype == torch.float32
+    warnings = []
+
+    @dataclass
+    class FakeContext:
+        device: str = "cpu"
+        stage: str = "estimate"
+
+        def warn(self, message):
+            warnings.append(message)
+
+    training.warn_cpu_precision(FakeContext(), "bf16")
+    training.warn_cpu_precision(FakeContext(), "fp32")
+    training.warn_cpu_precision(FakeContext(device="cuda"), "bf16")
+    assert warnings == [
+        "estimate.cpu_precision bf16: this CPU has no native bfloat16 (AVX512-BF16 or AMX), "
+        "where it would be emulated and slower; running in float32"
+    ]
+
+
+@native_bf16
+def test_keypoints_and_detections_in_bf16_come_back_float32_and_close_to_fp32():
+    from stages.keypoints.model import HeatmapNet, KeypointConfig
+    from stages.keypoints.train import predict
+    from stages.segmentation.model import SegmenterConfig, build_maskrcnn, detect
+
+    torch.manual_seed(0)
+    cfg = KeypointConfig(backbone="hrnet_w18_small", crop_size=(64, 32), heatmap_stride=2)
+    model = HeatmapNet(cfg).eval()
+    crops = np.random.default_rng(0).random((3, 64, 32), dtype=np.float32)
+    points, conf = predict(model, crops, cfg, "cpu", flip_test=True, cpu_precision="bf16")
+    assert points.dtype == conf.dtype == np.float32 and np.isfinite(points).all()
+    x = torch.from_numpy(crops[:, None])
+    with torch.inference_mode():
+        logits32 = model(x)
+        with training.cpu_autocast("cpu", "bf16"):
+            logits16 = model(x).float()
+    # bfloat16 keeps 8 bits of mantissa: the heatmaps agree to about a percent of their spread
+    assert (logits16 - logits32).abs().mean() < 0.02 * logits32.std()
+
+    detector = build_maskrcnn(SegmenterConfig(backbone="resnet18", input_size=64)).eval()
+    frame = np.zeros((64, 64), np.float32)
+    frame[20:30, 10:50] = 0.9
+    with torch.inference_mode():
+        (out,) = detect(detector, [frame], [(128, 128)], "cpu", "bf16")
+    assert all(v.dtype in (torch.float32, torch.int64) for v in out.values())
