@@ -257,8 +257,10 @@ class Runner:
         #: (self.held) did not run, and that is not a failure
         self.waiting: dict[str, str] = {}
         self.held: set[str] = set()
-        #: after run(): the jobs that ran and finished ("segment[larva_00]", "windows", ...)
+        #: after run(): the jobs that ran and finished ("segment[larva_00]", "windows", ...),
+        #: and those found up to date (their outputs reused)
         self.ran: list[str] = []
+        self.reused: list[str] = []
 
     # -- where artifacts are -----------------------------------------------------------
     def artifact(self, name: str) -> Path:
@@ -419,6 +421,8 @@ class Runner:
                 return "failed"
             if state.status != "up to date" or force:
                 todo.append(self._job(stage, item, key))
+            else:
+                self.reused.append(f"{stage.name}[{item}]" if item else stage.name)
         if not todo:
             self.echo(f"= {stage.name}: up to date" + _count(states))
             return "done"

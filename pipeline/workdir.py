@@ -63,10 +63,12 @@ class Workdir:
             return {}
         return figures if isinstance(figures, dict) else {}
 
-    def record_figures(self, figures: dict[str, float]) -> None:
-        """Add run-level figures; metrics.json takes them in at its next collection."""
+    def record_figures(self, figures: dict[str, float], drop: tuple[str, ...] = ()) -> None:
+        """Add run-level figures (and take away those named in `drop`); metrics.json takes
+        them in at its next collection."""
         self.engine_dir.mkdir(parents=True, exist_ok=True)
-        merged = self.run_figures() | {name: float(value) for name, value in figures.items()}
+        kept = {name: value for name, value in self.run_figures().items() if name not in drop}
+        merged = kept | {name: float(value) for name, value in figures.items()}
         write_json_atomic(self.run_figures_file, merged)
 
     # -- guarding the folder -----------------------------------------------------------

@@ -68,8 +68,9 @@ def _refine(args: argparse.Namespace) -> int:
     return refine_rounds(args)[0]
 
 
-def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str]]:
-    """`dlpose refine`: its exit code, and the jobs its passes ran."""
+def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
+    """`dlpose refine`: its exit code, the jobs its passes ran, and those they found up to
+    date."""
     from pipeline import dag, registry
     from pipeline.cli import resolve_config, run_pipeline
     from stages.annotate import simulate_round, status_lines
@@ -81,31 +82,33 @@ def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str]]:
     root = config.inputs["annotations"]
     truth = Path(args.workdir) / "truth"
     ran: list[str] = []
+    reused: list[str] = []
     for _ in range(1000):  # each pass either annotates a round or ends the loop
         waiting = _pending(root)
         if waiting is not None:
             if args.annotator == "person":
                 print("\n".join(status_lines(root)))
                 print(f"annotate {waiting.folder.name} in labelme, then run `dlpose refine` again")
-                return 0, ran
+                return 0, ran, reused
             if "truth" in config.inputs or not truth.is_dir():
                 raise DlposeError(f"{truth}: the simulated annotator needs the simulator's truth")
             written = simulate_round(waiting, truth, config.run.seed)
             print(f"{waiting.folder}: the simulated annotator annotated {written} frames")
         ok, runner = run_pipeline(args, reg, targets, jobs=args.jobs)
         ran += runner.ran
+        reused += runner.reused
         if not ok:
-            return 1, ran
+            return 1, ran, reused
         if _pending(root) is not None:
             continue
         if runner.waiting:
-            return 0, ran  # a stage waits for something a pass cannot make (it said what)
+            return 0, ran, reused  # a stage waits for something a pass cannot make (it said what)
         record = Path(args.workdir) / "next_round" / "next_round.json"
         finished = record.is_file() and not json.loads(record.read_text()).get("exported")
         if finished:
             print("refinement finished: " + json.loads(record.read_text()).get("why", ""))
             print("\n".join(status_lines(root)))
-            return 0, ran
+            return 0, ran, reused
     raise DlposeError("dlpose refine: no end after 1000 passes (a round keeps coming back)")
 
 

@@ -357,6 +357,8 @@ def test_killed_three_times_mid_stage_the_demo_completes_with_the_same_results(d
     figures = json.loads((work / "metrics.json").read_text())
     full = json.loads((reference / "metrics.json").read_text())
     assert 0 < figures["demo.jobs_run"] < full["demo.jobs_run"]
+    # and it is no full run: the simulation it was given, and the killed runs' jobs, reused
+    assert "demo.wall_s" not in figures and figures["demo.jobs_reused"] > 0
 
 
 def test_one_param_changed_reruns_exactly_the_stages_downstream_of_it(demo_run, tmp_path, capsys):
@@ -380,3 +382,11 @@ def test_one_param_changed_reruns_exactly_the_stages_downstream_of_it(demo_run, 
         "train-path2pose",
         "windows",
     ]
+    # a run that reused outputs does not take the demo's time: it says what it did, and the
+    # full run's demo.wall_s stays
+    figures = json.loads((work / "metrics.json").read_text())
+    full = json.loads((reference / "metrics.json").read_text())
+    assert figures["demo.wall_s"] == full["demo.wall_s"] and "demo.partial_wall_s" not in full
+    assert figures["demo.jobs_run"] == len(ran) and figures["demo.jobs_reused"] > 30
+    assert figures["demo.partial_wall_s"] > 0
+    assert any(line.startswith(f"demo: {len(ran)} jobs in ") and "reused" in line for line in lines)

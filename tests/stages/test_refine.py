@@ -67,7 +67,7 @@ def test_a_finished_round_runs_one_pass_and_ends_where_export_queue_says(work, m
         record = work / "next_round" / "next_round.json"
         record.parent.mkdir(parents=True, exist_ok=True)
         record.write_text(json.dumps({"exported": False, "why": "max_rounds is 0"}))
-        return True, SimpleNamespace(waiting=[], ran=[])
+        return True, SimpleNamespace(waiting=[], ran=[], reused=[])
 
     assert refine_with(monkeypatch, work, one_pass) == 0
     assert len(passes) == 1 and "export-queue" in passes[0] and "ledger" in passes[0]
