@@ -8,9 +8,11 @@ demo preset's sizes and untrained weights: the cost of a forward pass does not d
 weights, and the score threshold is 0 so that every frame's best detection is pasted and
 cropped, as a trained model's is. Frames are the simulator's (mild nuisances) at 384 x 384, and
 the same frames scaled to 2000 x 2000 (the paper's size: the detector still sees 192 px, the
-mask and crop are made at full size). The classical segmenter on the same frames is the baseline
-run in the same process (`segment.speed_vs_classical`); torch uses the engine's threads (2
-here). Each timing is the best of REPEATS passes: the machine may be shared."""
+mask and crop are made at full size). Each figure in float32, and with `_bf16` in bfloat16
+(cpu_precision, the demo preset's) where the CPU computes it natively. The classical segmenter
+on the same frames is the baseline run in the same process (`segment.speed_vs_classical`);
+torch uses the engine's threads (2 here). Each timing is the best of REPEATS passes: the
+machine may be shared."""
 
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ import cv2
 import numpy as np
 import torch
 
+from stages import training
 from stages.keypoints.model import HeatmapNet, KeypointConfig
 from stages.keypoints.train import predict
 from stages.segmentation.crop import Params as CropParams
@@ -89,8 +92,10 @@ def benchmark() -> dict[str, float]:
     keypoints = HeatmapNet(DEMO_KEYPOINTS).eval()
     # the stage's segmenters; the best detection whatever its score, the edge redrawn
     margin = SegmentParams().refine_margin  # the demo's
-    maskrcnn = MaskRCNNSegmenter(detector, DEMO_SEGMENTER, "cpu", 0.0, margin)
     classical = ClassicalSegmenter()
+    # float32 (the default keys) and, where the CPU computes it natively, bfloat16 (the demo
+    # preset's cpu_precision: the `_bf16` keys)
+    precisions = [("fp32", "")] + ([("bf16", "_bf16")] if training.cpu_bf16_native() else [])
 
     frames = _frames(24)
     results = {}
@@ -100,28 +105,41 @@ def benchmark() -> dict[str, float]:
             folder.mkdir()
             scaled = [cv2.resize(f, (size, size), interpolation=cv2.INTER_LINEAR) for f in frames]
             paths = _stored(scaled, folder)
-            _segment_and_crop(paths[:BATCH], maskrcnn, DEMO_KEYPOINTS.crop_size)  # warm-up
-            # each timing is the best of REPEATS (the machine may be shared)
-            runs = [
-                _segment_and_crop(paths, maskrcnn, DEMO_KEYPOINTS.crop_size) for _ in range(REPEATS)
-            ]
-            crops, seconds = min(runs, key=lambda run: run[1])
-            results[f"segment.frames_per_s{suffix}"] = len(paths) / seconds
             classical_s = min(
                 _segment_and_crop(paths, classical, DEMO_KEYPOINTS.crop_size)[1]
                 for _ in range(REPEATS)
             )
-            results[f"segment.speed_vs_classical{suffix}"] = classical_s / seconds
-            if size == 384:
+            for precision, kind in precisions:
+                maskrcnn = MaskRCNNSegmenter(
+                    detector, DEMO_SEGMENTER, "cpu", 0.0, margin, precision
+                )
+                _segment_and_crop(paths[:BATCH], maskrcnn, DEMO_KEYPOINTS.crop_size)  # warm-up
+                # each timing is the best of REPEATS (the machine may be shared)
+                runs = [
+                    _segment_and_crop(paths, maskrcnn, DEMO_KEYPOINTS.crop_size)
+                    for _ in range(REPEATS)
+                ]
+                crops, seconds = min(runs, key=lambda run: run[1])
+                results[f"segment.frames_per_s{suffix}{kind}"] = len(paths) / seconds
+                results[f"segment.speed_vs_classical{suffix}{kind}"] = classical_s / seconds
+                if size != 384:
+                    continue
                 batch = np.stack(crops).astype(np.float32) / 255.0
-                predict(keypoints, batch[:8], DEMO_KEYPOINTS, "cpu", flip_test=True)  # warm-up
                 estimate_s = np.inf
-                for _ in range(REPEATS):
+                for repeat in range(REPEATS + 1):  # the first a warm-up
                     started = time.perf_counter()
-                    predict(keypoints, batch, DEMO_KEYPOINTS, "cpu", flip_test=True)
-                    estimate_s = min(estimate_s, time.perf_counter() - started)
-                results["keypoints.crops_per_s"] = len(batch) / estimate_s
-                results["pose.frames_per_s"] = len(paths) / (
+                    predict(
+                        keypoints,
+                        batch[:8] if repeat == 0 else batch,
+                        DEMO_KEYPOINTS,
+                        "cpu",
+                        flip_test=True,
+                        cpu_precision=precision,
+                    )
+                    if repeat:
+                        estimate_s = min(estimate_s, time.perf_counter() - started)
+                results[f"keypoints.crops_per_s{kind}"] = len(batch) / estimate_s
+                results[f"pose.frames_per_s{kind}"] = len(paths) / (
                     seconds + estimate_s * len(paths) / len(batch)
                 )
     return results
