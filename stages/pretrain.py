@@ -83,7 +83,8 @@ class Params(KeypointConfig):
     rotate_deg: float = 15.0
     scale_jitter: float = 0.15
     shift_jitter: float = 0.06
-    amp: bool = True
+    amp: bool = True  # mixed precision on CUDA
+    cpu_precision: str = "fp32"  # both models, as train-keypoints' and train-segmenter's
     look_frames: int = 20  # kept frames per target video the look is measured on
     # Domain randomization around the measured look (stages/simulation/domain.py's Ranges)
     size_range: tuple[float, float] = Ranges.size
@@ -113,6 +114,7 @@ class Params(KeypointConfig):
 
     def __post_init__(self):
         super().__post_init__()
+        training.check_cpu_precision(self.cpu_precision, "pretrain")
         if self.enabled:
             for name in ("steps", "frames", "segmenter_steps", "segmenter_frames"):
                 if getattr(self, name) < 1:
@@ -154,7 +156,7 @@ class Params(KeypointConfig):
         """train-keypoints' Params with this model and these training settings."""
         model = {f.name: getattr(self, f.name) for f in fields(KeypointConfig)}
         shared = ("steps", "epoch_steps", "batch_size", "lr", "weight_decay", "margin")
-        shared += ("rotate_deg", "scale_jitter", "shift_jitter", "amp")
+        shared += ("rotate_deg", "scale_jitter", "shift_jitter", "amp", "cpu_precision")
         return kp.Params(**model, **{name: getattr(self, name) for name in shared})
 
     def segmenter_params(self) -> seg.Params:
@@ -169,6 +171,7 @@ class Params(KeypointConfig):
             weight_decay=self.weight_decay,
             epoch_steps=self.epoch_steps,
             amp=self.amp,
+            cpu_precision=self.cpu_precision,
         )
 
 
@@ -364,6 +367,7 @@ def run(ctx: Context) -> None:
         (out / INFO_FILE).write_text(json.dumps({"enabled": False}, indent=1))
         return
     use_threads()  # at most $DLPOSE_TORCH_THREADS: minutes of training on a shared machine
+    training.warn_cpu_precision(ctx, p.cpu_precision)
     targets = target_frames(ctx.inputs["frames"], ctx.inputs["clips"], p.look_frames)
     look, report = estimate_look(targets, ctx.seed)
     report["videos"] = {Path(k).name: v for k, v in report["videos"].items()}

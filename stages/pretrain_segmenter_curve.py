@@ -54,6 +54,7 @@ class Params:
     # as the segment section's: a detection below this is no larva; the edge redrawn
     score_threshold: float = segment.Params.score_threshold
     refine_margin: float = segment.Params.refine_margin
+    cpu_precision: str = "fp32"  # training and scoring, as train-segmenter's and segment's
     holdout_videos: tuple[str, ...] = ()  # scored, never annotated (the demo's test larva)
 
     def __post_init__(self):
@@ -62,7 +63,11 @@ class Params:
         for name in ("steps", "batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"pretrain-segmenter-curve.{name} must be at least 1")
-        segment.Params(score_threshold=self.score_threshold, refine_margin=self.refine_margin)
+        segment.Params(
+            score_threshold=self.score_threshold,
+            refine_margin=self.refine_margin,
+            cpu_precision=self.cpu_precision,
+        )
 
 
 def score_segmenter(model, cfg, p: Params, frames_root: Path, clips_root: Path, truth_root: Path,
@@ -71,7 +76,9 @@ def score_segmenter(model, cfg, p: Params, frames_root: Path, clips_root: Path, 
     as the segment stage finds them."""
     from stages.simulate import load_truth
 
-    finder = segment.MaskRCNNSegmenter(model, cfg, device, p.score_threshold, p.refine_margin)
+    finder = segment.MaskRCNNSegmenter(
+        model, cfg, device, p.score_threshold, p.refine_margin, p.cpu_precision
+    )
     pooled = {"iou": [], "recall": [], "missing": 0}
     for video in videos:
         truth = load_truth(Path(truth_root) / video)
@@ -118,6 +125,7 @@ def run(ctx: Context) -> None:
         (ctx.out / "scores.json").write_text(json.dumps({"enabled": False}, indent=1))
         return
     use_threads()  # at most $DLPOSE_TORCH_THREADS: several trainings on a shared machine
+    training.warn_cpu_precision(ctx, p.cpu_precision)
     ckpt = training.load_checkpoint(folder / SEGMENTER_FILE, seg.FORMAT, "segmenter")
     model = SegmenterConfig(**ckpt["config"])
     if not 32 <= p.crop <= model.input_size:
@@ -126,7 +134,12 @@ def run(ctx: Context) -> None:
             "(the pretrained segmenter's input_size)"
         )
     params = seg.Params(
-        **ckpt["config"], steps=p.steps, batch_size=p.batch_size, crop=p.crop, lr=p.lr
+        **ckpt["config"],
+        steps=p.steps,
+        batch_size=p.batch_size,
+        crop=p.crop,
+        lr=p.lr,
+        cpu_precision=p.cpu_precision,
     )
     videos = videos_of(ctx.inputs["clips"])
     held_out = [v for v in videos if v in p.holdout_videos] or videos

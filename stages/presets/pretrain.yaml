@@ -27,6 +27,9 @@ pretrain:
   segmenter_frames: 1000
   segmenter_steps: 300
   segmenter_batch_size: 4
+  # bfloat16 on the CPU, as the demo's vision stages (both models; the keypoint curve's figures
+  # in the README were measured with a float32 pretraining, before the demo took bfloat16)
+  cpu_precision: bf16
 
 # Every point of the curve trains the same steps (200 of 8 crops: the 8 trainings fit in about
 # half an hour of one shared core) with and without pretraining; the test larva is never
@@ -46,4 +49,5 @@ pretrain-segmenter-curve:
   batch_size: 4
   crop: 128
   score_threshold: 0.3
+  cpu_precision: bf16
   holdout_videos: [larva_03]
