@@ -41,11 +41,12 @@ pretrain-curve:
   holdout_videos: [larva_03]
 
 # The segmenter's curve: the same annotated frames (the keypoint curve's draw), each point
-# trained 300 steps of 4 crops from the pretrained weights and from random ones (the demo's
-# round 0: 300 steps of 4 on 32 frames), its masks found as the demo's segment stage finds them.
+# trained 150 steps of 4 crops from the pretrained weights and from random ones (half the
+# demo's round 0, 300 steps of 4 on 32 frames: the four trainings fit in about 40 minutes of one
+# shared core), its masks found as the demo's segment stage finds them.
 pretrain-segmenter-curve:
   annotated: [0, 15, 30]
-  steps: 300
+  steps: 150
   batch_size: 4
   crop: 128
   score_threshold: 0.3

@@ -210,7 +210,7 @@ def test_the_pretrained_segmenter_is_seeded_on_its_own(tmp_path):
     samples = render_samples(look, Ranges(), 2, 4, seed=0)
     params = pretrain.Params(
         enabled=True, segmenter_backbone="resnet18", segmenter_input_size=64, segmenter_crop=48,
-        segmenter_steps=2, segmenter_batch_size=2, segmenter_frames=4, val_frames=2,
+        segmenter_steps=1, segmenter_batch_size=1, segmenter_frames=2, val_frames=1,
         epoch_steps=2,
     )  # fmt: skip
     states = []
@@ -220,13 +220,13 @@ def test_the_pretrained_segmenter_is_seeded_on_its_own(tmp_path):
         torch.manual_seed(before)
         ctx = Context("pretrain", params, {}, {"pretrained": out}, "cpu", seed=7)
         figures = pretrain.pretrain_segmenter(ctx, params, samples, samples[:1], 0.4)
-        assert figures["frames"] == 4 and figures["held_out"] == 2 and figures["steps"] == 2
+        assert figures["frames"] == 2 and figures["held_out"] == 1 and figures["steps"] == 1
         assert 0 <= figures["val_mask_iou_sim"] <= 1
         (out / pretrain.INFO_FILE).write_text(json.dumps({"enabled": True}))
         wanted = SegmenterConfig(backbone="resnet18", input_size=64)
         path = pretrain.pretrained_segmenter(out, wanted, "train-segmenter")
         ckpt = torch.load(path, weights_only=True)
-        assert ckpt["round"] == -1 and ckpt["step"] == 2 and len(ckpt["history"]) == 1
+        assert ckpt["round"] == -1 and ckpt["step"] == 1 and len(ckpt["history"]) == 1
         assert {"optimizer", "scheduler", "rng"} <= set(ckpt)  # resumable
         states.append(ckpt["model"])
     assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
