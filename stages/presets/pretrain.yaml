@@ -2,8 +2,10 @@
 #   dlpose run pretrain-curve --preset demo --config stages/presets/pretrain.yaml ...
 # (`make pretrain-curve` runs it on a finished demo's work folder; niced, one thread).
 # With this file `train-keypoints` and `train-segmenter` start round 0 from the pretrained
-# weights, so a `dlpose refine` with it trains the pipeline's own models that way too. Not in the demo itself:
-# the demo already takes ~30 minutes on 2 cores, and this adds ~30 more.
+# weights, so a `dlpose refine` with it trains the pipeline's own models that way too. Not in
+# the demo itself: walls measured on the shared 2-core machine under other sessions' load: the
+# keypoint pretraining 1,396 s and its curve 2,128 s (float32), the segmenter's pretraining
+# 2,023 s and its curve ~1,100 s (bfloat16).
 
 # The keypoint model must be the one train-keypoints trains (the demo's: HRNet-W18-small on
 # 128 x 64 crops): weights of another crop size are refused. Budget for 2 CPU cores: 3,000
@@ -42,10 +44,11 @@ pretrain-curve:
 
 # The segmenter's curve: the same annotated frames (the keypoint curve's draw), each point
 # trained 150 steps of 4 crops from the pretrained weights and from random ones (half the
-# demo's round 0, 300 steps of 4 on 32 frames: the four trainings fit in about 40 minutes of one
-# shared core), its masks found as the demo's segment stage finds them.
+# demo's round 0, 300 steps of 4 on 32 frames; each training ~10 minutes of one shared core,
+# so 15 frames only: `--set 'pretrain-segmenter-curve.annotated=[0, 15, 30]'` adds a point),
+# its masks found as the demo's segment stage finds them.
 pretrain-segmenter-curve:
-  annotated: [0, 15, 30]
+  annotated: [0, 15]
   steps: 150
   batch_size: 4
   crop: 128

@@ -59,10 +59,13 @@ def train_context(tmp_path, poses, **params) -> Context:
     labels = write_labels(tmp_path / "labels", labels_table("vid", np.stack(poses)))
     out = tmp_path / "segmenter"
     out.mkdir()
+    pretrained = tmp_path / "pretrained"  # the pretrain stage's output when it is off
+    pretrained.mkdir()
+    (pretrained / "pretrain.json").write_text('{"enabled": false}')
     return Context(
         stage="train-segmenter",
         params=seg_train.Params(**{**TINY, "amp": False, "val_fraction": 0.3, **params}),
-        inputs={"labels": labels, "frames": frames},
+        inputs={"labels": labels, "frames": frames, "pretrained": pretrained},
         outputs={"segmenter": out},
         device="cpu",
         seed=0,
