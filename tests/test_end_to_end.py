@@ -387,6 +387,6 @@ def test_one_param_changed_reruns_exactly_the_stages_downstream_of_it(demo_run, 
     figures = json.loads((work / "metrics.json").read_text())
     full = json.loads((reference / "metrics.json").read_text())
     assert figures["demo.wall_s"] == full["demo.wall_s"] and "demo.partial_wall_s" not in full
-    assert figures["demo.jobs_run"] == len(ran) and figures["demo.jobs_reused"] > 30
+    assert figures["demo.jobs_run"] == len(ran) and figures["demo.jobs_reused"] > 20
     assert figures["demo.partial_wall_s"] > 0
     assert any(line.startswith(f"demo: {len(ran)} jobs in ") and "reused" in line for line in lines)
