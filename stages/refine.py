@@ -87,6 +87,16 @@ def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
         waiting = _pending(root)
         if waiting is not None:
             if args.annotator == "person":
+                if not waiting.saved():
+                    # Not started: first bring the videos and the round up to date, so that a
+                    # video added or a setting changed (a frame rate given to a TIFF stack the
+                    # last pass skipped) shows now, not after the round is annotated; a round
+                    # without saved files is exported anew from the new samples.
+                    ok, runner = run_pipeline(args, reg, ["export-round"], jobs=args.jobs)
+                    ran += runner.ran
+                    reused += runner.reused
+                    if not ok:
+                        return 1, ran, reused
                 print("\n".join(status_lines(root)))
                 print(f"annotate {waiting.folder.name} in labelme, then run `dlpose refine` again")
                 return 0, ran, reused
