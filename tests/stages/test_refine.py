@@ -1,5 +1,6 @@
-"""The refinement loop's edges: `dlpose refine` stops at a round that waits for a person (and
-runs nothing), and export-queue writes the next round pre-filled, or says why it did not."""
+"""The refinement loop's edges: `dlpose refine` stops at a round that waits for a person (a
+round not started brought up to date first, one in progress left alone), and export-queue
+writes the next round pre-filled, or says why it did not."""
 
 from __future__ import annotations
 
@@ -40,16 +41,27 @@ def refine_with(monkeypatch, work, fake_run) -> int:
     return cli.main(["refine", "--workdir", str(work), "-q"])
 
 
-def test_a_round_waiting_for_a_person_stops_refine_and_nothing_runs(work, monkeypatch, capsys):
+def test_a_round_waiting_for_a_person_stops_refine_after_bringing_it_up_to_date(
+    work, monkeypatch, capsys
+):
     work, round_ = work
+    passes = []
 
-    def must_not_run(*args, **kwargs):
-        raise AssertionError("refine ran the pipeline while a round waits for annotation")
+    def export_only(args, reg, targets, jobs=1):
+        passes.append(targets)
+        return True, SimpleNamespace(waiting=[], ran=[], reused=[])
 
-    assert refine_with(monkeypatch, work, must_not_run) == 0
+    # Not started: one pass up to the round's export (a video added, a frame rate given, shows
+    # now), then it stops and says what to open.
+    assert refine_with(monkeypatch, work, export_only) == 0
+    assert passes == [["export-round"]]
     out = capsys.readouterr().out
     assert "round_00" in out and "not started" in out and "labelme" in out
-    # Some files saved, others not: still waiting, still nothing runs.
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("refine ran the pipeline while a round is being annotated")
+
+    # Some files saved, others not: the round is a person's work in progress, nothing runs.
     frame = round_.frames[0]
     write_annotation(round_.folder / frame.json, frame.image, POSES[0], 128, 128)
     assert refine_with(monkeypatch, work, must_not_run) == 0
