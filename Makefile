@@ -46,15 +46,17 @@ quality: install
 # labelme and stops; annotate it, run `make refine VIDEOS=...` again (it imports the round,
 # retrains, re-estimates and exports the next); `make reproduce VIDEOS=...` builds the dataset
 # and trains Path2Pose. PRESET=demo runs the demo's small models on them (a CPU); CONFIG=FILE
-# adds a YAML file of your settings over the preset (a frame rate per file, say).
+# adds a YAML file of your settings over the preset (a frame rate per file, say); lab.yaml first
+# takes away the names of the demo's own test larva.
 WORK ?= work/lab
 PRESET ?= paper
-LAB_INPUTS = --set inputs.videos=$(VIDEOS) $(if $(ANNOTATIONS),--set inputs.annotations=$(ANNOTATIONS)) $(if $(CONFIG),--config $(CONFIG))
+LAB_INPUTS = --set inputs.videos=$(VIDEOS) $(if $(ANNOTATIONS),--set inputs.annotations=$(ANNOTATIONS)) $(LAB_CONFIG)
+LAB_CONFIG = --config stages/presets/lab.yaml $(if $(CONFIG),--config $(CONFIG))
 refine reproduce: install
 	@if [ -z "$(VIDEOS)" ]; then echo "make $@ needs VIDEOS=DIR, a folder of your videos (make demo runs on synthetic ones)" >&2; exit 2; fi
 	@if [ ! -d "$(VIDEOS)" ]; then echo "VIDEOS=$(VIDEOS): no such folder" >&2; exit 2; fi
 	$(DLPOSE) $(if $(filter refine,$@),refine,run) --preset $(PRESET) --workdir $(WORK) --jobs $(JOBS) $(LAB_INPUTS)
-	$(if $(filter reproduce,$@),$(DLPOSE) metrics --preset $(PRESET) --workdir $(WORK) $(if $(CONFIG),--config $(CONFIG)))
+	$(if $(filter reproduce,$@),$(DLPOSE) metrics --preset $(PRESET) --workdir $(WORK) $(LAB_CONFIG))
 
 bench: install
 	$(DLPOSE) bench --workdir work

@@ -132,7 +132,8 @@ def choose_test(
             raise InputError(
                 source,
                 f"the split leaves the test set empty: windows.test_videos names {unknown}, "
-                "which have no complete window here",
+                f"which have no complete window here (the videos with windows: "
+                f"{', '.join(videos)})",
             )
         test = index["video"].isin(p.test_videos).to_numpy()
     else:

@@ -153,3 +153,25 @@ def test_path2pose_train_set_takes_an_exponent(tmp_path):
     args = build_parser(registry.load()).parse_args([*argv, "--set", "epochs=1.5"])
     with pytest.raises(ConfigError, match=r"train-path2pose\.epochs = 1\.5 .*expected an integer"):
         _command_params(args)
+
+
+def test_a_labs_run_takes_away_every_video_name_the_demo_preset_holds_out():
+    """`make refine` / `make reproduce` lay stages/presets/lab.yaml over the preset: with
+    PRESET=demo, the demo's test larva (larva_03) must not become a lab's held-out or test video
+    (the split would fail: no such video)."""
+    from pipeline import registry
+    from stages.registry import PRESETS_DIR
+
+    reg = registry.load()
+    demo = load_config(reg.param_types(), PRESETS_DIR / "demo.yaml")
+    lab = load_config(reg.param_types(), PRESETS_DIR / "demo.yaml", (PRESETS_DIR / "lab.yaml",))
+    named = {
+        (section, field)
+        for section, params in demo.sections.items()
+        for field in ("holdout_videos", "test_videos")
+        if getattr(params, field, ())
+    }
+    assert ("windows", "test_videos") in named and ("sample", "holdout_videos") in named
+    assert all(getattr(lab.sections[section], field) == () for section, field in named)
+    makefile = (PRESETS_DIR.parents[1] / "Makefile").read_text()
+    assert "--config stages/presets/lab.yaml" in makefile

@@ -130,7 +130,9 @@ def test_empty_test_set_and_no_training_data_are_input_errors(tmp_path):
     with pytest.raises(InputError, match=r"test set empty.*windows\.test_fraction"):
         build(tmp_path, test_fraction=0.0)
     short_test = dataset_table([("larva_00", 60), ("larva_01", 30)])
-    with pytest.raises(InputError, match=r"test set empty.*\['larva_01'\]"):
+    with pytest.raises(
+        InputError, match=r"test set empty.*\['larva_01'\].*\(the videos with windows: larva_00\)"
+    ):
         build(tmp_path, table=short_test, test_videos=("larva_01",))
     with pytest.raises(InputError, match="split_unit=clip"):
         build(tmp_path, table=dataset_table([("larva_00", 60), ("larva_00", 80)]))
