@@ -88,11 +88,13 @@ def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
         if waiting is not None:
             if args.annotator == "person":
                 if not waiting.saved():
-                    # Not started: first bring the videos and the round up to date, so that a
-                    # video added or a setting changed (a frame rate given to a TIFF stack the
-                    # last pass skipped) shows now, not after the round is annotated; a round
-                    # without saved files is exported anew from the new samples.
-                    ok, runner = run_pipeline(args, reg, ["export-round"], jobs=args.jobs)
+                    # Not started: first a pass, so that what changed since the round was
+                    # exported shows now, not after it is annotated: a video added or a setting
+                    # changed (a frame rate given to a TIFF stack the last pass skipped), or
+                    # frames of the round before saved after a `dlpose run` exported this one
+                    # from a model of fewer frames. A round without saved files is exported
+                    # anew where its inputs changed.
+                    ok, runner = run_pipeline(args, reg, targets, jobs=args.jobs)
                     ran += runner.ran
                     reused += runner.reused
                     if not ok:

@@ -51,10 +51,10 @@ def test_a_round_waiting_for_a_person_stops_refine_after_bringing_it_up_to_date(
         passes.append(targets)
         return True, SimpleNamespace(waiting=[], ran=[], reused=[])
 
-    # Not started: one pass up to the round's export (a video added, a frame rate given, shows
-    # now), then it stops and says what to open.
+    # Not started: one pass (a video added, a frame rate given, frames saved since, show now),
+    # then it stops and says what to open.
     assert refine_with(monkeypatch, work, export_only) == 0
-    assert passes == [["export-round"]]
+    assert len(passes) == 1 and "export-round" in passes[0] and "export-queue" in passes[0]
     out = capsys.readouterr().out
     assert "round_00" in out and "not started" in out and "labelme" in out
 
