@@ -512,6 +512,19 @@ def status_lines(root: Path) -> list[str]:
     return lines
 
 
+def rejected_lines(workdir: Path) -> list[str]:
+    """The saved files the last import refused, each with what is wrong: a round whose files
+    are all saved is not done until these are fixed."""
+    report = Path(workdir) / "labels" / REPORT_FILE
+    if not report.is_file():
+        return []
+    problems = [p for r in json.loads(report.read_text()) for p in r["problems"] or []]
+    if not problems:
+        return []
+    head = f"{len(problems)} saved file(s) refused at import: fix, save, run again"
+    return [head] + [f"  {p['file']}: {p['problem']}" for p in problems]
+
+
 def _annotations_folder(args) -> Path:
     from pipeline import registry
     from pipeline.cli import resolve_config

@@ -73,7 +73,7 @@ def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
     date."""
     from pipeline import dag, registry
     from pipeline.cli import resolve_config, run_pipeline
-    from stages.annotate import simulate_round, status_lines
+    from stages.annotate import rejected_lines, simulate_round, status_lines
 
     reg = registry.load()
     config = resolve_config(args, reg)
@@ -99,7 +99,7 @@ def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
                     reused += runner.reused
                     if not ok:
                         return 1, ran, reused
-                print("\n".join(status_lines(root)))
+                print("\n".join(status_lines(root) + rejected_lines(args.workdir)))
                 print(f"annotate {waiting.folder.name} in labelme, then run `dlpose refine` again")
                 return 0, ran, reused
             if "truth" in config.inputs or not truth.is_dir():
@@ -119,7 +119,7 @@ def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
         finished = record.is_file() and not json.loads(record.read_text()).get("exported")
         if finished:
             print("refinement finished: " + json.loads(record.read_text()).get("why", ""))
-            print("\n".join(status_lines(root)))
+            print("\n".join(status_lines(root) + rejected_lines(args.workdir)))
             return 0, ran, reused
     raise DlposeError("dlpose refine: no end after 1000 passes (a round keeps coming back)")
 

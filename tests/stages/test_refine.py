@@ -79,12 +79,20 @@ def test_a_finished_round_runs_one_pass_and_ends_where_export_queue_says(work, m
         record = work / "next_round" / "next_round.json"
         record.parent.mkdir(parents=True, exist_ok=True)
         record.write_text(json.dumps({"exported": False, "why": "max_rounds is 0"}))
+        # the import refused one of the saved files
+        (work / "labels").mkdir(exist_ok=True)
+        problem = {"file": "round_00/vid_0000010.json", "problem": "the two sides are swapped"}
+        report = [{"round": "round_00", "problems": [problem]}]
+        (work / "labels" / annotate.REPORT_FILE).write_text(json.dumps(report))
         return True, SimpleNamespace(waiting=[], ran=[], reused=[])
 
     assert refine_with(monkeypatch, work, one_pass) == 0
     assert len(passes) == 1 and "export-queue" in passes[0] and "ledger" in passes[0]
     out = capsys.readouterr().out
     assert "refinement finished: max_rounds is 0" in out and "done" in out
+    # every file saved, but one refused: the person is told which and why
+    assert "1 saved file(s) refused at import: fix, save, run again" in out
+    assert "  round_00/vid_0000010.json: the two sides are swapped" in out
 
 
 # --- export-queue --------------------------------------------------------------------------
