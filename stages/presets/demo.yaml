@@ -46,11 +46,13 @@ segment:
 crop:
   size: [128, 64]
 
-# HRNet-W18-small (timm) at 128 x 64, heatmaps at stride 2
+# HRNet-W18-small (timm) at 128 x 64, heatmaps at stride 2. Round 0 trains 400 steps: on the
+# demo's round-0 labels 600 steps gave the test larva an NMPJPE of 0.00863, 400 gave 0.00869
+# (same seed, bfloat16), a third less of the demo's longest training.
 train-keypoints:
   backbone: hrnet_w18_small
   crop_size: [128, 64]
-  steps: 600
+  steps: 400
   refine_steps: 200
   epoch_steps: 200
   cpu_precision: bf16
