@@ -73,7 +73,7 @@ def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
     date."""
     from pipeline import dag, registry
     from pipeline.cli import resolve_config, run_pipeline
-    from stages.annotate import simulate_round, status_lines
+    from stages.annotate import rejected_lines, simulate_round, status_lines
 
     reg = registry.load()
     config = resolve_config(args, reg)
@@ -87,7 +87,19 @@ def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
         waiting = _pending(root)
         if waiting is not None:
             if args.annotator == "person":
-                print("\n".join(status_lines(root)))
+                if not waiting.saved():
+                    # Not started: first a pass, so that what changed since the round was
+                    # exported shows now, not after it is annotated: a video added or a setting
+                    # changed (a frame rate given to a TIFF stack the last pass skipped), or
+                    # frames of the round before saved after a `dlpose run` exported this one
+                    # from a model of fewer frames. A round without saved files is exported
+                    # anew where its inputs changed.
+                    ok, runner = run_pipeline(args, reg, targets, jobs=args.jobs)
+                    ran += runner.ran
+                    reused += runner.reused
+                    if not ok:
+                        return 1, ran, reused
+                print("\n".join(status_lines(root) + rejected_lines(args.workdir)))
                 print(f"annotate {waiting.folder.name} in labelme, then run `dlpose refine` again")
                 return 0, ran, reused
             if "truth" in config.inputs or not truth.is_dir():
@@ -107,7 +119,7 @@ def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
         finished = record.is_file() and not json.loads(record.read_text()).get("exported")
         if finished:
             print("refinement finished: " + json.loads(record.read_text()).get("why", ""))
-            print("\n".join(status_lines(root)))
+            print("\n".join(status_lines(root) + rejected_lines(args.workdir)))
             return 0, ran, reused
     raise DlposeError("dlpose refine: no end after 1000 passes (a round keeps coming back)")
 
