@@ -30,7 +30,7 @@ from stages.path2pose.model import (
     EncoderLayer,
     Generator,
     check_shape,
-    length_unit,
+    in_body_frame,
 )
 
 
@@ -213,10 +213,7 @@ class InferenceGenerator(nn.Module):
         cfg = self.cfg
         check_shape("path", path, (cfg.n_synth, 2))
         check_shape("init", init, (cfg.n_init, cfg.n_keypoints, 2))
-        if cfg.body_units:
-            scale = length_unit(init, unit)
-            return self._forward(path / scale[:, :, 0], init / scale) * scale
-        return self._forward(path, init)
+        return in_body_frame(self._forward, cfg, path, init, unit)
 
     def _forward(self, path: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
         cfg = self.cfg
@@ -237,7 +234,8 @@ class InferenceGenerator(nn.Module):
         x = F.leaky_relu(per_frame[:, :, None, :] + per_keypoint[:, None, :, :])
         for block in self.blocks:
             x = block(x)
-        return self.head(x).to(out_dtype)
+        out = self.head(x)
+        return (out + path[:, :, None, :] if cfg.path_anchor else out).to(out_dtype)
 
 
 def inference_model(G: nn.Module, dtype: torch.dtype = torch.float32) -> nn.Module:

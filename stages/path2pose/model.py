@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -87,6 +88,20 @@ class Path2PoseConfig:
     # right body length is then the same constant, 1, in every training window, and a
     # recursion is pulled back to the animal's length instead of drifting (issue 15).
     body_units: bool = False
+    # With body_frame the generator also works in the larva's own heading: it turns its inputs
+    # so that the initial poses' mean tail -> head axis points along +x and turns its output
+    # back. The windows (and the quarter turns of the training data) then all look alike to
+    # it, so it need not learn each heading anew from a few hundred windows; its output is
+    # exactly rotation-equivariant (issue 15: without it, the same drawn line walked to the
+    # right or down the screen gave bodies that grew or shrank in opposite ways).
+    body_frame: bool = False
+    # With path_anchor the generator's output head gives each frame's keypoints relative to
+    # that frame's guide point, the place the path gives the head (a residual connection from
+    # the path input to the output): the path is an input, and the network then learns the
+    # body about it instead of rebuilding the guide's coordinates through its ten layers
+    # (issue 15: at demo length the heads stayed 9 % of a body length off the very path they
+    # were given, path CC 0.96; the paper reaches 0.0037 only after 20,000 epochs).
+    path_anchor: bool = False
 
     def __post_init__(self):
         for name in ("n_init", "n_synth", "pose_hidden", "pose_out", "mix_hidden", "mix_out",
@@ -358,10 +373,7 @@ class Generator(nn.Module):
         cfg = self.cfg
         check_shape("path", path, (cfg.n_synth, 2))
         check_shape("init", init, (cfg.n_init, cfg.n_keypoints, 2))
-        if cfg.body_units:
-            scale = length_unit(init, unit)
-            return self._forward(path / scale[:, :, 0], init / scale) * scale
-        return self._forward(path, init)
+        return in_body_frame(self._forward, cfg, path, init, unit)
 
     def _forward(self, path: torch.Tensor, init: torch.Tensor) -> torch.Tensor:
         cfg = self.cfg
@@ -378,7 +390,8 @@ class Generator(nn.Module):
         x = F.leaky_relu(batch_norm_rows(self.embed_norm, x))
         for block in self.blocks:
             x = block(x)
-        return self.head(x)
+        out = self.head(x)
+        return out + path[:, :, None, :] if cfg.path_anchor else out
 
 
 class Discriminator(nn.Module):
@@ -407,6 +420,13 @@ class Discriminator(nn.Module):
         cfg = self.cfg
         check_shape("poses", poses, (cfg.n_frames, cfg.n_keypoints, 2))
         check_shape("path", path, (cfg.n_frames, 2))
+        # The window in the generator's frame (BodyFrame of its initial poses, the real ones
+        # in real and synthesized windows alike): in body units a body of the wrong length for
+        # its initial poses is visible, where in one global scale it passes for another larva
+        # (the data's larvae differ by 25 %; issue 15: the generator's bodies came out 9 %
+        # too long). Without body_units and body_frame the window is as given (the paper).
+        frame = BodyFrame(cfg, poses[:, : cfg.n_init])
+        poses, path = frame.put(poses), frame.put(path)
         grid = poses[:, :, self.grid]  # (B, 40, 11, 2, xy)
         x = torch.cat([grid, path[:, :, None, None, :].expand_as(grid)], dim=-1)
         # (B, 4, 40, 11, 2) in the default layout: oneDNN's channels-last 3D kernels were
@@ -443,6 +463,50 @@ def length_unit(init: torch.Tensor, unit: torch.Tensor | None = None) -> torch.T
     if unit is None:
         unit = body_lengths(init).mean(dim=1)
     return unit.to(init.dtype).clamp_min(1e-6).view(-1, 1, 1, 1)
+
+
+def heading_turn(init: torch.Tensor) -> torch.Tensor:
+    """(B, 2, 2): M such that x @ M turns row vectors x (..., 2) by minus the heading of the
+    initial poses (B, K, 22, 2), their mean tail -> head vector (so that heading -> +x)."""
+    axis = (init[:, :, HEAD] - init[:, :, 0]).mean(dim=1)
+    c, s = (axis / axis.norm(dim=-1, keepdim=True).clamp_min(1e-12)).unbind(-1)
+    return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)
+
+
+class BodyFrame:
+    """The generator's frame for one batch of windows: body units (cfg.body_units: lengths
+    over the unit, length_unit) and / or the body's heading (cfg.body_frame: turned by
+    heading_turn), both taken from the initial poses. Both maps fix the origin (the first
+    initial head), so a window's translation is untouched; with neither flag both are the
+    identity. `put` maps coordinates (B, ..., 2) into the frame, `back` out of it."""
+
+    def __init__(self, cfg: Path2PoseConfig, init: torch.Tensor, unit: torch.Tensor | None = None):
+        self.scale = length_unit(init, unit).view(-1) if cfg.body_units else None
+        self.turn = heading_turn(init) if cfg.body_frame else None
+
+    def put(self, x: torch.Tensor) -> torch.Tensor:
+        lead = (-1,) + (1,) * (x.ndim - 1)
+        if self.scale is not None:
+            x = x / self.scale.view(lead)
+        return x if self.turn is None else x @ self.turn.view(*lead[:-2], 2, 2)
+
+    def back(self, x: torch.Tensor) -> torch.Tensor:
+        lead = (-1,) + (1,) * (x.ndim - 1)
+        if self.turn is not None:
+            x = x @ self.turn.transpose(1, 2).view(*lead[:-2], 2, 2)
+        return x if self.scale is None else x * self.scale.view(lead)
+
+
+def in_body_frame(
+    forward: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    cfg: Path2PoseConfig,
+    path: torch.Tensor,
+    init: torch.Tensor,
+    unit: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """forward(path, init) evaluated in the windows' BodyFrame, its output mapped back."""
+    frame = BodyFrame(cfg, init, unit)
+    return frame.back(forward(frame.put(path), frame.put(init)))
 
 
 def check_shape(name: str, x: torch.Tensor, tail: tuple[int, ...]) -> None:

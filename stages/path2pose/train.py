@@ -140,17 +140,28 @@ def load_windows(folder: Path) -> tuple[np.ndarray, np.ndarray, dict]:
 
 
 def path_speeds(windows: np.ndarray, fps: float | None) -> np.ndarray:
-    """Per-frame speed (n, T - 1) at which a larva progresses along its path: the head's step
-    along its path smoothed over PROGRESS_SMOOTHING_S (backward steps count 0). The raw head
-    speed is about twice as high (0.042 against 0.022 body lengths per frame on the demo's
-    data): most of it is the head's sideways sweeps and jitter, not progress, and a drawn path
-    walked at it is crawled at twice a larva's pace; the model answers such a guide by
-    collapsing the body (issue 15). The projection keeps the peristaltic pulses."""
+    """Per-frame speed (n, T - 1) at which a larva progresses along its path: the speed of its
+    head path smoothed over PROGRESS_SMOOTHING_S, the path the head sweeps about.
+
+    The raw head speed is about 1.7 times as high (0.027 against 0.016 per frame on the demo's
+    data): most of the difference is the head's sideways sweeps and jitter, not progress, and a
+    drawn path walked at it is crawled too fast; the model answers a too fast guide by
+    shrinking the body (issue 15). Why the smoothed path: the model treats a real guide and the
+    same guide smoothed over 1 s alike (the bodies it gives differ by < 1 %), so a drawn
+    path, already smooth, is a real guide when it is walked at the smoothed path's speed.
+    (The step projected onto the smoothed path's direction and clipped at 0, the first
+    version, counts the forward half of every sweep: 1.3 times too fast.)
+    The window's ends are padded by point reflection (2 x_0 - x_k) before smoothing, which
+    keeps the head's velocity there; a mirror or a held end would slow the path down at both
+    ends. Hand-written: scipy's filters offer no point-symmetric boundary."""
     sigma = PROGRESS_SMOOTHING_S * (fps or DEFAULT_FPS)
     heads = windows[:, :, HEAD].astype(np.float64)
-    tangent = np.gradient(gaussian_filter1d(heads, sigma, axis=1, mode="nearest"), axis=1)
-    tangent /= np.maximum(np.linalg.norm(tangent, axis=-1, keepdims=True), 1e-12)
-    return (np.diff(heads, axis=1) * tangent[:, 1:]).sum(-1).clip(min=0)
+    pad = min(int(4 * sigma + 0.5), heads.shape[1] - 1)  # gaussian_filter1d's own reach
+    before = 2 * heads[:, :1] - heads[:, pad:0:-1]
+    after = 2 * heads[:, -1:] - heads[:, -2 : -pad - 2 : -1]
+    padded = np.concatenate([before, heads, after], axis=1)
+    smooth = gaussian_filter1d(padded, sigma, axis=1, mode="nearest")[:, pad : pad + heads.shape[1]]
+    return np.linalg.norm(np.diff(smooth, axis=1), axis=-1)
 
 
 def data_summary(train: np.ndarray, facts: dict, rng: np.random.Generator) -> dict:

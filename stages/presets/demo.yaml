@@ -91,6 +91,13 @@ train-path2pose:
   # Windows in units of the larva's own body length (issue 15): without it, long sequences
   # drift in size (0.81 of the real length by piece 4 on this data).
   body_units: true
+  # ... and in its own heading, for the generator and the critic alike: the same 60 epochs
+  # gave bodies 9 % too long in the global frame and 2 % in the body's; with the critic in
+  # body units a body of the wrong length is visible to it (issue 15).
+  body_frame: true
+  # The output is placed about the guide, the head's given path: at demo length the head
+  # otherwise stays 9 % of a body length off the path it was given (path CC 0.96).
+  path_anchor: true
 
 # The comparison models at demo length: the baselines (MSE, cheap) get the epochs the demo's
 # Path2Pose gets; the two GAN variants (an epoch costs one or two of Path2Pose's) start from

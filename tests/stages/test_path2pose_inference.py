@@ -79,7 +79,11 @@ def test_inference_path_is_a_copy_and_checks_shapes():
         fast(torch.zeros(1, 35, 2), torch.zeros(1, 4, 22, 2))
 
 
-def test_fast_path_in_body_units_is_the_eval_generator():
-    G = trained_looking(Path2PoseConfig(**{**TINY, "body_units": True}))
+@pytest.mark.parametrize(
+    "flags",
+    [{"body_units": True}, {"body_units": True, "body_frame": True, "path_anchor": True}],
+)
+def test_fast_path_in_body_units_is_the_eval_generator(flags):
+    G = trained_looking(Path2PoseConfig(**{**TINY, **flags}))
     fast = InferenceGenerator(G)
     torch.testing.assert_close(outputs(fast, seed=3), outputs(G, seed=3), rtol=1e-4, atol=1e-5)

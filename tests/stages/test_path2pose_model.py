@@ -176,3 +176,68 @@ def test_body_units_make_the_generator_scale_equivariant():
     assert torch.allclose(
         body_lengths(init[:, 0]), torch.from_numpy(body_length(init[:, 0].numpy()))
     )
+
+
+def turned_by(x: torch.Tensor, angle: float) -> torch.Tensor:
+    c, s = np.cos(angle), np.sin(angle)
+    return x @ torch.tensor([[c, s], [-s, c]], dtype=x.dtype)  # rows turned by +angle
+
+
+def test_body_frame_makes_generator_and_critic_rotation_equivariant():
+    """In the body's frame a window turned by any angle (and scaled, with body units) gives the
+    same poses turned back and the same score: the model need not learn each heading."""
+    cfg = Path2PoseConfig(**{**TINY, "body_units": True, "body_frame": True})
+    torch.manual_seed(0)
+    G, D = Generator(cfg).eval(), Discriminator(cfg).eval()  # eval: no power iteration
+    rng = np.random.default_rng(0)
+    window = torch.from_numpy(windows_of(crawl(60, rng))[:2].astype(np.float32))
+    path, init = window[:, 5:, 11], window[:, :5]
+    torch.manual_seed(1)
+    once = G(path, init)
+    torch.manual_seed(1)
+    other = G(turned_by(1.5 * path, 2.0), turned_by(1.5 * init, 2.0))
+    torch.testing.assert_close(other, turned_by(1.5 * once, 2.0), rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(
+        D(turned_by(1.5 * window, 2.0), turned_by(1.5 * window[:, :, 11], 2.0)),
+        D(window, window[:, :, 11]),
+        rtol=1e-4,
+        atol=1e-5,
+    )
+    # Without body_frame the generator is not equivariant (the paper's model, one frame).
+    plain = Generator(Path2PoseConfig(**{**TINY, "body_units": True})).eval()
+    plain.load_state_dict(G.state_dict())
+    torch.manual_seed(1)
+    turned = plain(turned_by(path, 2.0), turned_by(init, 2.0))
+    torch.manual_seed(1)
+    assert not torch.allclose(turned, turned_by(plain(path, init), 2.0), atol=1e-3)
+
+
+def test_critic_in_body_units_sees_a_too_long_body():
+    """With body units the critic judges the window against its initial poses' length: the same
+    window with its synthesized frames 10 % too long scores differently, and a whole window
+    scaled (another larva) scores the same."""
+    cfg = Path2PoseConfig(**{**TINY, "body_units": True})
+    torch.manual_seed(0)
+    D = Discriminator(cfg).eval()
+    rng = np.random.default_rng(1)
+    window = torch.from_numpy(windows_of(crawl(60, rng))[:2].astype(np.float32))
+    path = window[:, :, 11]
+    torch.testing.assert_close(D(1.2 * window, 1.2 * path), D(window, path), rtol=1e-4, atol=1e-5)
+    head = window[:, 5:, 11:12]
+    longer = torch.cat([window[:, :5], head + 1.1 * (window[:, 5:] - head)], dim=1)
+    assert not torch.allclose(D(longer, path), D(window, path), atol=1e-4)
+
+
+def test_path_anchor_puts_the_output_on_the_guide():
+    """With path_anchor the output head gives keypoints relative to each frame's guide point:
+    a head that outputs zeros puts every keypoint of every frame on the guide, in any frame."""
+    cfg = Path2PoseConfig(**{**TINY, "body_units": True, "body_frame": True, "path_anchor": True})
+    G = Generator(cfg).eval()
+    torch.nn.init.zeros_(G.head[-1].weight)
+    torch.nn.init.zeros_(G.head[-1].bias)
+    window = torch.from_numpy(
+        windows_of(crawl(60, np.random.default_rng(2)))[:2].astype(np.float32)
+    )
+    path = window[:, 5:, 11]
+    out = G(path, window[:, :5])
+    torch.testing.assert_close(out, path[:, :, None].expand_as(out), rtol=1e-5, atol=1e-6)

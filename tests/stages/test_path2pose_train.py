@@ -233,3 +233,18 @@ def test_the_quality_preset_trains_on_the_demos_data():
         "--preset demo --config stages/presets/quality.yaml"
         in (PRESETS_DIR.parents[1] / "Makefile").read_text()
     )
+
+
+def test_path_speeds_are_the_progress_not_the_head_sweeps():
+    """A head that crawls along x at 0.02 per frame while sweeping 0.05 sideways every other
+    frame progresses at 0.02, though it moves at about 0.1 per frame; a steady head keeps its
+    speed to the window's ends (the point-reflected padding does not slow them down)."""
+    t = np.arange(40)
+    windows = np.zeros((2, 40, 22, 2))
+    windows[:, :, :, 0] = 0.02 * t[:, None]
+    windows[1, :, :, 1] = 0.05 * (t % 2)[:, None]
+    raw = np.linalg.norm(np.diff(windows[1, :, 11], axis=0), axis=-1).mean()
+    speeds = tr.path_speeds(windows, fps=3.0)
+    assert speeds.shape == (2, 39) and raw > 0.05
+    np.testing.assert_allclose(speeds[0], 0.02, rtol=1e-9)
+    np.testing.assert_allclose(speeds[1, 5:-5], 0.02, rtol=0.05)
