@@ -104,9 +104,10 @@ train-path2pose:
   # Windows in units of the larva's own body length (issue 15): without it, long sequences
   # drift in size (0.81 of the real length by piece 4 on this data).
   body_units: true
-  # ... and in its own heading, for the generator and the critic alike: the same 60 epochs
-  # gave bodies 9 % too long in the global frame and 2 % in the body's; with the critic in
-  # body units a body of the wrong length is visible to it (issue 15).
+  # ... and in its own heading, for the generator and the critic alike (issue 15): over the
+  # same 60 epochs the generator's bodies came out 9 % too long for their initial poses in
+  # the global frame, 0-2 % in the body's, and a drawn meander's smallest piece went from
+  # 0.62 to 0.90 of the real length once the critic judged windows in body units too.
   body_frame: true
   # The output is placed about the guide, the head's given path: at demo length the head
   # otherwise stays 9 % of a body length off the path it was given (path CC 0.96).
