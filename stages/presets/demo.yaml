@@ -46,13 +46,14 @@ segment:
 crop:
   size: [128, 64]
 
-# HRNet-W18-small (timm) at 128 x 64, heatmaps at stride 2. Round 0 trains 400 steps: on the
-# demo's round-0 labels 600 steps gave the test larva an NMPJPE of 0.00863, 400 gave 0.00869
-# (same seed, bfloat16), a third less of the demo's longest training.
+# HRNet-W18-small (timm) at 128 x 64, heatmaps at stride 2. Round 0 trains 600 steps: 400
+# gave nearly the same round-0 model (test-larva NMPJPE 0.00869 against 0.00863, same seed),
+# but in the demo round 1 then came out worse than round 0 (0.00840 against 0.00822): the
+# refinement rounds fine-tune from round 0 and need it converged.
 train-keypoints:
   backbone: hrnet_w18_small
   crop_size: [128, 64]
-  steps: 400
+  steps: 600
   refine_steps: 200
   epoch_steps: 200
   cpu_precision: bf16
