@@ -82,6 +82,12 @@ train-path2pose:
   epochs: 60         # about 3 minutes here; path CC on the test larva about 0.96 by epoch 50
   lr_g: 1.0e-3
   lr_d: 1.0e-3
+  # Annealed over the demo's 60 epochs (lr x 0.1 + 0.9 e^-0.05 epoch, down to 0.14 of its start):
+  # at the paper's decay (e^-0.0005 epoch: constant over 60) the last epoch is a draw from a
+  # GAN still swinging, and the checkpoint is the last epoch's: one demo run's validation path
+  # CC went 0.990 at epoch 56 -> 0.959 at 59 -> 0.970 at 60, its long sequence's body 0.82.
+  lr_decay: 0.05
+  lr_floor: 0.1
   pose_hidden: 32
   pose_out: 32
   mix_hidden: 64
