@@ -261,6 +261,16 @@ def samples_picture(path: Path, rendered: list[kp.Example], targets: dict, size)
 
 
 # --- the stage --------------------------------------------------------------------------------
+def curve_is_off(ctx) -> bool:
+    """A curve stage's check that pretrain ran: when it is off (pretrain.enabled), the stage
+    says so and writes scores.json {"enabled": false}, its whole output."""
+    if json.loads((ctx.inputs["pretrained"] / INFO_FILE).read_text()).get("enabled"):
+        return False
+    ctx.log.info(f"{ctx.stage}: pretrain is off (pretrain.enabled); no curve")
+    (ctx.out / "scores.json").write_text(json.dumps({"enabled": False}, indent=1))
+    return True
+
+
 def pretrained_weights(folder: Path, model: KeypointConfig, stage: str) -> Path | None:
     """The pretrain stage's keypoint weights, when pretrain is on (None when off), after checking
     that they are of the model `stage` trains: another crop size (or any other model field) is

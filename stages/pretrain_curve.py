@@ -32,7 +32,7 @@ from stages import training
 from stages.keypoints import train as kp
 from stages.keypoints.evaluate import score_crops
 from stages.keypoints.model import KeypointConfig
-from stages.pretrain import INFO_FILE, WEIGHTS_FILE
+from stages.pretrain import WEIGHTS_FILE, curve_is_off
 from stages.refine import simulated_labels
 from stages.sample import clip_frames, videos_of
 
@@ -106,9 +106,7 @@ def run(ctx: Context) -> None:
 
     p: Params = ctx.params
     folder = ctx.inputs["pretrained"]
-    if not json.loads((folder / INFO_FILE).read_text()).get("enabled"):
-        ctx.log.info("pretrain-curve: pretrain is off (pretrain.enabled); no curve")
-        (ctx.out / "scores.json").write_text(json.dumps({"enabled": False}, indent=1))
+    if curve_is_off(ctx):
         return
     use_threads()  # at most $DLPOSE_TORCH_THREADS: nine trainings on a shared machine
     ckpt = training.load_checkpoint(folder / WEIGHTS_FILE, kp.FORMAT, "keypoint")

@@ -31,7 +31,7 @@ import torch
 from pipeline.errors import ConfigError
 from pipeline.stage import Context, Stage
 from stages import training
-from stages.pretrain import INFO_FILE, SEGMENTER_FILE
+from stages.pretrain import SEGMENTER_FILE, curve_is_off
 from stages.pretrain_curve import PICK_STREAM, draw_frames
 from stages.refine import simulated_labels
 from stages.sample import clip_frames, videos_of
@@ -120,9 +120,7 @@ def run(ctx: Context) -> None:
 
     p: Params = ctx.params
     folder = ctx.inputs["pretrained"]
-    if not json.loads((folder / INFO_FILE).read_text()).get("enabled"):
-        ctx.log.info("pretrain-segmenter-curve: pretrain is off (pretrain.enabled); no curve")
-        (ctx.out / "scores.json").write_text(json.dumps({"enabled": False}, indent=1))
+    if curve_is_off(ctx):
         return
     use_threads()  # at most $DLPOSE_TORCH_THREADS: several trainings on a shared machine
     training.warn_cpu_precision(ctx, p.cpu_precision)
