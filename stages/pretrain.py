@@ -261,6 +261,15 @@ def samples_picture(path: Path, rendered: list[kp.Example], targets: dict, size)
 
 
 # --- the stage --------------------------------------------------------------------------------
+def check_curve_params(params, section: str) -> None:
+    """A curve stage's annotated counts and training budget, checked and named."""
+    if not params.annotated or min(params.annotated) < 0:
+        raise ValueError(f"{section}.annotated = {params.annotated}: counts >= 0")
+    for name in ("steps", "batch_size"):
+        if getattr(params, name) < 1:
+            raise ValueError(f"{section}.{name} must be at least 1")
+
+
 def curve_is_off(ctx) -> bool:
     """A curve stage's check that pretrain ran: when it is off (pretrain.enabled), the stage
     says so and writes scores.json {"enabled": false}, its whole output."""

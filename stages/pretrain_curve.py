@@ -32,7 +32,7 @@ from stages import training
 from stages.keypoints import train as kp
 from stages.keypoints.evaluate import score_crops
 from stages.keypoints.model import KeypointConfig
-from stages.pretrain import WEIGHTS_FILE, curve_is_off
+from stages.pretrain import WEIGHTS_FILE, check_curve_params, curve_is_off
 from stages.refine import simulated_labels
 from stages.sample import clip_frames, videos_of
 
@@ -49,11 +49,7 @@ class Params:
     holdout_videos: tuple[str, ...] = ()  # scored, never annotated (the demo's test larva)
 
     def __post_init__(self):
-        if not self.annotated or min(self.annotated) < 0:
-            raise ValueError(f"pretrain-curve.annotated = {self.annotated}: counts >= 0")
-        for name in ("steps", "batch_size"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"pretrain-curve.{name} must be at least 1")
+        check_curve_params(self, "pretrain-curve")
 
 
 def draw_frames(frames_root: Path, clips_root: Path, videos, count: int, seed: int):

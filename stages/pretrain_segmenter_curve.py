@@ -31,7 +31,7 @@ import torch
 from pipeline.errors import ConfigError
 from pipeline.stage import Context, Stage
 from stages import training
-from stages.pretrain import SEGMENTER_FILE, curve_is_off
+from stages.pretrain import SEGMENTER_FILE, check_curve_params, curve_is_off
 from stages.pretrain_curve import PICK_STREAM, draw_frames
 from stages.refine import simulated_labels
 from stages.sample import clip_frames, videos_of
@@ -58,11 +58,7 @@ class Params:
     holdout_videos: tuple[str, ...] = ()  # scored, never annotated (the demo's test larva)
 
     def __post_init__(self):
-        if not self.annotated or min(self.annotated) < 0:
-            raise ValueError(f"pretrain-segmenter-curve.annotated = {self.annotated}: counts >= 0")
-        for name in ("steps", "batch_size"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"pretrain-segmenter-curve.{name} must be at least 1")
+        check_curve_params(self, "pretrain-segmenter-curve")
         segment.Params(
             score_threshold=self.score_threshold,
             refine_margin=self.refine_margin,
