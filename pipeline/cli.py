@@ -308,11 +308,15 @@ def run_pipeline(
 
 
 def main(argv: list[str] | None = None) -> int:
-    # OpenMP threads that spin while they wait made torch 5-10 times slower whenever another
-    # process held a core of this 2-core machine (measured: a ResNet-18 forward, 0.65-1.4 s
-    # spinning, 0.12-0.15 s passive); waiting passively costs next to nothing when the cores
-    # are free. It must be set before torch loads OpenMP, so here, first.
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    # OpenMP's wait policy is left to the library (libgomp: spin a little, then sleep). The
+    # engine never gives a machine more torch threads than cores (a once-scoped stage gets them
+    # all, parallel videos one each), and there its default is the fast one: a passive wait
+    # (OMP_WAIT_POLICY=PASSIVE, the policy until issue 14) made the demo's two-thread training
+    # no faster than one thread (measured on this 2-core machine, quiet: a keypoint step 498 ms
+    # passive, 312-320 ms default, 458-480 ms on one thread; a Path2Pose epoch 4.6 s / 3.4 s /
+    # 4.7 s; a Mask R-CNN step 436 / 328 / 445 ms). Where another busy process shares the
+    # cores, two threads lose to one whatever the policy (a keypoint step 1.26-1.56 s against
+    # 0.49 s): set DLPOSE_TORCH_THREADS=1 there (pipeline/device.py).
     try:
         reg = registry.load()
         parser = build_parser(reg)

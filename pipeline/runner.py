@@ -32,7 +32,7 @@ from typing import Any, Protocol
 from pipeline import manifest
 from pipeline.config import Config, to_plain
 from pipeline.dag import Graph
-from pipeline.device import resolve_device
+from pipeline.device import capped_threads, resolve_device
 from pipeline.errors import DlposeError, GraphError, Waiting
 from pipeline.stage import ITEMS_FILE, Context, Stage
 from pipeline.workdir import Workdir, promote, temp_for, write_json_atomic
@@ -447,7 +447,7 @@ class Runner:
     def _job(self, stage: Stage, item: str | None, key: dict) -> Job:
         # Parallel videos share the cores; a once-scoped stage gets them all.
         parallel = self.jobs if item is not None else 1
-        threads = max(1, (os.cpu_count() or 1) // parallel)
+        threads = capped_threads((os.cpu_count() or 1) // parallel)
         return Job(
             stage=stage,
             item=item,

@@ -3,8 +3,10 @@ import os
 
 import pytest
 
-# As `dlpose` itself does (pipeline/cli.py main): OpenMP threads that wait passively, set before
-# any test imports torch, so tests stay fast while another process holds a core.
+# OpenMP threads that wait passively, set before any test imports torch. `dlpose` itself leaves
+# the policy to OpenMP (pipeline/cli.py main: on free cores it is the fast one), but tests run
+# small models beside a developer's other work, where a busy core made a spinning two-thread
+# inference three times slower than a passive one (a Mask R-CNN validation, 2.15 s / 0.70 s).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 

@@ -36,6 +36,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from pipeline.command import Command
 from pipeline.config import build_params, parse_set
+from pipeline.device import capped_threads
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
 from stages.path2pose import baselines
@@ -202,22 +203,11 @@ def keep_freed_memory() -> None:
     libc.mallopt(m_trim_threshold, 1 << 34)
 
 
-#: A cap on the torch threads of the training and evaluation stages (unset: the engine's
-#: choice). Not OMP_NUM_THREADS: Dask's worker processes set that to 1 while the Dask executor
-#: gives a task its worker's CPUs, and a stage that read it would compute with other threads
-#: (other rounding) under Dask than locally.
-THREADS_ENV = "DLPOSE_TORCH_THREADS"
-
-
 def use_threads() -> int:
     """Set and return torch's thread count for a training or evaluation stage: the cores the
-    engine gives it, but no more than $DLPOSE_TORCH_THREADS when that is set. On a shared
-    machine two threads that must wait for a busy core run several times slower than one
-    (measured here: 50-60 s instead of 4-5 s per demo epoch while another job held a core)."""
-    threads = min(torch.get_num_threads(), os.cpu_count() or 1)
-    cap = os.environ.get(THREADS_ENV, "")
-    if cap.isdigit() and int(cap) > 0:
-        threads = min(threads, int(cap))
+    engine gives it, but no more than $DLPOSE_TORCH_THREADS (pipeline/device.py) when that is
+    set, for the stages' own commands too."""
+    threads = capped_threads(min(torch.get_num_threads(), os.cpu_count() or 1))
     torch.set_num_threads(threads)
     return threads
 
