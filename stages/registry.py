@@ -30,6 +30,7 @@ from stages import (
     score_smooth,
     simulate,
     smooth,
+    threads_bench,
     windows,
 )
 from stages.keypoints import estimate
@@ -99,6 +100,7 @@ BENCHMARKS = [
     path2pose.bench.benchmark,
     pose_bench.benchmark,
     scale_bench.benchmark,
+    threads_bench.benchmark,
 ]
 HEADLINE = (
     "clips.boundary_error_frames",
