@@ -13,6 +13,9 @@ train-path2pose:
   epochs: 200        # about 45 minutes on one free core of this machine
   lr_g: 5.0e-4
   lr_d: 5.0e-4
+  # Annealed over the 200 epochs as the demo's over its 60 (x 0.1 + 0.9 e^-0.015 epoch: 0.15
+  # of the start at the end); the demo's own decay (0.05) would reach its floor by epoch 60.
+  lr_decay: 0.015
   # The paper's alpha = 0.1 leaves the head's path to thousands of epochs of adversarial
   # training (it trains 20,000); 1.0 makes the path loss pull the head onto its guide within
   # the hour, and the discriminator still shapes the body.
