@@ -474,6 +474,7 @@ def long_sequences(
         summary = {
             "pieces": 0,
             "cases": 0,
+            "sequences": 0,
             "folds": 0,
             "per_piece": {},
             "anova_p": dict.fromkeys(("path_nmpjpe", "accuracy", "fp_rate"), float("nan")),
@@ -506,7 +507,7 @@ def long_sequences(
         nmpjpe = path_nmpjpe(synth[:, frames, HEAD], real[:, frames])
         ratio = body_length(synth[:, frames]).mean(1) / body_length(real[:, frames]).mean(1)
         piece_rows += [
-            {"case": i, "piece": k, "path_nmpjpe": e, "body_length_ratio": r}
+            {"case": i, "sequence": groups[i], "piece": k, "path_nmpjpe": e, "body_length_ratio": r}
             for i, (e, r) in enumerate(zip(nmpjpe, ratio, strict=True))
         ]
         if folds >= 2:
@@ -516,7 +517,13 @@ def long_sequences(
                 classifier_rows.append({"piece": k, **row})
     pieces = pd.DataFrame(piece_rows)
     classifier = pd.DataFrame(classifier_rows, columns=["piece", "fold", "accuracy", "fp_rate"])
-    summary = {"pieces": n_pieces, "cases": len(real), "folds": folds, "per_piece": {}}
+    summary = {
+        "pieces": n_pieces,
+        "cases": len(real),
+        "sequences": len(np.unique(groups)),
+        "folds": folds,
+        "per_piece": {},
+    }
     for k in range(1, n_pieces + 1):
         here = pieces[pieces["piece"] == k]
         there = classifier[classifier["piece"] == k]
@@ -527,7 +534,12 @@ def long_sequences(
             "accuracy": float(there["accuracy"].mean()) if len(there) else float("nan"),
             "fp_rate": float(there["fp_rate"].mean()) if len(there) else float("nan"),
         }
-    by_piece = [pieces.loc[pieces["piece"] == k, "path_nmpjpe"] for k in range(1, n_pieces + 1)]
+    # One value per test sequence and piece: the mean over its quarter turns. The turns are one
+    # larva's path seen four ways (a body-frame model treats them alike), so counted as four
+    # cases they would make the ANOVA's error degrees of freedom four times too many and its p
+    # too small for the same evidence. (Sequences `long_stride` frames apart still overlap.)
+    per_sequence = pieces.groupby(["piece", "sequence"])["path_nmpjpe"].mean()
+    by_piece = [per_sequence.loc[k].to_numpy() for k in range(1, n_pieces + 1)]
     summary["anova_p"] = {"path_nmpjpe": anova_p(by_piece)}
     for key in ("accuracy", "fp_rate"):
         summary["anova_p"][key] = anova_p(
@@ -649,8 +661,9 @@ def _run_command(args: argparse.Namespace) -> int:
     print((args.out / "table2.md").read_text())
     long = summary["long"]
     print(
-        f"Long sequences ({long['pieces']} pieces, {long['cases']} cases): one-way ANOVA "
-        f"across pieces p = {long['anova_p']['path_nmpjpe']:.3g} (path NMPJPE), "
+        f"Long sequences ({long['pieces']} pieces, {long['cases']} cases of "
+        f"{long['sequences']} sequences): one-way ANOVA across pieces p = "
+        f"{long['anova_p']['path_nmpjpe']:.3g} (path NMPJPE, per sequence), "
         f"{long['anova_p']['accuracy']:.3g} (accuracy), {long['anova_p']['fp_rate']:.3g} "
         f"(FP rate); paper: 0.9311, 0.2028, 0.5143"
     )

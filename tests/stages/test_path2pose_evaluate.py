@@ -77,6 +77,19 @@ def test_test_windows_are_turned_and_grouped(evaluated, trained):
     assert list(ev.test_groups(table, 40)) == [0, 0, 1, 1, 2]
 
 
+def test_long_sequence_anova_counts_each_sequence_once_not_each_of_its_turns(evaluated):
+    _, out = evaluated
+    summary = json.loads((out / "summary.json").read_text())["long"]
+    pieces = pd.read_csv(out / "long_pieces.csv")
+    assert summary["cases"] == 2 * summary["sequences"]  # two quarter turns of each
+    assert pieces.groupby(["piece", "sequence"]).size().eq(2).all()
+    per_sequence = pieces.groupby(["piece", "sequence"])["path_nmpjpe"].mean()
+    by_piece = [per_sequence.loc[k].to_numpy() for k in range(1, summary["pieces"] + 1)]
+    assert summary["anova_p"]["path_nmpjpe"] == pytest.approx(ev.anova_p(by_piece))
+    every_case = [pieces.loc[pieces["piece"] == k, "path_nmpjpe"] for k in (1, 2)]
+    assert summary["anova_p"]["path_nmpjpe"] != pytest.approx(ev.anova_p(every_case))
+
+
 def test_command_prints_tables_1_and_2(trained, tmp_path, capsys):
     dataset, checkpoint, _ = trained
     sets = [
