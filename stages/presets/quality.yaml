@@ -10,7 +10,7 @@
 # topology with about half its widths, which trains about twice as fast per step on the CPU.
 train-path2pose:
   batch_size: 64     # 8 updates per epoch of the demo's 532 windows (256 would give 2)
-  epochs: 200        # about 45 minutes on one free core of this machine
+  epochs: 200        # 23 minutes on this machine's two free cores (about 7 s an epoch)
   lr_g: 5.0e-4
   lr_d: 5.0e-4
   # Annealed over the 200 epochs as the demo's over its 60 (x 0.1 + 0.9 e^-0.015 epoch: 0.15
