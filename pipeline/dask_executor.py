@@ -35,7 +35,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from pipeline import manifest
-from pipeline.device import resolve_device
+from pipeline.device import capped_threads, resolve_device
 from pipeline.errors import DlposeError
 from pipeline.runner import Job, Result, Runner, execute
 from pipeline.stage import Stage
@@ -275,9 +275,9 @@ def execute_task(
         return Result(job.label, False, error=str(exc), worker=worker)
     cpus, per_item = threads.get(worker) or (_cpus(), 1)
     # jobs=1: worker processes are daemons, which may not start processes of their own
-    job = dataclasses.replace(
-        job, device=device, threads=cpus if job.item is None else per_item, jobs=1
-    )
+    # the worker's own DLPOSE_TORCH_THREADS caps them, as the local executor's does there
+    threads = capped_threads(cpus if job.item is None else per_item)
+    job = dataclasses.replace(job, device=device, threads=threads, jobs=1)
     result = execute(job)
     result.worker = worker
     return result
