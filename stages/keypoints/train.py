@@ -85,7 +85,7 @@ class Params(KeypointConfig):
 class Example:
     video: str
     source_frame: int
-    image: np.ndarray  # the full frame, uint8
+    image: np.ndarray  # the frame (or the window of it its crops reach: `window`), uint8
     keypoints: np.ndarray  # (22, 2) frame px, NaN where not annotated
     affine: np.ndarray  # the crop transform, as the crop stage would make it
 
@@ -164,6 +164,44 @@ class Augment:
         image = image * rng.uniform(0.6, 1.4) + rng.normal(0, rng.uniform(0, 4), image.shape)
         points = to_crop(ex.keypoints, affine)[order]
         return np.clip(image / 255.0, 0.0, 1.0).astype(np.float32), points
+
+
+def reach(params: Params) -> float:
+    """How far from the crop's centre, in crop px of the example's own affine, a crop of
+    Augment's (or validate's: no jitter) can sample: the crop's half diagonal plus the largest
+    shift, over the smallest scale (the mirror, the turn and the rotation keep distances to the
+    centre)."""
+    h, w = params.crop_size
+    half_diagonal = np.hypot((w - 1) / 2, (h - 1) / 2)
+    shift = params.shift_jitter * np.hypot(w, h)
+    return float((half_diagonal + shift) * np.exp(params.scale_jitter))
+
+
+def window(ex: Example, params: Params) -> Example:
+    """The example with its image cut to the square of its frame that its crops can reach
+    (`reach`, and two pixels each side for the bilinear interpolation's neighbours and
+    OpenCV's 1/32 px rounding), its keypoints and affine moved with it. Warped, it gives the
+    crops its frame gives (beyond the frame, black, as warp's border), but for OpenCV's 8-bit
+    rounding: a gray level in one pixel in a thousand or fewer (tests/stages/
+    test_pretrain_memory.py). A frame far larger than the larva, as a rendered view is, then
+    holds a few times the crop's pixels, not the whole view's."""
+    linear = ex.affine[:, :2]
+    scale = float(np.sqrt(abs(np.linalg.det(linear))))  # crop px per frame px
+    h, w = params.crop_size
+    centre = to_frame(np.array([(w - 1) / 2, (h - 1) / 2]), ex.affine)
+    radius = reach(params) / scale + 2.0
+    x0, y0 = (int(np.floor(v - radius)) for v in centre)
+    side = int(np.ceil(2 * radius)) + 1
+    image = np.zeros((side, side), ex.image.dtype)
+    height, width = ex.image.shape
+    top, left = max(y0, 0), max(x0, 0)
+    bottom, right = min(y0 + side, height), min(x0 + side, width)
+    if bottom > top and right > left:
+        image[top - y0 : bottom - y0, left - x0 : right - x0] = ex.image[top:bottom, left:right]
+    offset = np.array([x0, y0], np.float64)
+    affine = ex.affine.copy()
+    affine[:, 2] += linear @ offset  # window px u is frame px u + offset
+    return Example(ex.video, ex.source_frame, image, ex.keypoints - offset, affine)
 
 
 # --- training -----------------------------------------------------------------------------
