@@ -139,11 +139,19 @@ def reduce(
     """A gray frame reduced so its long side is `input_size` (never enlarged; OpenCV's area
     interpolation), float32 in [0, 1], and the factor (reduced px per frame px). `factor` given
     (at most 1): reduced by it instead (a rendered frame brought to the target frames' scale)."""
+    small, factor = reduce_u8(image, input_size, factor)
+    return small.astype(np.float32) / 255.0, factor
+
+
+def reduce_u8(
+    image: np.ndarray, input_size: int, factor: float | None = None
+) -> tuple[np.ndarray, float]:
+    """reduce's frame before its conversion: the stored gray levels (uint8), reduced."""
     factor = reduce_factor(image.shape, input_size) if factor is None else min(1.0, factor)
     small = image
     if factor < 1:  # on the stored 8 bits: converting a 2,000 px frame first cost 6 ms more
         small = cv2.resize(image, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA)
-    return small.astype(np.float32) / 255.0, factor
+    return small, factor
 
 
 def as_input(image: np.ndarray, device) -> torch.Tensor:

@@ -41,6 +41,7 @@ from pipeline.stage import Context, Stage
 from stages import labels as label_table
 from stages import training
 from stages.segmentation.classical import mask_iou
+from stages.segmentation.mask import FrameMask
 from stages.segmentation.model import (
     SegmenterConfig,
     as_input,
@@ -48,7 +49,7 @@ from stages.segmentation.model import (
     detect,
     full_mask,
     load_weights,
-    reduce,
+    reduce_u8,
 )
 from stages.segmentation.segment import box_iou
 
@@ -93,10 +94,16 @@ class Params(SegmenterConfig):
 class Example:
     video: str
     source_frame: int
-    image: np.ndarray  # the frame at the detector's scale, float32 in [0, 1]
+    # the frame at the detector's scale as stored, uint8: a quarter of float32's bytes, which
+    # thousands of rendered frames at the paper's scale need (stages/pretrain.py)
+    image: np.ndarray
     mask: np.ndarray  # bool, same shape
-    full_mask: np.ndarray  # bool, at full resolution (for validation)
+    full_mask: FrameMask  # at full resolution (for validation), the patch around the larva
     factor: float
+
+    def pixels(self) -> np.ndarray:
+        """The image as the detector reads it, float32 in [0, 1] (model.reduce's values)."""
+        return self.image.astype(np.float32) / 255.0
 
 
 def is_validation(video: str, source_frame: int, fraction: float) -> bool:
@@ -131,11 +138,11 @@ def example_of(
 ) -> Example:  # fmt: skip
     """An example of a full-resolution frame and its larva's mask, at the detector's scale
     (`factor`: reduced by it instead, as model.reduce)."""
-    small, factor = reduce(image, input_size, factor)
+    small, factor = reduce_u8(image, input_size, factor)
     small_mask = cv2.resize(
         mask.astype(np.float32), (small.shape[1], small.shape[0]), interpolation=cv2.INTER_AREA
     )
-    return Example(video, source_frame, small, small_mask > 0.5, mask, factor)
+    return Example(video, source_frame, small, small_mask > 0.5, FrameMask.from_full(mask), factor)
 
 
 class Augment:
@@ -146,7 +153,7 @@ class Augment:
 
     def __call__(self, ex: Example) -> tuple[np.ndarray, np.ndarray]:
         rng, size = self.rng, self.p.crop
-        image, mask = ex.image, ex.mask
+        image, mask = ex.pixels(), ex.mask
         k = int(rng.integers(4))
         image, mask = np.rot90(image, k), np.rot90(mask, k)
         if rng.uniform() < 0.5:
@@ -205,16 +212,16 @@ def validate(
     model.eval()
     ious, detections = [], []
     for ex in examples:
-        out = detect(model, [ex.image], [ex.full_mask.shape], device, cpu_precision)[0]
-        ys, xs = np.nonzero(ex.full_mask)
-        truth_box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64)
+        size = ex.full_mask.shape
+        out = detect(model, [ex.pixels()], [size], device, cpu_precision)[0]
+        truth_box = ex.full_mask.box()
         scores = out["scores"].cpu().numpy()
         boxes = out["boxes"].cpu().numpy()
         if len(scores) == 0:
             ious.append(0.0)
             continue
         best = int(np.argmax(scores))
-        ious.append(mask_iou(full_mask(out, best, ex.full_mask.shape), ex.full_mask))
+        ious.append(mask_iou(full_mask(out, best, size), ex.full_mask.full()))
         detections += [
             (float(s), box_iou(b, truth_box), len(ious)) for s, b in zip(scores, boxes, strict=True)
         ]
