@@ -24,7 +24,11 @@ Output `pretrained/`: pretrain.json, look.json, keypoints.pt (a keypoint checkpo
 optimizer, scheduler, step, config, params, RNG states, history; `resume` continues it),
 history.csv, segmenter.pt (a segmenter checkpoint, the same fields; `segmenter_resume`
 continues it), segmenter_history.csv, samples.png (rendered crops beside crops of target
-frames). The renders live only in memory; nothing rendered is written but the picture.
+frames). The renders live only in memory, and only what training reads of them: of each
+frame, the window its keypoint crops reach (a few times the crop's pixels, not the whole view:
+at the paper's 500 px larva a view is 2,000 px square) and, for the segmenter's frames, the
+frame reduced to the detector's scale (pretrain.json's held_bytes; `make bench` computes them at
+the paper preset's settings). Nothing rendered is written but the picture.
 
 With pretrain on, `train-keypoints` starts round 0 from keypoints.pt and `train-segmenter`
 from segmenter.pt instead of random weights (`pretrained_weights` and `pretrained_segmenter`
@@ -54,6 +58,7 @@ from stages.keypoints.model import KeypointConfig
 from stages.sample import clip_frames, videos_of
 from stages.segmentation import train as seg
 from stages.segmentation.crop import body_axis, crop_transform, warp
+from stages.segmentation.mask import FrameMask
 from stages.segmentation.model import SegmenterConfig, reduce_factor
 from stages.simulation.domain import Ranges, render_samples
 from stages.skeleton import body_mask
@@ -195,41 +200,57 @@ def target_frames(frames_root: Path, clips_root: Path, per_video: int) -> dict[P
 
 
 # --- rendered examples ------------------------------------------------------------------------
-def rendered_examples(samples, params: kp.Params, name: str) -> list[kp.Example]:
-    """Training examples of rendered sequences, cut as train-keypoints cuts annotated frames:
-    the body axis of the (truth's) mask, one scale per larva from its median mask length."""
-    out = []
+def rendered_sets(
+    samples, frames: int, params: kp.Params, segmenter_frames: int, input_size: int,
+    factor: float, name: str,
+) -> tuple[list[kp.Example], list[seg.Example]]:  # fmt: skip
+    """The training examples of rendered sequences (render_samples', `frames` frames in all),
+    made as each sequence is rendered, so that of a frame only what training reads of it is
+    kept, never the whole view:
+
+    - keypoints: every frame with the larva in view, cut as train-keypoints cuts an annotated
+      frame (the body axis of the truth's mask, one scale per larva from its median mask
+      length), held as the window of the frame its crops reach (kp.window: the same crops, to
+      OpenCV's rounding);
+    - segmenter: `segmenter_frames` frames spread over all sequences (every sequence's frames in
+      turn, evenly), each the frame reduced by `factor` (the target frames') with the truth's
+      body mask (as score-segment scores a mask)."""
+    picks = np.linspace(0, frames - 1, min(segmenter_frames, frames)).round().astype(int)
+    picks = set(picks.tolist())
+    keypoint_set: list[kp.Example] = []
+    segmenter_set: list[seg.Example] = []
+    first = 0  # the sequence's first frame, counted over all sequences
     for index, (images, keypoints, _) in enumerate(samples):
+        larva = f"{name}_{index:04d}"
         height, width = images.shape[1:]
-        axes = [body_axis(body_mask(k, height, width)) for k in keypoints]
+        axes = []
+        for t, points in enumerate(keypoints):
+            mask = body_mask(points, height, width)
+            axes.append(body_axis(mask))
+            if first + t in picks and mask.sum() >= 4:
+                # a copy: unreduced (factor 1), the frame would keep the sequence's stack alive
+                image = images[t].copy()
+                example = seg.example_of(larva, t, image, mask, input_size, factor)
+                segmenter_set.append(example)
+        first += len(images)
         lengths = [a[2] for a in axes if a is not None]
-        if not lengths:
+        if not lengths:  # the larva out of view all along
             continue
         scale = params.crop_size[0] / (params.margin * float(np.median(lengths)))
         for t, (image, points, axis) in enumerate(zip(images, keypoints, axes, strict=True)):
             if axis is None:  # the larva wholly out of view
                 continue
             affine = crop_transform(axis[0], axis[1], scale, params.crop_size)
-            larva = f"{name}_{index:04d}"
-            out.append(kp.Example(larva, t, image, points.astype(np.float64), affine))
-    return out
+            example = kp.Example(larva, t, image, points.astype(np.float64), affine)
+            keypoint_set.append(kp.window(example, params))
+    return keypoint_set, segmenter_set
 
 
-def rendered_masks(samples, input_size: int, factor: float, count: int, name: str):
-    """Segmenter examples of `count` rendered frames spread over all sequences (every sequence's
-    frames in turn, evenly): the frame reduced by `factor` (the target frames'), the truth's
-    body mask (as score-segment scores a mask). Frames with the larva out of view are left out."""
-    index = [(i, t) for i, (images, _, _) in enumerate(samples) for t in range(len(images))]
-    picks = np.unique(np.linspace(0, len(index) - 1, min(count, len(index))).round().astype(int))
-    out = []
-    for k in picks:
-        i, t = index[k]
-        images, keypoints, _ = samples[i]
-        mask = body_mask(keypoints[t], *images.shape[1:])
-        if mask.sum() < 4:
-            continue
-        out.append(seg.example_of(f"{name}_{i:04d}", t, images[t], mask, input_size, factor))
-    return out
+def held_bytes(example) -> int:
+    """The bytes of the arrays an example (keypoint or segmenter) holds."""
+    arrays = [getattr(example, f.name) for f in fields(example)]
+    arrays = [a.patch if isinstance(a, FrameMask) else a for a in arrays]
+    return sum(a.nbytes for a in arrays if isinstance(a, np.ndarray))
 
 
 def target_factor(targets: dict, input_size: int) -> float:
@@ -324,11 +345,10 @@ def pretrained_segmenter(folder: Path, model: SegmenterConfig, stage: str) -> Pa
     return path
 
 
-def pretrain_segmenter(ctx: Context, p: Params, train_samples, val_samples, factor: float):
-    """Step 4 of the module docstring: segmenter.pt, segmenter_history.csv; the last figures."""
+def pretrain_segmenter(ctx: Context, p: Params, train_set, val_set, factor: float):
+    """Step 4 of the module docstring, on rendered_sets' segmenter examples: segmenter.pt,
+    segmenter_history.csv; the last figures."""
     params = p.segmenter_params()
-    train_set = rendered_masks(train_samples, params.input_size, factor, p.segmenter_frames, "sim")
-    val_set = rendered_masks(val_samples, params.input_size, factor, p.val_frames, "sim_val")
     if not train_set or not val_set:
         raise ConfigError(
             f"pretrain: no rendered larva in view for the segmenter ({len(train_set)} training "
@@ -396,19 +416,27 @@ def run(ctx: Context) -> None:
 
     params = p.keypoint_params()
     ranges = p.ranges()
+    factor = target_factor(targets, p.segmenter_input_size)
     ctx.log.info("pretrain: rendering %d + %d frames around %s", p.frames, p.val_frames, look)
-    train_samples = render_samples(look, ranges, p.sequences, p.frames, ctx.seed)
-    train_set = rendered_examples(train_samples, params, "sim")
-    val_sequences = max(1, p.sequences * p.val_frames // p.frames)
-    val_samples = render_samples(
-        look, ranges, val_sequences, p.val_frames, ctx.seed, first=p.sequences
+    samples = render_samples(look, ranges, p.sequences, p.frames, ctx.seed)
+    train_set, segmenter_train = rendered_sets(
+        samples, p.frames, params, p.segmenter_frames, p.segmenter_input_size, factor, "sim"
     )
-    val_set = rendered_examples(val_samples, params, "sim_val")
+    val_sequences = max(1, p.sequences * p.val_frames // p.frames)
+    samples = render_samples(look, ranges, val_sequences, p.val_frames, ctx.seed, first=p.sequences)
+    val_set, segmenter_val = rendered_sets(
+        samples, p.val_frames, params, p.val_frames, p.segmenter_input_size, factor, "sim_val"
+    )
     if not train_set or not val_set:
         raise ConfigError(
             f"pretrain: no rendered larva in view ({len(train_set)} training and "
             f"{len(val_set)} held-out frames); raise pretrain.frames"
         )
+    held = {
+        "keypoints": sum(map(held_bytes, train_set + val_set)),
+        "segmenter": sum(map(held_bytes, segmenter_train + segmenter_val)),
+    }
+    ctx.log.info("pretrain: the rendered examples hold %.1f MB", sum(held.values()) / 1e6)
     samples_picture(out / "samples.png", train_set, targets, params.crop_size)
 
     trainer = kp.Trainer(params, ctx.device, p.steps)
@@ -453,8 +481,7 @@ def run(ctx: Context) -> None:
     # was before the segmenter was pretrained too, and the segmenter's does not depend on it
     counts = len(train_set), len(val_set)
     del train_set, val_set
-    factor = target_factor(targets, p.segmenter_input_size)
-    segmenter = pretrain_segmenter(ctx, p, train_samples, val_samples, factor)
+    segmenter = pretrain_segmenter(ctx, p, segmenter_train, segmenter_val, factor)
     info = {
         "enabled": True,
         "frames": counts[0],
@@ -462,6 +489,7 @@ def run(ctx: Context) -> None:
         "sequences": p.sequences,
         "steps": p.steps,
         "look": asdict(look),
+        "held_bytes": held,  # of the rendered examples, while training
         "val_nmpjpe_sim": history[-1]["val_nmpjpe"],
         "segmenter": segmenter,
     }
@@ -469,6 +497,73 @@ def run(ctx: Context) -> None:
     ctx.metric("pretrain.val_nmpjpe_sim", info["val_nmpjpe_sim"])
     ctx.metric("pretrain.segmenter.val_mask_iou_sim", segmenter["val_mask_iou_sim"])
     ctx.metric("pretrain.segmenter.val_box_ap50_sim", segmenter["val_box_ap50_sim"])
+
+
+# --- what the renders hold --------------------------------------------------------------------
+def frame_bytes(p: Params, length_px: float, view_px: int, factor: float) -> dict[str, float]:
+    """The bytes one rendered training frame holds, computed by making its examples of a blank
+    view (nothing rendered): a larva `length_px` long (its mask's extent along its axis) in a
+    view `view_px` square, reduced by `factor` for the segmenter. {"frame": the view's bytes
+    (what the stage held of every frame before it kept windows), "keypoints": its window's,
+    "segmenter": its segmenter example's (the reduced frame, its mask, the full-resolution
+    mask's patch; the larva on a diagonal: the largest patch), "segmenter_before": the same
+    example as it was held before (the reduced frame in float32, the full mask in full)}."""
+    params = p.keypoint_params()
+    frame = np.zeros((view_px, view_px), np.uint8)
+    centre = np.array([view_px / 2, view_px / 2])
+    scale = params.crop_size[0] / (params.margin * length_px)
+    affine = crop_transform(centre, 45.0, scale, params.crop_size)
+    window = kp.window(kp.Example("", 0, frame, np.zeros((22, 2)), affine), params)
+    mask = np.zeros_like(frame)
+    axes = (round(length_px / 2), round(0.27 * length_px / 2))  # the simulator's width ratio
+    cv2.ellipse(mask, (view_px // 2, view_px // 2), axes, 45.0, 0, 360, 1, -1)
+    example = seg.example_of("", 0, frame, mask > 0, p.segmenter_input_size, factor)
+    reduced = example.image.size
+    return {
+        "frame": float(frame.nbytes),
+        "keypoints": float(held_bytes(window)),
+        "segmenter": float(held_bytes(example)),
+        "segmenter_before": float(4 * reduced + example.mask.nbytes + frame.nbytes),
+    }
+
+
+def benchmark() -> dict[str, float]:
+    """The memory the stage's renders hold at the paper preset's settings, computed (the paper's
+    view is 2,000 px square: rendering 20,000 of them is a GPU machine's job), before (every
+    frame whole) and after (windows and reduced frames), in GB; and, measured, the bytes one
+    demo-sized rendered frame holds over its view's."""
+    from pipeline import registry
+    from pipeline.config import load_config
+    from stages.segmentation.model import reduce_factor
+    from stages.simulation.domain import VIEW_BODY_LENGTHS, TargetLook
+
+    stages = registry.load(registry.DEFAULT)
+    config = load_config(stages.param_types(), stages.preset("paper"))
+    p, simulate = config.sections["pretrain"], config.sections["simulate"]
+    # the target's larva, as simulate draws it (body length in mm at its px per mm), rendered
+    # at the middle of the size range
+    length = simulate.body_length_mm * simulate.scale
+    view = int(np.ceil(VIEW_BODY_LENGTHS * length))
+    factor = reduce_factor(simulate.size[::-1], p.segmenter_input_size)
+    each = frame_bytes(p, length, view, factor)
+    frames, segmenter_frames = p.frames + p.val_frames, p.segmenter_frames + p.val_frames
+    before = frames * each["frame"] + segmenter_frames * each["segmenter_before"]
+    after = frames * each["keypoints"] + segmenter_frames * each["segmenter"]
+    # measured: two demo-sized larvae (the demo's 96 px), their examples' bytes over the views'
+    look = TargetLook(96.0, 120.0, 4.0, 1.0, 1.0)
+    samples = list(render_samples(look, None, 2, 8, seed=0))
+    keypoint_set, _ = rendered_sets(samples, 8, p.keypoint_params(), 0, 192, 0.5, "bench")
+    views = sum(images.nbytes for images, _, _ in samples)
+    return {
+        "pretrain.paper.view_px": view,
+        "pretrain.paper.frame_mb": each["frame"] / 1e6,
+        "pretrain.paper.keypoint_window_mb": each["keypoints"] / 1e6,
+        "pretrain.paper.segmenter_example_mb.before": each["segmenter_before"] / 1e6,
+        "pretrain.paper.segmenter_example_mb": each["segmenter"] / 1e6,
+        "pretrain.paper.held_gb.before": before / 1e9,
+        "pretrain.paper.held_gb": after / 1e9,
+        "pretrain.demo_size.window_over_view": sum(map(held_bytes, keypoint_set)) / views,
+    }
 
 
 STAGE = Stage(

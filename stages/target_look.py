@@ -103,7 +103,7 @@ def reference_stats(raw: FrameStats, blur: float, larvae: int, frames: int, seed
     """The figures of frames rendered at the measured length, background and noise, a signal of
     REFERENCE_SIGNAL and `blur`, and the rest length of the larvae drawn: (stats, rest px)."""
     look = TargetLook(raw.length_px, REFERENCE_SIGNAL, raw.background, raw.noise_sd, blur)
-    samples = render_samples(look, None, larvae, frames, seed)
+    samples = list(render_samples(look, None, larvae, frames, seed))  # tens of frames
     stats, _ = median_stats([im for ims, _, _ in samples for im in ims], "the calibration frames")
     return stats, float(np.median([rest for _, _, rest in samples]))
 

@@ -18,6 +18,7 @@ the pretraining larvae are other larvae.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
@@ -154,18 +155,19 @@ def render_samples(
     frames: int,
     seed: int,
     first: int = 0,
-) -> list[tuple[np.ndarray, np.ndarray, float]]:
+) -> Iterator[tuple[np.ndarray, np.ndarray, float]]:
     """`frames` frames in all from `sequences` procedural larvae (numbered from `first`: other
     numbers are other larvae), each with its own look drawn from `ranges` around `look`: one
-    (images, keypoints, rest length) per sequence (render_sequence's)."""
+    (images, keypoints, rest length) per sequence (render_sequence's), rendered as it is asked
+    for. A view is VIEW_BODY_LENGTHS body lengths square (at the paper's 500 px larva, 2,000 px
+    and more: 4 MB a frame), so a caller keeps of each sequence only what it needs of it
+    (stages/pretrain.py: the window its crops reach) and never all the frames at once."""
     per = np.full(sequences, frames // sequences)
     per[: frames % sequences] += 1
-    out = []
     for i, n in enumerate(per, start=first):
         if n == 0:
             continue
         stream = np.random.SeedSequence([seed, DOMAIN_STREAM, i])
         rng = np.random.default_rng(stream)
         params = sequence_params(look, ranges, rng)
-        out.append(render_sequence(params, int(n), int(stream.generate_state(1)[0]), i))
-    return out
+        yield render_sequence(params, int(n), int(stream.generate_state(1)[0]), i)

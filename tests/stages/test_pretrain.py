@@ -24,7 +24,7 @@ from stages.target_look import estimate_look
 def test_the_look_of_frames_rendered_at_known_settings_comes_back():
     known = TargetLook(length_px=70.0, signal=90.0, background=8.0, read_noise=2.0, blur_px=1.6)
     # other larvae (other sequence numbers) than the calibration's own
-    samples = render_samples(known, None, 6, 30, seed=5, first=100)
+    samples = list(render_samples(known, None, 6, 30, seed=5, first=100))
     frames = {"dish_a": [im for ims, _, _ in samples for im in ims]}
     look, report = estimate_look(frames, seed=0)
     assert report["videos"]["dish_a"]["frames_with_larva"] == 30
@@ -41,7 +41,7 @@ def test_the_look_of_frames_rendered_at_known_settings_comes_back():
 def test_frames_without_a_larva_name_the_video():
     rng = np.random.default_rng(0)
     empty = [np.clip(rng.normal(5, 1.5, (128, 128)), 0, 255).astype(np.uint8) for _ in range(4)]
-    good = render_samples(TargetLook(60.0, 120.0, 4.0, 1.0, 1.0), None, 1, 4, seed=1)[0][0]
+    good = next(render_samples(TargetLook(60.0, 120.0, 4.0, 1.0, 1.0), None, 1, 4, seed=1))[0]
     frames = {Path("frames/dish_a"): list(good), Path("frames/dish_b"): empty}
     with pytest.raises(InputError, match=r"dish_b: no larva found in any of its 4 kept frames"):
         estimate_look(frames, seed=0)
@@ -92,8 +92,8 @@ def test_renders_are_procedural_larvae_of_their_own_seeds_with_keypoints_on_the_
     look = TargetLook(60.0, 120.0, 4.0, 1.0, 1.0)
     params = sequence_params(look, Ranges(), np.random.default_rng(0))
     assert params.drive == "procedural" and params.size[0] >= 4 * 0.85 * 60
-    samples = render_samples(look, Ranges(), 2, 6, seed=0)
-    again = render_samples(look, Ranges(), 2, 6, seed=0)
+    samples = list(render_samples(look, Ranges(), 2, 6, seed=0))
+    again = list(render_samples(look, Ranges(), 2, 6, seed=0))
     assert [len(ims) for ims, _, _ in samples] == [3, 3]
     for (images, keypoints, _), (images2, _, _) in zip(samples, again, strict=True):
         assert np.array_equal(images, images2)  # seeded: the same renders every time
@@ -104,7 +104,7 @@ def test_renders_are_procedural_larvae_of_their_own_seeds_with_keypoints_on_the_
             values = image[inside[ok, 1], inside[ok, 0]]
             assert values.mean() > np.median(image) + 10
     assert len(video_ids(100)) < DOMAIN_STREAM  # never one of simulate's (seed, video) streams
-    examples = pretrain.rendered_examples(samples, kp.Params(crop_size=(64, 32)), "sim")
+    examples, _ = pretrain.rendered_sets(samples, 6, kp.Params(crop_size=(64, 32)), 1, 192, 1, "s")
     assert len(examples) == 6 and examples[0].affine.shape == (2, 3)
 
 
@@ -183,17 +183,22 @@ def test_the_segmenter_learns_the_truths_masks_at_the_target_frames_scale():
     from stages.skeleton import body_mask
 
     look = TargetLook(60.0, 120.0, 4.0, 1.0, 1.0)
-    samples = render_samples(look, None, 2, 6, seed=0)
-    examples = pretrain.rendered_masks(samples, 192, 0.5, 4, "sim")
+    samples = list(render_samples(look, None, 2, 6, seed=0))
+    _, examples = pretrain.rendered_sets(samples, 6, kp.Params(), 4, 192, 0.5, "sim")
     assert len(examples) == 4 and {e.video for e in examples} == {"sim_0000", "sim_0001"}
+    # spread over all the frames: frames 0, 2, 3, 5 of the six (three a sequence)
+    assert [(e.video, e.source_frame) for e in examples] == [
+        ("sim_0000", 0), ("sim_0000", 2), ("sim_0001", 0), ("sim_0001", 2)
+    ]  # fmt: skip
     for ex in examples:
         i, t = int(ex.video[-4:]), ex.source_frame
         images, keypoints, _ = samples[i]
         # the exact truth, and the frame at half its size whatever the detector's input size
-        assert np.array_equal(ex.full_mask, body_mask(keypoints[t], *images.shape[1:]))
+        assert np.array_equal(ex.full_mask.full(), body_mask(keypoints[t], *images.shape[1:]))
         assert ex.factor == 0.5 and ex.image.shape == tuple(round(s / 2) for s in images.shape[1:])
-        assert ex.mask.sum() == pytest.approx(ex.full_mask.sum() / 4, rel=0.15)
-        assert ex.image[ex.mask].mean() > np.median(ex.image) + 20 / 255  # on the larva
+        assert ex.mask.sum() == pytest.approx(ex.full_mask.area / 4, rel=0.15)
+        image = ex.pixels()
+        assert image[ex.mask].mean() > np.median(image) + 20 / 255  # on the larva
     # the factor is the target frames' (the median over videos), not the renders' own
     targets = {"a": [np.zeros((384, 384), np.uint8)], "b": [np.zeros((1000, 500), np.uint8)]}
     assert pretrain.target_factor(targets, 192) == pytest.approx((0.5 + 0.192) / 2)
@@ -207,7 +212,8 @@ def test_the_pretrained_segmenter_is_seeded_on_its_own(tmp_path):
     from stages.segmentation.model import SegmenterConfig
 
     look = TargetLook(40.0, 120.0, 4.0, 1.0, 1.0)
-    samples = render_samples(look, Ranges(), 2, 4, seed=0)
+    samples = list(render_samples(look, Ranges(), 2, 4, seed=0))
+    _, examples = pretrain.rendered_sets(samples, 4, kp.Params(), 2, 64, 0.4, "sim")
     params = pretrain.Params(
         enabled=True, segmenter_backbone="resnet18", segmenter_input_size=64, segmenter_crop=48,
         segmenter_steps=1, segmenter_batch_size=1, segmenter_frames=2, val_frames=1,
@@ -219,7 +225,7 @@ def test_the_pretrained_segmenter_is_seeded_on_its_own(tmp_path):
         out.mkdir()
         torch.manual_seed(before)
         ctx = Context("pretrain", params, {}, {"pretrained": out}, "cpu", seed=7)
-        figures = pretrain.pretrain_segmenter(ctx, params, samples, samples[:1], 0.4)
+        figures = pretrain.pretrain_segmenter(ctx, params, examples, examples[:1], 0.4)
         assert figures["frames"] == 2 and figures["held_out"] == 1 and figures["steps"] == 1
         assert 0 <= figures["val_mask_iou_sim"] <= 1
         (out / pretrain.INFO_FILE).write_text(json.dumps({"enabled": True}))
