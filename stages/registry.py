@@ -99,6 +99,7 @@ BENCHMARKS = [
     path2pose.bench.benchmark,
     pose_bench.benchmark,
     scale_bench.benchmark,
+    pretrain.benchmark,
 ]
 HEADLINE = (
     "clips.boundary_error_frames",
