@@ -101,6 +101,7 @@ BENCHMARKS = [
     pose_bench.benchmark,
     scale_bench.benchmark,
     threads_bench.benchmark,
+    pretrain.benchmark,
 ]
 HEADLINE = (
     "clips.boundary_error_frames",
