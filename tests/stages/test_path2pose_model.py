@@ -156,13 +156,18 @@ def test_discriminator_2d_evaluation_is_its_3d_conv_stack():
     torch.testing.assert_close(score, expected, rtol=1e-5, atol=1e-6)
 
 
+def crawl_windows(seed: int) -> torch.Tensor:
+    """Two 40-frame windows of a crawling larva (float32)."""
+    rng = np.random.default_rng(seed)
+    return torch.from_numpy(windows_of(crawl(60, rng))[:2].astype(np.float32))
+
+
 def test_body_units_make_the_generator_scale_equivariant():
     """In body units the model sees every larva at length 1: a larva twice as long, on a path
     twice as long, gets exactly twice the poses (same noise)."""
     torch.manual_seed(0)
     G = Generator(Path2PoseConfig(**{**TINY, "body_units": True})).eval()
-    rng = np.random.default_rng(0)
-    window = torch.from_numpy(windows_of(crawl(60, rng))[:2].astype(np.float32))
+    window = crawl_windows(seed=0)
     path, init = window[:, 5:, 11], window[:, :5]
     torch.manual_seed(1)
     once = G(path, init)
@@ -189,8 +194,7 @@ def test_body_frame_makes_generator_and_critic_rotation_equivariant():
     cfg = Path2PoseConfig(**{**TINY, "body_units": True, "body_frame": True})
     torch.manual_seed(0)
     G, D = Generator(cfg).eval(), Discriminator(cfg).eval()  # eval: no power iteration
-    rng = np.random.default_rng(0)
-    window = torch.from_numpy(windows_of(crawl(60, rng))[:2].astype(np.float32))
+    window = crawl_windows(seed=0)
     path, init = window[:, 5:, 11], window[:, :5]
     torch.manual_seed(1)
     once = G(path, init)
@@ -219,8 +223,7 @@ def test_critic_in_body_units_sees_a_too_long_body():
     cfg = Path2PoseConfig(**{**TINY, "body_units": True})
     torch.manual_seed(0)
     D = Discriminator(cfg).eval()
-    rng = np.random.default_rng(1)
-    window = torch.from_numpy(windows_of(crawl(60, rng))[:2].astype(np.float32))
+    window = crawl_windows(seed=1)
     path = window[:, :, 11]
     torch.testing.assert_close(D(1.2 * window, 1.2 * path), D(window, path), rtol=1e-4, atol=1e-5)
     head = window[:, 5:, 11:12]
