@@ -6,6 +6,7 @@ Resolved where the work runs: in the driver for the local executor, on each work
 
 from __future__ import annotations
 
+import ctypes
 import os
 
 from pipeline.errors import DlposeError
@@ -25,6 +26,29 @@ def capped_threads(threads: int) -> int:
     if cap.isdigit() and int(cap) > 0:
         threads = min(threads, int(cap))
     return max(1, threads)
+
+
+def keep_freed_memory() -> None:
+    """Keep freed memory in the process (glibc) instead of returning it to the OS; for the
+    processes that allocate and free the same large tensors at every training step.
+
+    By default glibc serves large allocations with a fresh mmap and trims the heap's free top,
+    so each step page-faults and zero-fills its activations anew: 17,500 page faults per
+    demo keypoint step (10% of its time), the largest decoder matmul of a Path2Pose piece
+    twice as slow inside the model as alone, the paper-size Path2Pose step 1.5 times as long
+    (8.7 s instead of 5.8 s at batch 256).
+    Served from the heap (no mmap) and never trimmed below 2 GiB of free top, the memory is
+    reused. Calling it again changes nothing; a no-op where glibc is not the C library.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return
+    m_trim_threshold, m_mmap_max = -1, -4  # from glibc's malloc.h
+    libc.mallopt(m_mmap_max, 0)
+    # mallopt takes a C int: a larger Python int would be silently masked (1 << 34 became 0,
+    # a trim at every free, until this was found).
+    libc.mallopt(m_trim_threshold, 2**31 - 1)
 
 
 def resolve_device(device: str) -> str:

@@ -50,6 +50,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from pipeline.device import keep_freed_memory
 from pipeline.errors import ConfigError, InputError
 from pipeline.stage import Context, Stage
 from stages import training
@@ -406,6 +407,7 @@ def run(ctx: Context) -> None:
         (out / INFO_FILE).write_text(json.dumps({"enabled": False}, indent=1))
         return
     use_threads()  # at most $DLPOSE_TORCH_THREADS: minutes of training on a shared machine
+    keep_freed_memory()
     training.warn_cpu_precision(ctx, p.cpu_precision)
     targets = target_frames(ctx.inputs["frames"], ctx.inputs["clips"], p.look_frames)
     look, report = estimate_look(targets, ctx.seed)

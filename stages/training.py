@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from pipeline.device import keep_freed_memory
 from pipeline.errors import InputError
 
 
@@ -363,6 +364,7 @@ def train_annotated(
     from pipeline.errors import Waiting
     from stages import labels as label_table
 
+    keep_freed_memory()
     table = label_table.read(ctx.inputs["labels"])
     if table.empty:
         raise Waiting(

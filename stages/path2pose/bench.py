@@ -19,10 +19,11 @@ import time
 
 import torch
 
+from pipeline.device import keep_freed_memory
 from stages.path2pose import synthesize
 from stages.path2pose.inference import InferenceGenerator
 from stages.path2pose.synthesize import DTYPES, synthesize_long
-from stages.path2pose.train import Params, Trainer, keep_freed_memory
+from stages.path2pose.train import Params, Trainer
 from stages.skeleton import HEAD
 
 

@@ -17,7 +17,6 @@ synthesis needs: scale, typical body length, real head speeds, real initial pose
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import math
 import os
@@ -36,7 +35,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from pipeline.command import Command
 from pipeline.config import build_params, parse_set
-from pipeline.device import capped_threads
+from pipeline.device import capped_threads, keep_freed_memory
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
 from stages.path2pose import baselines
@@ -184,23 +183,6 @@ def data_summary(train: np.ndarray, facts: dict, rng: np.random.Generator) -> di
 
 
 # ------------------------------------------------------------------------------- training
-
-
-def keep_freed_memory() -> None:
-    """Keep freed tensor memory in the process (glibc) instead of returning it to the OS.
-
-    glibc serves every large allocation with a fresh mmap and unmaps it on free, so each
-    training step page-faults and zero-fills gigabytes of activations anew; on this 2-core
-    machine that doubled the generator's step time. Serving them from the heap and never
-    trimming it makes the memory reusable. A no-op where glibc is not the C library.
-    """
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-    except OSError:
-        return
-    m_trim_threshold, m_mmap_max = -1, -4  # from glibc's malloc.h
-    libc.mallopt(m_mmap_max, 0)
-    libc.mallopt(m_trim_threshold, 1 << 34)
 
 
 def use_threads() -> int:

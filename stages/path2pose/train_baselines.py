@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
+from pipeline.device import keep_freed_memory
 from pipeline.stage import Context, Stage
 from stages.path2pose import baselines
 from stages.path2pose.baselines import BaselineConfig
@@ -25,7 +26,6 @@ from stages.path2pose.train import (
     config_of,
     data_summary,
     evaluate_windows,
-    keep_freed_memory,
     load_checkpoint,
     load_windows,
     train,

@@ -1,6 +1,11 @@
-"""The thread cap every job and training stage honours (pipeline/device.py)."""
+"""The thread cap every job and training stage honours, and the kept freed memory of the
+training stages (pipeline/device.py)."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -23,3 +28,30 @@ def test_the_cap_lowers_the_engine_s_threads_and_ignores_what_is_not_a_count(
 def test_a_job_gets_at_least_one_thread(monkeypatch):
     monkeypatch.delenv(THREADS_ENV, raising=False)
     assert capped_threads(0) == 1
+
+
+_FAULTS = """
+import resource, sys
+import numpy as np
+from pipeline.device import keep_freed_memory
+if sys.argv[1] == "keep":
+    keep_freed_memory()
+    keep_freed_memory()  # a second call changes nothing
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    np.ones(64 << 20, dtype=np.uint8)  # 64 MiB, allocated, written and freed
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator")
+def test_kept_memory_is_reused_instead_of_faulted_in_again_at_every_allocation():
+    def faults(mode: str) -> int:
+        run = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True,
+                             text=True, check=True, cwd=Path(__file__).parents[2])  # fmt: skip
+        return int(run.stdout)
+
+    # By default every array is a fresh mmap, faulted in anew (20 times the first one's
+    # faults; numpy's huge pages make them fewer, not the ratio); kept, the first array's
+    # pages are reused by the other 19.
+    assert faults("keep") * 5 < faults("default")
