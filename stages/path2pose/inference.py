@@ -8,8 +8,10 @@ algebra done once, when it is built, instead of on every call:
 - Linear layers that read the same tensor are one matmul (the Mix block's first layer and its
   shortcut; a decoder block's spatial embedding and its residual projection);
 - query, key and value are one matmul; positional encodings are added as a precomputed table;
-- each (5, 1) temporal convolution is one matmul over the 5 time-shifted copies of its input
-  (an unfold along time): at batch 1 about 5% faster overall than oneDNN's convolution.
+- a decoder block's attention over the 22 keypoints is folded through its projections (see
+  FoldedAttentionLayer): no per-head query, key or value tensors, no head transposes;
+- each (5, 1) temporal convolution is 5 accumulated matmuls over time-shifted slices of its
+  input (ShiftedTemporalConv), faster than oneDNN's convolution.
 
 `dtype=torch.bfloat16` runs the matmuls in bfloat16 (AMX on recent Xeons): faster, but no
 longer the fp32 function (errors ~1e-2 of the pose scale); an explicit choice, never a default.
@@ -82,6 +84,53 @@ class FastEncoderLayer(nn.Module):
         return self.norm2(x + self.ff2(F.relu(self.ff1(x))))
 
 
+class FoldedAttentionLayer(nn.Module):
+    """EncoderLayer in eval mode with its attention folded through the projections, for a
+    narrow layer (d_model < d_k + d_v): a decoder block's, d_model 100, 4 heads of 64 + 64.
+
+    Per head h, score_ij = (x_i Wq_h' + bq_h)(x_j Wk_h' + bk_h)' / sqrt(d_k)
+                         = (x_i M_h + u_h) x_j'  +  terms that do not depend on j,
+    with M_h = Wq_h' Wk_h / sqrt(d_k) and u_h = bq_h Wk_h / sqrt(d_k); the softmax over j drops
+    the terms without j. The output sum_h softmax_h (x Wv_h' + bv_h) Wo_h' + bo is
+    sum_h softmax_h x N_h + (bv Wo' + bo), with N_h = Wv_h' Wo_h' (the softmax rows sum to 1).
+    So one matmul gives every head's query (x M_h + u_h) against the layer input itself; the
+    keys and the values are x; one matmul maps the heads' mixes of x to the output. With the
+    heads laid out along rows the two attention products are plain batched matmuls and
+    nothing is transposed or copied, and there are fewer multiply-adds (97,600 instead of
+    113,600 per keypoint and frame) while d_model < d_k + d_v.
+    """
+
+    def __init__(self, layer: EncoderLayer, dtype: torch.dtype):
+        super().__init__()
+        heads, dk, dv = layer.heads, layer.d_k, layer.d_v
+        self.heads = heads
+        # Products in float64: the folded weights as exact as fp32 can hold them.
+        w_q, w_k, w_v = layer.qkv.weight.double().split([heads * dk, heads * dk, heads * dv])
+        b_q, _, b_v = layer.qkv.bias.double().split([heads * dk, heads * dk, heads * dv])
+        w_o = layer.proj.weight.double()
+        scale = dk**-0.5
+        q_, k_ = (w.view(heads, dk, -1) for w in (w_q, w_k))  # (heads, d_k, d_model)
+        v_, o_ = w_v.view(heads, dv, -1), w_o.view(-1, heads, dv).transpose(0, 1)
+        queries = torch.cat(list(q_.transpose(1, 2) @ k_ * scale), dim=1)  # (d_model, H d_model)
+        query_bias = torch.einsum("hkd,hk->hd", k_, b_q.view(heads, dk)).flatten() * scale
+        out = torch.cat(list(v_.transpose(1, 2) @ o_.transpose(1, 2)), dim=0)  # (H d_model, d)
+        self.query = linear(queries.T.float(), query_bias.float(), dtype)
+        self.out = linear(out.T.float(), (layer.proj.bias.double() + w_o @ b_v).float(), dtype)
+        self.ff1 = linear(layer.ff1.weight, layer.ff1.bias, dtype)
+        self.ff2 = linear(layer.ff2.weight, layer.ff2.bias, dtype)
+        self.norm1 = copy.deepcopy(layer.norm1).to(dtype)
+        self.norm2 = copy.deepcopy(layer.norm2).to(dtype)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (sequences, length, d_model)
+        n, length, d = x.shape
+        heads = self.heads
+        queries = self.query(x).view(n, length * heads, d)  # rows (token, head)
+        scores = torch.bmm(queries, x.transpose(1, 2))  # (n, length x heads, length)
+        mixed = torch.bmm(scores.softmax(-1), x).view(n, length, heads * d)
+        x = self.norm1(x + self.out(mixed))
+        return self.norm2(x + self.ff2(F.relu(self.ff1(x))))
+
+
 class FastEncoder(nn.Module):
     """Encoder: embedding with the positional table as a per-position bias, then the layers."""
 
@@ -98,24 +147,33 @@ class FastEncoder(nn.Module):
         return x
 
 
-class UnfoldedTemporalConv(nn.Module):
+class ShiftedTemporalConv(nn.Module):
     """A TemporalConv (reflect padding, kernel (k, 1)) with a following eval BatchNorm folded
-    in, evaluated as one matmul of the k time-shifted copies of its (B, T, V, C) input."""
+    in, evaluated as k accumulated matmuls of its time-shifted (B, T, V, C) input: with time
+    outside the keypoints, each shift is a slice of the padded input, which a batched matmul
+    reads in place. Nothing is copied but the padding (an unfold into k shifted copies and one
+    matmul: 10% slower at batch 1, 2.3 times slower at batch 64; oneDNN's convolution slower
+    than both)."""
 
     def __init__(self, conv: nn.Conv2d, norm: nn.BatchNorm1d, dtype: torch.dtype):
         super().__init__()
         scale, shift = bn_affine(norm)
-        kernel = conv.weight.shape[2]
-        # (out, C, k, 1) -> (out, k * C), matching the [shift 0, ..., shift k-1] feature order.
-        weight = conv.weight[..., 0].permute(0, 2, 1).reshape(conv.out_channels, -1)
-        self.matmul = linear(weight * scale[:, None], conv.bias * scale + shift, dtype)
-        self.kernel, self.pad = kernel, conv.pad
+        # (out, C, k, 1) -> (k, C, out): one (C, out) matrix per shift.
+        weight = (conv.weight[..., 0] * scale[:, None, None]).permute(2, 1, 0)
+        self.register_buffer("weight", weight.contiguous().to(dtype))
+        self.register_buffer("bias", (conv.bias * scale + shift).to(dtype))
+        self.pad = conv.pad
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        t, pad = x.shape[1], self.pad
+        b, t, v, c = x.shape
+        pad, kernel, out_channels = self.pad, self.weight.shape[0], self.weight.shape[2]
         padded = torch.cat([x[:, 1 : pad + 1].flip(1), x, x[:, t - pad - 1 : t - 1].flip(1)], 1)
-        shifted = torch.cat([padded[:, i : i + t] for i in range(self.kernel)], dim=-1)
-        return self.matmul(shifted)
+        rows = padded.view(b, -1, c)  # (B, (T + 2 pad) x V, C): shift i is rows i V ...
+        weights = self.weight[:, None].expand(kernel, b, c, out_channels)
+        out = torch.baddbmm(self.bias, rows[:, : t * v], weights[0])
+        for i in range(1, kernel):
+            out.baddbmm_(rows[:, i * v : (i + t) * v], weights[i])
+        return out.view(b, t, v, out_channels)
 
 
 class FastBlock(nn.Module):
@@ -135,9 +193,11 @@ class FastBlock(nn.Module):
             dtype,
         )
         self.register_buffer("positions", (spatial.embed.bias + spatial.positions).to(dtype))
-        self.attention = nn.ModuleList(FastEncoderLayer(layer, dtype) for layer in spatial.layers)
-        self.temporal1 = UnfoldedTemporalConv(block.temporal1, block.norm1, dtype)
-        self.temporal2 = UnfoldedTemporalConv(block.temporal2, block.norm2, dtype)
+        self.attention = nn.ModuleList(
+            FoldedAttentionLayer(layer, dtype) for layer in spatial.layers
+        )
+        self.temporal1 = ShiftedTemporalConv(block.temporal1, block.norm1, dtype)
+        self.temporal2 = ShiftedTemporalConv(block.temporal2, block.norm2, dtype)
         self.dense = linear(block.dense.weight * scale[:, None], None, dtype)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, T, V, d_in)
