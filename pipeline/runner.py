@@ -25,6 +25,7 @@ import time
 import traceback
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -181,16 +182,36 @@ class Executor(Protocol):
 
 
 class LocalExecutor:
-    """This machine: in-process for one job, else a pool of `jobs` worker processes."""
+    """This machine: in-process for one job, else a pool of `jobs` worker processes, started
+    at the first per-video stage and kept until `close`: a spawned worker takes seconds to
+    start (Python, torch, the stage's modules), once per run instead of once per stage. Each
+    job sets its own seeds and threads (`execute`), so what a worker ran before is no input."""
 
     def __init__(self, jobs: int = 1):
         self.jobs = jobs
+        self._pool: ProcessPoolExecutor | None = None
 
     def start(self, runner: Runner, plan: list[str]) -> None:
         runner.device = resolve_device(runner.config.run.device)
 
     def close(self) -> None:
-        pass
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def _workers(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            # spawn, not fork: stages use torch and OpenMP, which do not survive a fork
+            # reliably. Spawned workers start with no logging set up: give them the driver's,
+            # so their progress lines and warnings reach the same stderr.
+            level = logging.getLogger("dlpose").getEffectiveLevel()
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.jobs,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_worker_logging,
+                initargs=(level,),
+            )
+        return self._pool
 
     def run(self, jobs: list[Job], report: Callable[[Result], None]) -> list[Result]:
         if self.jobs == 1 or len(jobs) == 1:
@@ -199,25 +220,17 @@ class LocalExecutor:
                 results.append(execute(job))
                 report(results[-1])
             return results
-        # spawn, not fork: stages use torch and OpenMP, which do not survive a fork reliably.
-        # Spawned workers start with no logging set up: give them the driver's, so their
-        # progress lines and warnings reach the same stderr.
-        context = multiprocessing.get_context("spawn")
-        level = logging.getLogger("dlpose").getEffectiveLevel()
+        pool = self._workers()
         results = []
-        with ProcessPoolExecutor(
-            max_workers=min(self.jobs, len(jobs)),
-            mp_context=context,
-            initializer=_worker_logging,
-            initargs=(level,),
-        ) as pool:
-            futures = {pool.submit(execute, job): job for job in jobs}
-            for future in as_completed(futures):
-                try:
-                    results.append(future.result())
-                except Exception as exc:
-                    results.append(Result(futures[future].label, False, error=repr(exc)))
-                report(results[-1])
+        futures = {pool.submit(execute, job): job for job in jobs}
+        for future in as_completed(futures):
+            try:
+                results.append(future.result())
+            except Exception as exc:  # a worker that died (BrokenProcessPool) or pickling
+                results.append(Result(futures[future].label, False, error=repr(exc)))
+            report(results[-1])
+        if any(isinstance(f.exception(), BrokenProcessPool) for f in futures):
+            self.close()  # a dead worker breaks the pool: the next stage starts a new one
         order = {job.label: i for i, job in enumerate(jobs)}
         return sorted(results, key=lambda r: order[r.label])
 

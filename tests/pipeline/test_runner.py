@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import psutil
 import pytest
 
 from pipeline.cli import main
@@ -405,3 +406,42 @@ def test_a_headline_that_is_not_a_tuple_of_strings_is_one_line(
     monkeypatch.setattr(toy, "HEADLINE", "total.sum", raising=False)
     assert main(["metrics", "--workdir", str(tmp_path)]) == 2
     assert "tests.pipeline.toy_stages.HEADLINE must be a tuple" in capsys.readouterr().err
+
+
+def test_local_workers_start_once_and_serve_every_per_video_stage_until_closed(tmp_path):
+    from pipeline.runner import Job, LocalExecutor
+    from tests.pipeline.toy_stages import STAGES, SquareParams
+
+    square = next(stage for stage in STAGES if stage.name == "square")
+
+    def jobs(batch: str) -> list[Job]:
+        made = []
+        for item in ("v0", "v1", "v2"):
+            numbers = tmp_path / "numbers" / item
+            numbers.mkdir(parents=True, exist_ok=True)
+            (numbers / "value.txt").write_text("3")
+            made.append(Job(stage=square, item=item, params=SquareParams(),
+                            inputs={"numbers": numbers},
+                            finals={"squares": tmp_path / batch / item}, key={}, device="cpu",
+                            seed=0, threads=1, jobs=1, show_progress=False))  # fmt: skip
+        return made
+
+    def workers() -> set[int]:  # spawned workers (not multiprocessing's resource tracker)
+        return {
+            child.pid
+            for child in psutil.Process().children()
+            if child.is_running() and "spawn_main" in " ".join(child.cmdline())
+        }
+
+    before = workers()
+    executor = LocalExecutor(2)
+    try:
+        first = executor.run(jobs("first"), report=lambda result: None)
+        started = workers() - before
+        second = executor.run(jobs("second"), report=lambda result: None)
+        assert workers() - before == started and len(started) == 2  # the same two processes
+    finally:
+        executor.close()
+    assert all(result.ok for result in first + second)
+    assert (tmp_path / "second" / "v2" / "value.txt").read_text() == "9"
+    assert not started & workers()  # closed: its workers are gone
