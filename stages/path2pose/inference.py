@@ -170,9 +170,13 @@ class ShiftedTemporalConv(nn.Module):
         padded = torch.cat([x[:, 1 : pad + 1].flip(1), x, x[:, t - pad - 1 : t - 1].flip(1)], 1)
         rows = padded.view(b, -1, c)  # (B, (T + 2 pad) x V, C): shift i is rows i V ...
         weights = self.weight[:, None].expand(kernel, b, c, out_channels)
+        # In place (10 % faster), but not under autocast (a trainer's validation), which casts
+        # no in-place op.
+        in_place = not torch.is_autocast_enabled(x.device.type)
         out = torch.baddbmm(self.bias, rows[:, : t * v], weights[0])
         for i in range(1, kernel):
-            out.baddbmm_(rows[:, i * v : (i + t) * v], weights[i])
+            shifted, weight = rows[:, i * v : (i + t) * v], weights[i]
+            out = out.baddbmm_(shifted, weight) if in_place else out.baddbmm(shifted, weight)
         return out.view(b, t, v, out_channels)
 
 
