@@ -32,14 +32,14 @@ def test_a_job_gets_at_least_one_thread(monkeypatch):
 
 _FAULTS = """
 import resource, sys
-import numpy as np
 from pipeline.device import keep_freed_memory
 if sys.argv[1] == "keep":
     keep_freed_memory()
     keep_freed_memory()  # a second call changes nothing
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for _ in range(20):
-    np.ones(64 << 20, dtype=np.uint8)  # 64 MiB, allocated, written and freed
+    b"x" * (64 << 20)  # 64 MiB, allocated, written and freed (plain malloc: numpy would
+    # ask for huge pages, which the kernel gives or not as its memory allows)
 print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
 
@@ -51,7 +51,6 @@ def test_kept_memory_is_reused_instead_of_faulted_in_again_at_every_allocation()
                              text=True, check=True, cwd=Path(__file__).parents[2])  # fmt: skip
         return int(run.stdout)
 
-    # By default every array is a fresh mmap, faulted in anew (20 times the first one's
-    # faults; numpy's huge pages make them fewer, not the ratio); kept, the first array's
-    # pages are reused by the other 19.
+    # By default every buffer is a fresh mmap, faulted in anew (20 times the first one's
+    # faults); kept, the first buffer's pages are reused by the other 19.
     assert faults("keep") * 5 < faults("default")
