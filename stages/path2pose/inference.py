@@ -61,30 +61,41 @@ def dense_weight(module: nn.Module, like: torch.Tensor) -> tuple[torch.Tensor, t
     return torch.eye(width, device=like.device), like.new_zeros(width)
 
 
-class FastEncoderLayer(nn.Module):
-    """EncoderLayer in eval mode: one qkv matmul, no dropout."""
+class EvalLayer(nn.Module):
+    """An EncoderLayer in eval mode, no dropout: norm1(x + attend(x)), then the feed-forward
+    part; each subclass defines `attend` (x -> the projected attention, as x's shape)."""
 
     def __init__(self, layer: EncoderLayer, dtype: torch.dtype):
         super().__init__()
-        self.heads, self.d_k, self.d_v = layer.heads, layer.d_k, layer.d_v
-        self.qkv = linear(layer.qkv.weight, layer.qkv.bias, dtype)
-        self.proj = linear(layer.proj.weight, layer.proj.bias, dtype)
         self.ff1 = linear(layer.ff1.weight, layer.ff1.bias, dtype)
         self.ff2 = linear(layer.ff2.weight, layer.ff2.bias, dtype)
         self.norm1 = copy.deepcopy(layer.norm1).to(dtype)
         self.norm2 = copy.deepcopy(layer.norm2).to(dtype)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (sequences, length, d_model)
+        x = self.norm1(x + self.attend(x))
+        return self.norm2(x + self.ff2(F.relu(self.ff1(x))))
+
+
+class FastEncoderLayer(EvalLayer):
+    """EncoderLayer in eval mode: one qkv matmul."""
+
+    def __init__(self, layer: EncoderLayer, dtype: torch.dtype):
+        super().__init__(layer, dtype)
+        self.heads, self.d_k, self.d_v = layer.heads, layer.d_k, layer.d_v
+        self.qkv = linear(layer.qkv.weight, layer.qkv.bias, dtype)
+        self.proj = linear(layer.proj.weight, layer.proj.bias, dtype)
+
+    def attend(self, x: torch.Tensor) -> torch.Tensor:
         n, length, _ = x.shape
         h, dk, dv = self.heads, self.d_k, self.d_v
         q, k, v = self.qkv(x).split([h * dk, h * dk, h * dv], dim=-1)
         q, k, v = (a.view(n, length, h, -1).transpose(1, 2) for a in (q, k, v))
         att = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(n, length, h * dv)
-        x = self.norm1(x + self.proj(att))
-        return self.norm2(x + self.ff2(F.relu(self.ff1(x))))
+        return self.proj(att)
 
 
-class FoldedAttentionLayer(nn.Module):
+class FoldedAttentionLayer(EvalLayer):
     """EncoderLayer in eval mode with its attention folded through the projections, for a
     narrow layer (d_model < d_k + d_v): a decoder block's, d_model 100, 4 heads of 64 + 64.
 
@@ -101,7 +112,7 @@ class FoldedAttentionLayer(nn.Module):
     """
 
     def __init__(self, layer: EncoderLayer, dtype: torch.dtype):
-        super().__init__()
+        super().__init__(layer, dtype)
         heads, dk, dv = layer.heads, layer.d_k, layer.d_v
         self.heads = heads
         # Products in float64: the folded weights as exact as fp32 can hold them.
@@ -116,19 +127,14 @@ class FoldedAttentionLayer(nn.Module):
         out = torch.cat(list(v_.transpose(1, 2) @ o_.transpose(1, 2)), dim=0)  # (H d_model, d)
         self.query = linear(queries.T.float(), query_bias.float(), dtype)
         self.out = linear(out.T.float(), (layer.proj.bias.double() + w_o @ b_v).float(), dtype)
-        self.ff1 = linear(layer.ff1.weight, layer.ff1.bias, dtype)
-        self.ff2 = linear(layer.ff2.weight, layer.ff2.bias, dtype)
-        self.norm1 = copy.deepcopy(layer.norm1).to(dtype)
-        self.norm2 = copy.deepcopy(layer.norm2).to(dtype)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (sequences, length, d_model)
+    def attend(self, x: torch.Tensor) -> torch.Tensor:
         n, length, d = x.shape
         heads = self.heads
         queries = self.query(x).view(n, length * heads, d)  # rows (token, head)
         scores = torch.bmm(queries, x.transpose(1, 2))  # (n, length x heads, length)
         mixed = torch.bmm(scores.softmax(-1), x).view(n, length, heads * d)
-        x = self.norm1(x + self.out(mixed))
-        return self.norm2(x + self.ff2(F.relu(self.ff1(x))))
+        return self.out(mixed)
 
 
 class FastEncoder(nn.Module):
