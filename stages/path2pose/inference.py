@@ -158,8 +158,8 @@ class ShiftedTemporalConv(nn.Module):
     in, evaluated as k accumulated matmuls of its time-shifted (B, T, V, C) input: with time
     outside the keypoints, each shift is a slice of the padded input, which a batched matmul
     reads in place. Nothing is copied but the padding (an unfold into k shifted copies and one
-    matmul: 10% slower at batch 1, 2.3 times slower at batch 64; oneDNN's convolution slower
-    than both)."""
+    matmul, the earlier form: 10% slower at batch 1, 2.3 times slower at batch 64; oneDNN's
+    convolution was slower than that unfold at batch 1)."""
 
     def __init__(self, conv: nn.Conv2d, norm: nn.BatchNorm1d, dtype: torch.dtype):
         super().__init__()

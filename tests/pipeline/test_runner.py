@@ -16,6 +16,8 @@ import psutil
 import pytest
 
 from pipeline.cli import main
+from pipeline.runner import Job, LocalExecutor
+from tests.pipeline.toy_stages import STAGES, SquareParams
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -409,9 +411,6 @@ def test_a_headline_that_is_not_a_tuple_of_strings_is_one_line(
 
 
 def test_local_workers_start_once_and_serve_every_per_video_stage_until_closed(tmp_path):
-    from pipeline.runner import Job, LocalExecutor
-    from tests.pipeline.toy_stages import STAGES, SquareParams
-
     square = next(stage for stage in STAGES if stage.name == "square")
 
     def jobs(batch: str) -> list[Job]:
