@@ -27,6 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pandas as pd
+import torch
 
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
@@ -100,7 +101,10 @@ class MaskRCNNSegmenter:
         refine_margin: float = 0.0,
         cpu_precision: str = "fp32",
     ):
-        self.model, self.cfg = model, cfg
+        # Channels-last weights make the convolutions channels-last (oneDNN's native layout):
+        # the demo's detector on 8 frames 0.157 -> 0.123 s (bf16), detections equal to 1e-5.
+        # Inference only: a training step is no faster, and the trajectory would change.
+        self.model, self.cfg = model.to(memory_format=torch.channels_last), cfg
         self.device, self.threshold = device, score_threshold
         self.refine_margin, self.cpu_precision = refine_margin, cpu_precision
         self.last: tuple[np.ndarray, float] | None = None  # the larva's centre and length

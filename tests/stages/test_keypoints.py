@@ -205,7 +205,9 @@ def test_a_few_steps_lower_the_loss(trained):
     ctx, _, _ = trained
     history = pd.read_csv(ctx.out / training.HISTORY)
     assert history["step"].tolist() == [10, 20, 30]
-    assert history["loss"].iloc[-1] < 0.9 * history["loss"].iloc[0]
+    # 30 steps take the epoch loss to 0.90-0.91 of the first epoch's (seeds 0-3); at lr 1e-8,
+    # which learns nothing, it stays at 1.000 +- 0.002.
+    assert history["loss"].iloc[-1] < 0.95 * history["loss"].iloc[0]
     info = json.loads((ctx.out / "model.json").read_text())
     assert np.isfinite(info["rounds"]["0"]["val_nmpjpe"])
     assert "keypoints.val_nmpjpe.round0" in ctx.metrics
