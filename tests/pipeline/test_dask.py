@@ -127,7 +127,14 @@ def test_ctrl_c_cancels_the_submitted_tasks(tmp_path, dask_scheduler):
 
     marker, work = tmp_path / "marker", tmp_path / "work"
     env = {**os.environ, "DLPOSE_REGISTRY": "tests.pipeline.toy_stages", "PYTHONPATH": str(ROOT)}
-    cmd = [sys.executable, "-m", "pipeline.cli", "run", "--workdir", str(work)]
+    # The driver as a person's terminal starts it, Ctrl-C raising KeyboardInterrupt, even when
+    # this suite itself runs in the background (`make test &`), which starts every child with
+    # SIGINT ignored, a disposition Python then keeps.
+    foreground = (
+        "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "from pipeline.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
+    cmd = [sys.executable, "-c", foreground, "run", "--workdir", str(work)]
     cmd += ["--executor", "dask", "--scheduler", dask_scheduler]
     driver = subprocess.Popen(
         [*cmd, "--set", "square.sleep_s=8", "--set", f"square.marker={marker}"],
