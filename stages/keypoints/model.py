@@ -72,9 +72,9 @@ class HeatmapNet(nn.Module):
             )
         self.out = nn.Conv2d(c, N_KEYPOINTS, 1)
         # Channels-last weights: each convolution then reads and writes oneDNN's native layout
-        # (cuDNN's too, under AMP) instead of reordering around every call. Measured on the
-        # demo's HRNet-W18-small, batch 32 at 128 x 64: a bf16 training step 0.28 -> 0.20 s,
-        # fp32 0.41 -> 0.34 s; inference of 64 crops 0.125 -> 0.070 s (bf16).
+        # instead of reordering around every call. Measured on the demo's HRNet-W18-small on
+        # this 2-core CPU, batch 32 at 128 x 64: a bf16 training step 0.28 -> 0.20 s, fp32
+        # 0.41 -> 0.34 s; inference of 64 crops 0.125 -> 0.070 s (bf16). Not measured on a GPU.
         self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
