@@ -111,6 +111,23 @@ def extend_path(path: torch.Tensor, start: torch.Tensor, extra: int) -> torch.Te
     return torch.cat([path, path[:, -1:] + ahead[None, :, None] * step[:, None]], dim=1)
 
 
+def keep_length(init: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
+    """Initial poses (B, K, 22, 2) scaled about their last head so that their mean body length
+    is `length` (B,): the next piece of a recursion in body units starts from the larva's own
+    length.
+
+    Why: a body-unit model is trained with each window's own initial poses as its unit, so
+    every initial pose it ever saw has mean length exactly 1 unit; fed back at another length
+    (its last frames shrank or grew a little), it is asked something it never saw, and it
+    carried the difference on, piece after piece (issue 15: a drawn meander's middle pieces
+    at 0.73 of the real length over 8 draws; 0.91 with this). The last head is the pivot
+    because the piece's path goes on from it. The cost is a step in body length between two
+    pieces, as large as the drift it removes (a few per cent)."""
+    own = body_lengths(init).mean(dim=1).clamp_min(1e-6)
+    pivot = init[:, -1:, HEAD : HEAD + 1]
+    return pivot + (init - pivot) * (length / own).view(-1, 1, 1, 1)
+
+
 @torch.inference_mode()
 def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> torch.Tensor:
     """Poses (B, 5 + N, 22, 2) for initial poses (B, 5, 22, 2) and a path (B, N, 2), N >= 1.
@@ -119,8 +136,9 @@ def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> tor
     in ceil(N / 35) whole pieces; when N is not a multiple of 35 the last piece's guide is
     extended along the path's last direction (extend_path) and its output is cut where the
     path ends, so every path frame is synthesized. Each piece is synthesized in the frame of
-    its first initial head; the initial frames of piece k + 1 are exactly the last 5 output
-    frames of piece k.
+    its first initial head; the initial frames of piece k + 1 are the last 5 output frames of
+    piece k, for a model in body units scaled to the first initial poses' length
+    (keep_length).
     """
     cfg = G.cfg
     check_shape("init", init, (cfg.n_init, cfg.n_keypoints, 2))
@@ -134,7 +152,8 @@ def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> tor
     G.eval()
     # A model in body units keeps the first initial poses' body length as its unit for every
     # piece: the animal's length, not that of the last synthesized frames.
-    unit = {"unit": body_lengths(init).mean(dim=1)} if cfg.body_units else {}
+    length = body_lengths(init).mean(dim=1)
+    unit = {"unit": length} if cfg.body_units else {}
     frames = [init]
     for k in range(n_pieces):
         offset = init[:, 0, HEAD]  # (B, 2): the head of the first initial frame
@@ -142,6 +161,8 @@ def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> tor
         local = G(piece - offset[:, None], init - offset[:, None, None], **unit)
         frames.append(local + offset[:, None, None])
         init = frames[-1][:, -cfg.n_init :]
+        if cfg.body_units:
+            init = keep_length(init, length)
     return torch.cat(frames, dim=1)[:, : cfg.n_init + n_frames]
 
 

@@ -95,9 +95,34 @@ def test_a_body_unit_model_keeps_the_first_pieces_length_for_every_piece():
         windows_of(crawl(60, np.random.default_rng(0)))[:1, :5].astype(np.float32)
     )
     path = init[:, -1:, HEAD] + torch.arange(1, 71)[None, :, None] * torch.tensor([0.05, 0.0])
-    sy.synthesize_long(G, init, path)
+    poses = sy.synthesize_long(G, init, path)
     first = body_lengths(init).mean(dim=1)
     assert len(G.units) == 2 and all(torch.equal(u, first) for u in G.units)
+    # The second piece starts from the first's last 5 frames scaled about their last head to
+    # the first initial poses' length: the same last head, the same shape, the larva's length.
+    second_path, second_init, _ = G.calls[1]
+    offset = path[:, 35] - second_path[:, 0]  # the piece's frame: its first initial head
+    fed_back = poses[:, 35:40]
+    torch.testing.assert_close(body_lengths(second_init).mean(dim=1), first)
+    torch.testing.assert_close(second_init[:, -1, HEAD] + offset, fed_back[:, -1, HEAD])
+    ratio = body_lengths(fed_back).mean(dim=1) / first
+    torch.testing.assert_close(
+        (second_init - second_init[:, -1:, HEAD : HEAD + 1]) * ratio,
+        fed_back - fed_back[:, -1:, HEAD : HEAD + 1],
+    )
+    assert not torch.allclose(ratio, torch.ones(1), atol=1e-3)  # it was rescaled at all
+
+
+def test_keep_length_scales_about_the_last_head():
+    init = torch.from_numpy(
+        windows_of(crawl(60, np.random.default_rng(2)))[:2, :5].astype(np.float32)
+    )
+    wanted = torch.tensor([1.5, 0.5]) * body_lengths(init).mean(dim=1)
+    kept = sy.keep_length(init, wanted)
+    torch.testing.assert_close(body_lengths(kept).mean(dim=1), wanted)
+    torch.testing.assert_close(kept[:, -1, HEAD], init[:, -1, HEAD])
+    # Lengths already right: unchanged.
+    torch.testing.assert_close(sy.keep_length(init, body_lengths(init).mean(dim=1)), init)
 
 
 def test_bad_shapes_are_clear_errors():
