@@ -154,8 +154,8 @@ CHECKS = (
 GOALS = (
     "demo.wall_s <= 900",  # issue 14: 15 minutes on a 2-core CPU (about 29 min measured)
     # issue 12 asks how much the detector's 15 frames beat 15 random ones; one draw of random
-    # frames is no bar: three more draws of the same baseline gave 0.0076-0.0089 (the stage's
-    # 0.0084), wider than the gap, and the detector won in some stops and lost in others.
+    # frames is no bar: two more draws of the same baseline gave 0.0089 and 0.0076 (the
+    # stage's 0.0084), wider than the gap, and the detector won in some stops, lost in others.
     "pose.nmpjpe.round1 < refine.random_nmpjpe.round1",
     # issue 15: met by some demo runs, not others (0.958-0.975 as the poses change a little)
     "path2pose.path_cc >= 0.97",
