@@ -10,7 +10,7 @@
 # topology with about half its widths, which trains about twice as fast per step on the CPU.
 train-path2pose:
   batch_size: 64     # 8 updates per epoch of the demo's 532 windows (256 would give 2)
-  epochs: 200        # 23 minutes on this machine's two free cores (about 7 s an epoch)
+  epochs: 200        # 37 minutes on the AVX2 machine's two cores (11 s an epoch; the Xeon: 23, 7 s)
   lr_g: 5.0e-4
   lr_d: 5.0e-4
   # Annealed over the 200 epochs as the demo's over its 60 (x 0.1 + 0.9 e^-0.015 epoch: 0.15
