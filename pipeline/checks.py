@@ -1,8 +1,9 @@
 """Figure checks: the bars the issues set, held against <workdir>/metrics.json.
 
-A check is one line of text, `FIGURE OP BOUND`, where BOUND is a number or another figure
-(`pose.nmpjpe.round0 > pose.nmpjpe.round1`: a fall from round to round), and OP one of
->=, <=, >, <, ==. The registry lists them (CHECKS: a failure fails `dlpose metrics --check`;
+A check is one line of text, `FIGURE OP BOUND`, where BOUND is a number, another figure
+(`pose.nmpjpe.round0 > pose.nmpjpe.round1`: a fall from round to round) or a number times a
+figure (`pose.nmpjpe.round1 <= 1.15*pose.nmpjpe.round0`: no worse than a margin allows), and OP
+one of >=, <=, >, <, ==. The registry lists them (CHECKS: a failure fails `dlpose metrics --check`;
 GOALS: bars not met yet, printed beside them and never failing it). Text rather than lambdas,
 so that the bar is printed exactly as it is written.
 """
@@ -25,13 +26,28 @@ class Outcome:
     values: str  # the figures it read, "segment.mask_iou = 0.9328", or what is missing
 
 
-def parse(check: str) -> tuple[str, str, str]:
+def parse(check: str) -> tuple[str, str, float, str | None]:
+    """(figure, op, factor, bound figure): the bound is `factor * bound figure`, or the number
+    `factor` alone where the bound figure is None."""
     parts = check.split()
     if len(parts) != 3 or parts[1] not in OPS:
         raise DlposeError(
             f"figure check {check!r}: expected 'FIGURE OP BOUND', OP one of {' '.join(OPS)}"
         )
-    return parts[0], parts[1], parts[2]
+    left, op, bound = parts
+    number = _number(bound)
+    if number is not None:
+        return left, op, number, None
+    factor, star, figure = bound.partition("*")
+    if not star:
+        return left, op, 1.0, bound
+    number = _number(factor)
+    if number is None or not figure or not math.isfinite(number):
+        raise DlposeError(
+            f"figure check {check!r}: a bound NUMBER*FIGURE needs a finite number before the *,"
+            f" got {factor!r}"
+        )
+    return left, op, number, figure
 
 
 def _number(text: str) -> float | None:
@@ -42,13 +58,13 @@ def _number(text: str) -> float | None:
 
 
 def evaluate(check: str, figures: dict[str, float]) -> Outcome:
-    left, op, right = parse(check)
-    names = [left] + ([right] if _number(right) is None else [])
+    left, op, factor, right = parse(check)
+    names = [left] + ([right] if right is not None else [])
     missing = [name for name in names if name not in figures]
     if missing:
         return Outcome(check, False, "missing: " + ", ".join(missing))
     a = figures[left]
-    b = figures[right] if len(names) == 2 else _number(right)
+    b = factor * figures[right] if right is not None else factor
     shown = ", ".join(f"{name} = {figures[name]:.6g}" for name in names)
     return Outcome(check, not math.isnan(a) and not math.isnan(b) and OPS[op](a, b), shown)
 
