@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml
 test: install
 	$(BIN)/python -m pytest
 
-# The demo (stages/demo.py): the refinement rounds first (the simulated annotator annotates
+# The demo (stages/scoring/demo.py): the refinement rounds first (the simulated annotator annotates
 # each round through the same files and import a person's go through), then the rest of the
 # DAG, then the headline figures; its wall time is the figure demo.wall_s. `make check-demo`
 # holds the figures to the issues' bars (stages/registry.py CHECKS), as CI does.

@@ -29,7 +29,7 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _positive_int(text: str) -> int:
+def positive_int(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
@@ -83,7 +83,7 @@ def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
     run.add_argument("--force", action="store_true", help="rerun even if up to date")
     run.add_argument(
         "--jobs",
-        type=_positive_int,
+        type=positive_int,
         default=1,
         metavar="N",
         help="worker processes for per-video stages (local executor)",
@@ -104,11 +104,11 @@ def build_parser(reg: registry.Registry) -> argparse.ArgumentParser:
     )
     local = cluster_sub.add_parser("local", help="a LocalCluster on this machine, until Ctrl-C")
     local.add_argument(
-        "--workers", type=_positive_int, default=2, metavar="N", help="worker processes (2)"
+        "--workers", type=positive_int, default=2, metavar="N", help="worker processes (2)"
     )
     local.add_argument(
         "--threads-per-worker",
-        type=_positive_int,
+        type=positive_int,
         default=1,
         metavar="N",
         help="tasks each worker runs at once (1)",
@@ -311,12 +311,9 @@ def main(argv: list[str] | None = None) -> int:
     # OpenMP's wait policy is left to the library (libgomp: spin a little, then sleep). The
     # engine never gives a machine more torch threads than cores (a once-scoped stage gets them
     # all, parallel videos one each), and there its default is the fast one: a passive wait
-    # (OMP_WAIT_POLICY=PASSIVE, the policy until issue 14) made the demo's two-thread training
-    # no faster than one thread (measured on this 2-core machine, quiet: a keypoint step 498 ms
-    # passive, 312-320 ms default, 458-480 ms on one thread; a Path2Pose epoch 4.6 s / 3.4 s /
-    # 4.7 s; a Mask R-CNN step 436 / 328 / 445 ms). Where another busy process shares the
-    # cores, two threads lose to one whatever the policy (a keypoint step 1.26-1.56 s against
-    # 0.49 s): set DLPOSE_TORCH_THREADS=1 there (pipeline/device.py).
+    # makes two-thread training no faster than one thread (`make bench`:
+    # threads.passive_slowdown). Where another busy process shares the cores, two threads lose
+    # to one whatever the policy: DLPOSE_TORCH_THREADS=1 there (pipeline/device.py).
     try:
         reg = registry.load()
         parser = build_parser(reg)

@@ -16,7 +16,7 @@ from pipeline.errors import DlposeError
 #: gives a task its worker's CPUs, and a stage that read it would compute with other threads
 #: (other rounding) under Dask than locally. On a machine where another busy process shares
 #: the cores, 1 is the fast choice: two threads that must wait for a busy core run several
-#: times slower than one (measured here: 50-60 s instead of 4-5 s per demo Path2Pose epoch).
+#: times slower than one.
 THREADS_ENV = "DLPOSE_TORCH_THREADS"
 
 

@@ -9,37 +9,36 @@ the bars the issues set for the demo's figures (`dlpose metrics --check`, pipeli
 
 from pathlib import Path
 
-from stages import (
-    annotate,
-    clips,
-    demo,
-    downsample,
-    ingest,
-    outliers,
-    path2pose,
-    pose_bench,
-    pretrain,
-    pretrain_curve,
-    pretrain_segmenter_curve,
-    refine,
-    report,
-    sample,
-    scale_bench,
-    score_clips,
-    score_outliers,
-    score_smooth,
-    simulate,
-    smooth,
-    threads_bench,
-    windows,
-)
+from stages.annotation import commands as annotation_commands
+from stages.annotation import export, import_annotations, sample
+from stages.bench import path2pose as path2pose_bench
+from stages.bench import poses as pose_bench
+from stages.bench import scale as scale_bench
+from stages.bench import threads as threads_bench
+from stages.dataset import smooth, windows
 from stages.keypoints import estimate
 from stages.keypoints import evaluate as evaluate_poses
 from stages.keypoints import export as export_poses
 from stages.keypoints import train as train_keypoints
+from stages.path2pose import evaluate, gpu_check, report, synthesize, train_baselines
+from stages.path2pose import train as train_path2pose
+from stages.refinement import ledger, outliers, pretrain, refine
+from stages.scoring import (
+    demo,
+    pretrain_curve,
+    pretrain_segmenter_curve,
+    refine_baseline,
+    score_annotations,
+    score_clips,
+    score_outliers,
+    score_poses,
+    score_segment,
+    score_smooth,
+)
 from stages.segmentation import crop, segment
-from stages.segmentation import score as score_segment
 from stages.segmentation import train as train_segmenter
+from stages.simulation import simulate
+from stages.video import clips, downsample, ingest
 
 PRESETS_DIR = Path(__file__).parent / "presets"
 #: Folders people fill: the labelme annotation rounds (<workdir>/annotations unless bound).
@@ -51,10 +50,10 @@ STAGES = [
     downsample.STAGE,
     clips.STAGE,
     score_clips.STAGE,
-    annotate.IMPORT_STAGE,
+    import_annotations.STAGE,
     sample.STAGE,
-    annotate.EXPORT_STAGE,
-    annotate.SCORE_STAGE,
+    export.EXPORT_STAGE,
+    score_annotations.STAGE,
     pretrain.STAGE,
     train_segmenter.STAGE,
     segment.STAGE,
@@ -62,12 +61,12 @@ STAGES = [
     crop.STAGE,
     train_keypoints.STAGE,
     estimate.STAGE,
-    evaluate_poses.EVALUATE_STAGE,
-    evaluate_poses.SCORE_STAGE,
+    evaluate_poses.STAGE,
+    score_poses.STAGE,
     outliers.STAGE,
-    annotate.QUEUE_STAGE,
-    refine.LEDGER_STAGE,
-    refine.BASELINE_STAGE,
+    export.QUEUE_STAGE,
+    ledger.STAGE,
+    refine_baseline.STAGE,
     pretrain_curve.STAGE,
     pretrain_segmenter_curve.STAGE,
     smooth.STAGE,
@@ -75,29 +74,29 @@ STAGES = [
     score_outliers.STAGE,
     export_poses.STAGE,
     windows.STAGE,
-    path2pose.train.STAGE,
-    path2pose.synthesize.STAGE,
-    path2pose.train_baselines.STAGE,
-    path2pose.evaluate.STAGE,
+    train_path2pose.STAGE,
+    synthesize.STAGE,
+    train_baselines.STAGE,
+    evaluate.STAGE,
     report.STAGE,
 ]
 COMMANDS = [
     demo.COMMAND,
     simulate.COMMAND,
-    annotate.ANNOTATE_COMMAND,
-    annotate.CLEAN_COMMAND,
+    annotation_commands.ANNOTATE_COMMAND,
+    annotation_commands.CLEAN_COMMAND,
     refine.REFINE_COMMAND,
     windows.COMMAND,
-    path2pose.train.COMMAND,
-    path2pose.synthesize.COMMAND,
-    path2pose.evaluate.COMMAND,
-    path2pose.gpu_check.COMMAND,
+    train_path2pose.COMMAND,
+    synthesize.COMMAND,
+    evaluate.COMMAND,
+    gpu_check.COMMAND,
 ]
 BENCHMARKS = [
     simulate.benchmark,
     downsample.benchmark,
     score_smooth.benchmark,
-    path2pose.bench.benchmark,
+    path2pose_bench.benchmark,
     pose_bench.benchmark,
     scale_bench.benchmark,
     threads_bench.benchmark,
@@ -139,11 +138,8 @@ CHECKS = (
     "segment.box_recall50 == 1.0",  # issue 10
     "pose.nmpjpe.round0 <= 0.02",  # issue 11, before refinement
     "pose.swap_rate.round0 < 0.01",  # issue 11
-    # issue 12: a round never makes the poses worse than one retraining's draw can: three draws
-    # of round 1 on other random frames spread 0.0076-0.0089 (+-8 % about their mean), so a
-    # strict fall in the third digit failed CI by chance (0.00798 -> 0.00807 on one machine);
-    # 15 % is twice that spread. The strict falls are goals until the demo's world is hard
-    # enough for a round to move the poses by more than a draw.
+    # issue 12: no round makes the poses worse than one retraining's draw can (a round's
+    # NMPJPE moves about 8 % from one draw of its frames to another: the margin is twice that)
     "pose.nmpjpe.round1 <= 1.15*pose.nmpjpe.round0",
     "pose.nmpjpe.round2 <= 1.15*pose.nmpjpe.round1",
     "pose.nmpjpe.round2 < 0.0105",  # issue 12: below the paper's DLPose after round 2
@@ -157,14 +153,13 @@ CHECKS = (
 )
 #: Bars the issues set that the demo does not meet yet: --check prints them, they fail nothing.
 GOALS = (
-    "demo.wall_s <= 900",  # issue 14: 15 minutes on a 2-core CPU (about 29 min measured)
-    "pose.nmpjpe.round0 > pose.nmpjpe.round1",  # issue 12: falls round after round
+    "demo.wall_s <= 900",  # issue 14: 15 minutes on a 2-core CPU
+    # issue 12: falls round after round (by more than a draw once the demo's world needs it)
+    "pose.nmpjpe.round0 > pose.nmpjpe.round1",
     "pose.nmpjpe.round1 > pose.nmpjpe.round2",
-    # issue 12 asks how much the detector's 15 frames beat 15 random ones; one draw of random
-    # frames is no bar: two more draws of the same baseline gave 0.0089 and 0.0076 (the
-    # stage's 0.0084), wider than the gap, and the detector won in some stops, lost in others.
+    # issue 12: the detector's frames against as many random ones (one draw each: a goal)
     "pose.nmpjpe.round1 < refine.random_nmpjpe.round1",
-    # issue 15: met by some demo runs, not others (0.958-0.975 as the poses change a little)
+    # issue 15
     "path2pose.path_cc >= 0.97",
     "synthesize.drawn10_body_length_ratio_min >= 0.9",  # issue 15: 10 pieces of a drawn path
     "synthesize.drawn10_body_length_ratio_max <= 1.1",

@@ -1,1 +1,1 @@
-"""Keypoints: HRNet heatmaps on the crops, their training, estimation and evaluation."""
+"""Step 3: keypoints: HRNet heatmaps on the crops, their training, estimation and evaluation."""

@@ -6,8 +6,8 @@ optionally averaged with the mirrored crop's (`flip_test`), and mapped back thro
 stored transform. A frame the segmenter found no larva in gets a missing pose (NaN), never zeros,
 and is counted.
 
-Output `poses/<video>/poses.csv`: the pose table (stages/posetable.py) of every kept frame in a
-clip, with the source frame and a confidence per keypoint; estimate.json: the model, counts.
+Output `poses/<video>/poses.csv`: the pose table (stages/formats/posetable.py) of every kept frame
+in a clip, with the source frame and a confidence per keypoint; estimate.json: the model, counts.
 """
 
 from __future__ import annotations
@@ -20,10 +20,11 @@ import pandas as pd
 
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
-from stages import posetable, training
-from stages.keypoints.train import load_model, predict
-from stages.sample import clip_frames
-from stages.segmentation.crop import AFFINE, read_crops, to_frame
+from stages.common import training
+from stages.formats import posetable
+from stages.formats.clips import clip_frames
+from stages.formats.crops import AFFINE, read_crops, to_frame
+from stages.keypoints.model import load_model, predict
 
 
 @dataclass(frozen=True)
@@ -98,7 +99,6 @@ STAGE = Stage(
     outputs=("poses",),
     params=Params,
     scope="per_video",
-    code=("stages.keypoints.model", "stages.keypoints.train", "stages.segmentation.crop"),
     doc="the 22 keypoints of every crop, mapped back to the frame: the pose table",
     gpu=True,
 )

@@ -18,9 +18,9 @@ import numpy as np
 import pandas as pd
 
 from pipeline.stage import Context, Stage
-from stages import posetable
-from stages.sample import videos_of
-from stages.skeleton import KEYPOINT_NAMES, N_KEYPOINTS, PAIRS
+from stages.common.skeleton import KEYPOINT_NAMES, N_KEYPOINTS, PAIRS
+from stages.formats import posetable
+from stages.formats.videos import videos_of
 
 
 def skeleton():

@@ -7,7 +7,7 @@ fused map is upsampled once more and joined with the stem's stride-2 features be
 layer: a larva's edge points sit a few pixels apart, and finer heatmaps halve the quantization
 that decoding has to undo. One heatmap per keypoint, read as a distribution over its cells
 (softmax) and trained towards a Gaussian target (sigma in heatmap cells) by cross-entropy
-(stages/keypoints/train.py).
+(stages/keypoints/trainer.py).
 
 Coordinates: heatmap cell (u, v) stands for the crop pixel (s u + (s - 1) / 2, s v + (s - 1) / 2)
 with s the stride (cell centres on the pixels they cover); `heatmap_targets` and `decode` use the
@@ -16,7 +16,9 @@ same mapping, so decoding a rendered target returns its point.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -24,7 +26,9 @@ import torch.nn.functional as F
 from scipy.ndimage import gaussian_filter
 from torch import nn
 
-from stages.skeleton import N_KEYPOINTS
+from pipeline.errors import InputError
+from stages.common import training
+from stages.common.skeleton import MIRROR, N_KEYPOINTS
 
 
 @dataclass(frozen=True)
@@ -162,3 +166,84 @@ def decode(heatmaps: np.ndarray, stride: int, sigma: float) -> tuple[np.ndarray,
     off_y = np.where(ok, -(dxx * dy - dxy * dx) / safe, 0.0)
     cells = np.stack([u + np.clip(off_x, -1, 1), v + np.clip(off_y, -1, 1)], axis=-1)
     return to_pixels(cells, stride).astype(np.float32), conf.astype(np.float32)
+
+
+FORMAT = "dlpose.keypoints/1"
+
+
+def is_validation(video: str, source_frame: int, fraction: float) -> bool:
+    digest = hashlib.sha256(f"{video}/{int(source_frame)}".encode()).digest()
+    return int.from_bytes(digest[4:8], "little") / 2**32 < fraction
+
+
+def load_weights(model: HeatmapNet, path) -> list[str]:
+    """A local weights file: a keypoint checkpoint or state dict, or an HRNet backbone's."""
+    path = Path(path)
+    state = training.read_torch_file(path, "weights")
+    state = state.get("model", state) if isinstance(state, dict) else state
+    own = model.state_dict()
+    if not any(k in own for k in state):
+        state = {f"backbone.{k}": v for k, v in state.items()}
+    matched = {k: v for k, v in state.items() if k in own and v.shape == own[k].shape}
+    if len(matched) < 0.5 * len(own):
+        raise InputError(path, "weights of another architecture (few tensors match this model)")
+    model.load_state_dict(matched, strict=False)
+    return sorted(set(own) - set(matched))
+
+
+@torch.inference_mode()
+def predict(
+    model: HeatmapNet,
+    crops: np.ndarray,
+    cfg: KeypointConfig,
+    device,
+    batch: int = 64,
+    flip_test: bool = False,
+    cpu_precision: str = "fp32",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Keypoints (n, 22, 2) in crop px and confidences (n, 22) of crops (n, h, w) in [0, 1].
+
+    With `flip_test`, the mirrored crop's heatmaps (sides swapped back) are averaged in. The
+    network runs at `cpu_precision` on the CPU (training.cpu_autocast); the heatmaps are
+    decoded in float32."""
+    model.eval()
+    points, conf = [], []
+    precision = training.cpu_autocast(device, cpu_precision)
+    for start in range(0, len(crops), batch):
+        x = torch.from_numpy(np.ascontiguousarray(crops[start : start + batch])[:, None]).to(device)
+        with precision:
+            logits = model(x)
+            mirrored_logits = model(torch.flip(x, dims=[-1])) if flip_test else None
+        heat = probabilities(logits.float())
+        if flip_test:
+            mirrored = probabilities(mirrored_logits.float())
+            # Mirrored heatmap cell u stands for crop pixel (w - 1) - pixel(u): flip back, and
+            # swap the two sides' channels.
+            heat = 0.5 * (heat + torch.flip(mirrored, dims=[-1])[:, torch.from_numpy(MIRROR)])
+        p, c = decode(heat.cpu().numpy(), cfg.heatmap_stride, cfg.sigma)
+        points.append(p)
+        conf.append(c)
+    return np.concatenate(points), np.concatenate(conf)
+
+
+def load_model(folder: Path, device: str, round_: int | None = None):
+    """The trained keypoint model of a `keypoint_model` folder (its last round's, or round
+    `round_`'s), in eval mode, and its config."""
+    name = training.CHECKPOINT if round_ is None else training.round_file(round_)
+    path = Path(folder) / name
+    ckpt = training.load_checkpoint(path, FORMAT, "keypoint")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["config"].items()}
+    cfg = KeypointConfig(**values)
+    model = HeatmapNet(cfg)
+    heads = ckpt["model"].get("out.weight")
+    if heads is not None and heads.shape[0] != N_KEYPOINTS:
+        raise InputError(
+            path, f"a model of {heads.shape[0]} keypoints; dlpose's skeleton has {N_KEYPOINTS}"
+        )
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError:  # torch's message lists every tensor: say what it means in one line
+        raise InputError(
+            path, f"its weights do not fit the model its config describes: {cfg}"
+        ) from None
+    return model.to(device).eval(), cfg

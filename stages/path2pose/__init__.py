@@ -1,7 +1,4 @@
-"""Path2Pose: the model (model.py), its trainer (train.py), long sequences (synthesize.py), the
-comparison models (baselines.py, train_baselines.py) and the evaluation (classifier.py,
-evaluate.py)."""
-
-from stages.path2pose import bench, evaluate, gpu_check, synthesize, train, train_baselines
-
-__all__ = ["bench", "evaluate", "gpu_check", "synthesize", "train", "train_baselines"]
+"""Step 6: Path2Pose: the model (model.py), its trainer (trainer.py; the stage train.py), long
+sequences (long_sequences.py; the stage synthesize.py), the comparison models (baselines.py,
+train_baselines.py), the evaluation (metrics.py, classifier.py, paper.py; the stage
+evaluate.py), and the report page of the dataset and the model (report.py)."""

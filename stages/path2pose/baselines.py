@@ -2,7 +2,7 @@
 
 Every model here is `G(path (B, 35, 2), init (B, 5, 22, 2)) -> poses (B, 35, 22, 2)` in the
 window's frame, like the Path2Pose generator, so they share its data path, its trainer
-(stages/path2pose/train.py) and its evaluation. Two kinds:
+(stages/path2pose/trainer.py) and its evaluation. Two kinds:
 - the Path2Pose decoder variants (Table 2): the Generator itself with `decoder` "lstm" or
   "gcn" (model.py), trained exactly as Path2Pose is (LSGAN + path loss);
 - the baselines (Table 1), trained with the MSE pose loss alone, as the paper trains them. The
@@ -28,9 +28,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from stages.common.skeleton import HEAD, N_KEYPOINTS, PAIRS, TAIL
 from stages.path2pose.metrics import ShapeSpace
 from stages.path2pose.model import Generator, Path2PoseConfig, check_shape
-from stages.skeleton import HEAD, N_KEYPOINTS, PAIRS, TAIL
 
 #: Every model of the comparison: the paper's, its two decoder variants, the three baselines.
 VARIANTS = {"path2pose": "attn", "variant_gcn": "gcn", "variant_lstm": "lstm"}
@@ -125,7 +125,8 @@ class RNNBaseline(_Baseline):
 
 def shape_features(poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(normalized segment lengths (..., 11), angles between segments (..., 10)) of poses
-    (..., 22, 2): stages.skeleton's wave and angle vectors, in torch (the MANN's gating input)."""
+    (..., 22, 2): stages.common.skeleton's wave and angle vectors, in torch (the MANN's gating
+    input)."""
     pairs = torch.as_tensor(PAIRS, device=poses.device)
     mids = 0.5 * (poses[..., pairs[:, 0], :] + poses[..., pairs[:, 1], :])
     nodes = torch.cat([poses[..., TAIL : TAIL + 1, :], mids, poses[..., HEAD : HEAD + 1, :]], -2)

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from sklearn.model_selection import GroupKFold
 from torch import nn
 
-from stages.skeleton import GRID_INDEX
+from stages.common.skeleton import GRID_INDEX
 
 REAL, SYNTH = 1, 0
 

@@ -44,9 +44,12 @@ from pipeline.command import Command
 from pipeline.config import build_params, parse_set
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
+from stages.common.skeleton import HEAD, QUARTER_TURNS, TAIL, body_length, rotate
+from stages.common.training import use_threads
 from stages.path2pose import baselines
 from stages.path2pose.classifier import ClassifierConfig, cross_validate, predict
 from stages.path2pose.inference import inference_model
+from stages.path2pose.long_sequences import long_test_sequences, synthesize_long
 from stages.path2pose.metrics import (
     ShapeSpace,
     feature_frechet,
@@ -55,40 +58,11 @@ from stages.path2pose.metrics import (
     pearson,
     travel_distance,
 )
-from stages.path2pose.synthesize import long_test_sequences, synthesize_long
-from stages.path2pose.train import (
-    CHECKPOINT,
-    generator_of,
-    load_checkpoint,
-    load_windows,
-    use_threads,
-)
-from stages.skeleton import HEAD, TAIL, body_length
-from stages.windows import QUARTER_TURNS, rotate
+from stages.path2pose.paper import LABELS, PAPER, TABLE1, TABLE2
+from stages.path2pose.trainer import CHECKPOINT, generator_of, load_checkpoint, load_windows
 
 SECTION = "evaluate"
 
-#: The paper's Tables 1 and 2: classification accuracy (%), FP rate (%), FDD.
-PAPER = {
-    "cnn": (90.82, 2.45, 22.45),
-    "rnn": (90.32, 2.32, 21.88),
-    "mann": (78.65, 5.33, 15.45),
-    "path2pose": (74.81, 5.97, 11.66),
-    "variant_lstm": (88.42, 3.21, 19.86),
-    "variant_gcn": (77.74, 5.03, 16.58),
-}
-TABLE1 = ("cnn", "rnn", "mann", "path2pose")
-TABLE2 = ("variant_lstm", "variant_gcn", "path2pose")
-LABELS = {
-    "cnn": "CNN (Liu XL et al., 2021)",
-    "rnn": "RNN (Fragkiadaki et al., 2015)",
-    "mann": "MANN (Zhang H et al., 2018)",
-    "path2pose": "Path2Pose",
-    "variant_lstm": "Variant LSTM",
-    "variant_gcn": "Variant GCN",
-}
-#: The paper's long-sequence ANOVA p-values across 4 pieces (Fig. 7).
-PAPER_LONG_P = {"path_nmpjpe": 0.9311, "accuracy": 0.2028, "fp_rate": 0.5143}
 N_EXAMPLES = 4
 
 
@@ -601,15 +575,6 @@ STAGE = Stage(
     outputs=("evaluation",),
     params=Params,
     scope="once",
-    code=(
-        "stages.path2pose.model",
-        "stages.path2pose.baselines",
-        "stages.path2pose.classifier",
-        "stages.path2pose.inference",
-        "stages.path2pose.metrics",
-        "stages.path2pose.synthesize",
-        "stages.path2pose.train",
-    ),
     doc="the paper's metrics for Path2Pose and the comparison models; Tables 1-2; long sequences",
     gpu=True,
 )

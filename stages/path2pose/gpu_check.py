@@ -28,9 +28,9 @@ import torch
 
 from pipeline.command import Command
 from pipeline.errors import DlposeError
+from stages.common.skeleton import HEAD
 from stages.path2pose.model import Generator
-from stages.path2pose.train import CHECKPOINT, Params, load_windows, train
-from stages.skeleton import HEAD
+from stages.path2pose.trainer import CHECKPOINT, Params, load_windows, train
 
 
 def random_windows(n: int, seed: int = 0) -> np.ndarray:

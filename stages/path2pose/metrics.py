@@ -9,14 +9,14 @@ from scipy.linalg import sqrtm
 from scipy.stats import pearsonr
 from sklearn.decomposition import PCA
 
-from stages.skeleton import HEAD, N_KEYPOINTS, body_length, joint_angles, segment_lengths
+from stages.common.skeleton import HEAD, N_KEYPOINTS, body_length, joint_angles, segment_lengths
 
 
 def path_nmpjpe(synth_head: np.ndarray, real_poses: np.ndarray) -> np.ndarray:
     """Head-only NMPJPE per sequence (...): mean over frames of ||head_synth - head_real|| / L.
 
     synth_head (..., T, 2); real_poses (..., T, 22, 2), whose head is the guiding path and
-    whose body length L (per frame, stages.skeleton.body_length) normalizes the error.
+    whose body length L (per frame, stages.common.skeleton.body_length) normalizes the error.
     """
     synth_head, real_poses = np.asarray(synth_head), np.asarray(real_poses)
     if synth_head.shape != (*real_poses.shape[:-2], 2):

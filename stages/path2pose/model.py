@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.parametrizations import spectral_norm
 
-from stages.skeleton import GRID_INDEX, HEAD, N_KEYPOINTS, PAIRS
+from stages.common.skeleton import GRID_INDEX, HEAD, N_KEYPOINTS, PAIRS
 
 #: The decoder of the generator: the paper's AttnCnNet ("attn"), or one of its two variants
 #: (paper Table 2): "gcn" (STGCN: a graph convolution over the skeleton instead of the spatial
@@ -86,21 +86,20 @@ class Path2PoseConfig:
     # inputs by the body length of the initial poses (or by the `unit` it is given: a long
     # sequence passes its first piece's, for every piece) and multiplies its output back. The
     # right body length is then the same constant, 1, in every training window, and a
-    # recursion is pulled back to the animal's length instead of drifting (issue 15).
+    # recursion is pulled back to the animal's length instead of drifting.
     body_units: bool = False
     # With body_frame the generator also works in the larva's own heading: it turns its inputs
     # so that the initial poses' mean tail -> head axis points along +x and turns its output
     # back. The windows (and the quarter turns of the training data) then all look alike to
     # it, so it need not learn each heading anew from a few hundred windows; its output is
-    # exactly rotation-equivariant (issue 15: without it, the same drawn line walked to the
-    # right or down the screen gave bodies that grew or shrank in opposite ways).
+    # exactly rotation-equivariant (without it, the same drawn line walked to the right or
+    # down the screen gave bodies that grew or shrank in opposite ways).
     body_frame: bool = False
     # With path_anchor the generator's output head gives each frame's keypoints relative to
     # that frame's guide point, the place the path gives the head (a residual connection from
     # the path input to the output): the path is an input, and the network then learns the
     # body about it instead of rebuilding the guide's coordinates through its ten layers
-    # (issue 15: at demo length the heads stayed 9 % of a body length off the very path they
-    # were given, path CC 0.96; the paper reaches 0.0037 only after 20,000 epochs).
+    # (without it, at demo length the heads stayed well off the very path they were given).
     path_anchor: bool = False
 
     def __post_init__(self):
@@ -423,8 +422,8 @@ class Discriminator(nn.Module):
         # The window in the generator's frame (BodyFrame of its initial poses, the real ones
         # in real and synthesized windows alike): in body units a body of the wrong length for
         # its initial poses is visible, where in one global scale it passes for another larva
-        # (the data's larvae differ by 25 %; issue 15: the generator's bodies came out 9 %
-        # too long). Without body_units and body_frame the window is as given (the paper).
+        # (the data's larvae differ by 25 %, and the generator's bodies came out too long). Without
+        # body_units and body_frame the window is as given (the paper).
         frame = BodyFrame(cfg, poses[:, : cfg.n_init])
         poses, path = frame.put(poses), frame.put(path)
         grid = poses[:, :, self.grid]  # (B, 40, 11, 2, xy)
@@ -450,7 +449,7 @@ def conv3d_as_2d(conv: nn.Conv3d, x: torch.Tensor) -> torch.Tensor:
 
 
 def body_lengths(poses: torch.Tensor) -> torch.Tensor:
-    """Body length (...) of poses (..., 22, 2): stages.skeleton.body_length, in torch."""
+    """Body length (...) of poses (..., 22, 2): stages.common.skeleton.body_length, in torch."""
     pairs = torch.as_tensor(PAIRS, device=poses.device)
     mids = 0.5 * (poses[..., pairs[:, 0], :] + poses[..., pairs[:, 1], :])
     nodes = torch.cat([poses[..., :1, :], mids, poses[..., HEAD : HEAD + 1, :]], dim=-2)

@@ -23,14 +23,13 @@ Output artifact `synthesis` (all coordinates in the dataset's units, scale.json,
 (n, 35 k, 2), `dataset_sequences.csv` (sequence, video, clip, first_frame), `pieces.csv`
 (sequence, piece, path_nmpjpe, path_cc), `dataset_NNN.gif`; with a drawn path also
 `drawn_synth.npy` (1, 5 + N, 22, 2), `drawn_guide.npy` (1, N, 2), `drawn.gif`. The GIFs
-draw the larva as stages/drawing.py does (real and synthesized side by side where a real
+draw the larva as stages/common/drawing.py does (real and synthesized side by side where a real
 sequence exists), in the dataset's units.
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,18 +44,19 @@ from torch import nn
 from pipeline.command import Command
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
-from stages import drawing
+from stages.common import drawing
+from stages.common.skeleton import HEAD, body_length, centerline
 from stages.path2pose.inference import inference_model
+from stages.path2pose.long_sequences import extend_path, long_test_sequences, synthesize_long
 from stages.path2pose.metrics import path_cc, path_nmpjpe
-from stages.path2pose.model import Generator, body_lengths, check_shape
-from stages.path2pose.train import (
+from stages.path2pose.model import Generator
+from stages.path2pose.trainer import (
     CHECKPOINT,
     generator_of,
     load_checkpoint,
     load_windows,
     model_of,
 )
-from stages.skeleton import HEAD, body_length, centerline
 
 Units = Literal["body_lengths", "px"]
 Precision = Literal["fp32", "bf16"]
@@ -76,7 +76,8 @@ class Params:
     path_smoothing: float = 1.5  # Gaussian sigma (frames) applied to the walked path
     fps: float = 3.0  # GIF frame rate when the dataset card gives none (DLPose: 3 FPS)
     # "fp32": the trained generator's function (folded into InferenceGenerator); "bf16": its
-    # matmuls in bfloat16, faster on AMX CPUs but ~1e-2 off (see bench.py for both figures).
+    # matmuls in bfloat16, faster on AMX CPUs but ~1e-2 off (see stages/bench/path2pose.py for both
+    # figures).
     precision: Precision = "fp32"
 
     def __post_init__(self):
@@ -96,74 +97,6 @@ class Params:
 
 
 # ------------------------------------------------------------------------ the recursion
-
-
-def extend_path(path: torch.Tensor, start: torch.Tensor, extra: int) -> torch.Tensor:
-    """The path (B, N, 2) continued by `extra` frames along its last direction at its recent
-    speed (the mean step of its last 5 frames; `start` (B, 2), the head before the path's first
-    frame, stands in for a path of one frame), so a last, partial piece sees a guide that goes
-    on as the drawn one went, not one that stops dead."""
-    if extra == 0:
-        return path
-    before = torch.cat([start[:, None], path], dim=1)[:, -6:]
-    step = (before[:, -1] - before[:, 0]) / (before.shape[1] - 1)
-    ahead = torch.arange(1, extra + 1, device=path.device, dtype=path.dtype)
-    return torch.cat([path, path[:, -1:] + ahead[None, :, None] * step[:, None]], dim=1)
-
-
-def keep_length(init: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
-    """Initial poses (B, K, 22, 2) scaled about their last head so that their mean body length
-    is `length` (B,): the next piece of a recursion in body units starts from the larva's own
-    length.
-
-    Why: a body-unit model is trained with each window's own initial poses as its unit, so
-    every initial pose it ever saw has mean length exactly 1 unit; fed back at another length
-    (its last frames shrank or grew a little), it is asked something it never saw, and it
-    carried the difference on, piece after piece (issue 15: a drawn meander's middle pieces
-    at 0.73 of the real length over 8 draws; 0.91 with this). The last head is the pivot
-    because the piece's path goes on from it. The cost is a step in body length between two
-    pieces, as large as the drift it removes (a few per cent)."""
-    own = body_lengths(init).mean(dim=1).clamp_min(1e-6)
-    pivot = init[:, -1:, HEAD : HEAD + 1]
-    return pivot + (init - pivot) * (length / own).view(-1, 1, 1, 1)
-
-
-@torch.inference_mode()
-def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> torch.Tensor:
-    """Poses (B, 5 + N, 22, 2) for initial poses (B, 5, 22, 2) and a path (B, N, 2), N >= 1.
-
-    G is a Generator or an InferenceGenerator (the same function, faster). The path is walked
-    in ceil(N / 35) whole pieces; when N is not a multiple of 35 the last piece's guide is
-    extended along the path's last direction (extend_path) and its output is cut where the
-    path ends, so every path frame is synthesized. Each piece is synthesized in the frame of
-    its first initial head; the initial frames of piece k + 1 are the last 5 output frames of
-    piece k, for a model in body units scaled to the first initial poses' length
-    (keep_length).
-    """
-    cfg = G.cfg
-    check_shape("init", init, (cfg.n_init, cfg.n_keypoints, 2))
-    if path.ndim != 3 or path.shape[-1] != 2 or path.shape[0] != init.shape[0]:
-        raise ValueError(f"path must have shape ({init.shape[0]}, N, 2), got {tuple(path.shape)}")
-    n_frames = path.shape[1]
-    if n_frames == 0:
-        raise ValueError("path has 0 frames: nothing to synthesize")
-    n_pieces = -(-n_frames // cfg.n_synth)
-    path = extend_path(path, init[:, -1, HEAD], n_pieces * cfg.n_synth - n_frames)
-    G.eval()
-    # A model in body units keeps the first initial poses' body length as its unit for every
-    # piece: the animal's length, not that of the last synthesized frames.
-    length = body_lengths(init).mean(dim=1)
-    unit = {"unit": length} if cfg.body_units else {}
-    frames = [init]
-    for k in range(n_pieces):
-        offset = init[:, 0, HEAD]  # (B, 2): the head of the first initial frame
-        piece = path[:, k * cfg.n_synth : (k + 1) * cfg.n_synth]
-        local = G(piece - offset[:, None], init - offset[:, None, None], **unit)
-        frames.append(local + offset[:, None, None])
-        init = frames[-1][:, -cfg.n_init :]
-        if cfg.body_units:
-            init = keep_length(init, length)
-    return torch.cat(frames, dim=1)[:, : cfg.n_init + n_frames]
 
 
 def piece_scores(synth: np.ndarray, real: np.ndarray, n_init: int, n_synth: int) -> pd.DataFrame:
@@ -186,50 +119,6 @@ def piece_scores(synth: np.ndarray, real: np.ndarray, n_init: int, n_synth: int)
 
 
 # ------------------------------------------------------------ (a) long real test sequences
-
-
-def stitch(windows: np.ndarray, step: int) -> np.ndarray:
-    """Consecutive head-origin windows (m, W, 22, 2), `step` frames apart, as one sequence
-    (W + (m - 1) step, 22, 2) in the first window's frame: window i + 1 starts at frame `step`
-    of window i, whose head there is window i + 1's origin."""
-    origin = np.zeros(2, dtype=np.float64)
-    parts = [windows[0].astype(np.float64)]
-    for previous, window in itertools.pairwise(windows):
-        origin = origin + previous[step, HEAD]
-        parts.append(window[len(window) - step :] + origin)
-    return np.concatenate(parts).astype(np.float32)
-
-
-def long_test_sequences(
-    test: np.ndarray, table: pd.DataFrame, n_frames: int, stride: int | None = None
-) -> tuple[np.ndarray, pd.DataFrame]:
-    """Real sequences of n_frames frames stitched from consecutive test windows, starting every
-    `stride` frames (rounded up to the windows' step; default n_frames: no overlap).
-
-    Returns (n, n_frames, 22, 2) and their (video, clip, first_frame) rows; n may be 0.
-    """
-    window = test.shape[1]
-    sequences, rows = [], []
-    for (video, clip), group in table.reset_index(drop=True).groupby(["video", "clip"], sort=True):
-        group = group.sort_values("first_frame")
-        first = group["first_frame"].to_numpy()
-        steps = np.diff(first)
-        if len(steps) == 0:
-            continue
-        step = int(np.median(steps))
-        if not 0 < step < window:
-            continue
-        # Runs of windows exactly `step` apart.
-        breaks = np.flatnonzero(steps != step) + 1
-        for run in np.split(np.arange(len(first)), breaks):
-            need = 1 + max(0, -(-(n_frames - window) // step))  # windows covering n_frames
-            hop = -(-(stride or n_frames) // step)  # windows from one sequence to the next
-            for start in range(0, len(run) - need + 1, hop):
-                idx = group.index.to_numpy()[run[start : start + need]]
-                sequences.append(stitch(test[idx], step)[:n_frames])
-                rows.append({"video": video, "clip": clip, "first_frame": int(first[run[start]])})
-    shape = (0, n_frames, *test.shape[2:])
-    return (np.stack(sequences) if sequences else np.zeros(shape, np.float32)), pd.DataFrame(rows)
 
 
 # ----------------------------------------------------------------- (b) hand-drawn paths
@@ -413,8 +302,8 @@ def write_gif(
     path: Path, poses: np.ndarray, guide: np.ndarray, fps: float, real: np.ndarray | None = None
 ) -> None:
     """An animation of a synthesized sequence (T, 22, 2) along its guide (the larva drawn as in
-    stages/drawing.py: contour, segment lines, head, guide, head trace, time, scale bar); with
-    `real`, its real counterpart on the left, side by side on one scale."""
+    stages/common/drawing.py: contour, segment lines, head, guide, head trace, time, scale bar);
+    with `real`, its real counterpart on the left, side by side on one scale."""
     n_given = len(poses) - len(guide)
     panels = [drawing.Panel("synthesized", poses, guide, n_given)]
     if real is not None:
@@ -571,12 +460,6 @@ STAGE = Stage(
     outputs=("synthesis",),
     params=Params,
     scope="once",
-    code=(
-        "stages.path2pose.model",
-        "stages.path2pose.inference",
-        "stages.path2pose.metrics",
-        "stages.path2pose.train",
-    ),
     doc="long Path2Pose sequences along real test paths and an optional hand-drawn path",
 )
 

@@ -5,7 +5,7 @@ training settings from its checkpoint, with only the decoder replaced, and train
 (LSGAN + path loss) for `variant_epochs` (from scratch, or with `variant_warm_start` from its
 encoders and discriminator); the baselines (CNN, RNN, MANN; Table 1) train with
 the MSE pose loss for `epochs` at learning rate `lr`, Path2Pose's batch size and schedule.
-All through the one trainer of stages/path2pose/train.py.
+All through the one trainer of stages/path2pose/trainer.py.
 
 Output artifact `baselines`: one folder per model with `checkpoint.pt` and `history.csv`.
 """
@@ -19,9 +19,10 @@ from pathlib import Path
 
 from pipeline.device import keep_freed_memory
 from pipeline.stage import Context, Stage
+from stages.common.training import use_threads
 from stages.path2pose import baselines
 from stages.path2pose.baselines import BaselineConfig
-from stages.path2pose.train import (
+from stages.path2pose.trainer import (
     CHECKPOINT,
     config_of,
     data_summary,
@@ -29,9 +30,8 @@ from stages.path2pose.train import (
     load_checkpoint,
     load_windows,
     train,
-    use_threads,
 )
-from stages.path2pose.train import Params as TrainParams
+from stages.path2pose.trainer import Params as TrainParams
 
 
 @dataclass(frozen=True)
@@ -119,13 +119,6 @@ STAGE = Stage(
     outputs=("baselines",),
     params=Params,
     scope="once",
-    code=(
-        "stages.path2pose.model",
-        "stages.path2pose.baselines",
-        "stages.path2pose.inference",
-        "stages.path2pose.metrics",
-        "stages.path2pose.train",
-    ),
     doc="train the comparison models (CNN, RNN, MANN; decoder variants LSTM, GCN)",
     gpu=True,
 )

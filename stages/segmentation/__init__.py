@@ -1,2 +1,2 @@
-"""Segmentation: Mask R-CNN (torchvision) and the classical threshold baseline, and the crops
-around the larva the keypoint model reads."""
+"""Step 3: Mask R-CNN (torchvision) and the classical threshold baseline segment the larva; the
+crops around it that the keypoint model reads."""

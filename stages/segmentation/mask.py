@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages.segmentation.crop import body_axis
+from stages.formats.crops import body_axis
 
 
 @dataclass(frozen=True)
@@ -79,3 +79,12 @@ class FrameMask:
             return None
         centre, angle, length = found
         return centre + np.array([self.x0, self.y0], np.float64), angle, length
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two boxes x0, y0, x1, y1."""
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0

@@ -32,8 +32,9 @@ import torch
 from torch import nn
 
 from pipeline.errors import InputError
+from stages.common import training
+from stages.common.training import cpu_autocast, read_torch_file
 from stages.segmentation.mask import FrameMask
-from stages.training import cpu_autocast, read_torch_file
 
 #: Gray level statistics of GCaMP frames (a dark field, a bright larva): the input normalization.
 IMAGE_MEAN = 0.05
@@ -243,3 +244,15 @@ def detection_mask(detection: dict, index: int, size: tuple[int, int]) -> FrameM
 def full_mask(detection: dict, index: int, size: tuple[int, int]) -> np.ndarray:
     """Detection `index`'s mask as a full-frame (h, w) boolean array."""
     return detection_mask(detection, index, size).full()
+
+
+FORMAT = "dlpose.segmenter/1"
+
+
+def load_model(path: Path, device: str):
+    """The trained model of a checkpoint, in eval mode, and its config."""
+    ckpt = training.load_checkpoint(path, FORMAT, "segmenter")
+    cfg = SegmenterConfig(**ckpt["config"])
+    model = build_maskrcnn(cfg)
+    model.load_state_dict(ckpt["model"])
+    return model.to(device).eval(), cfg

@@ -15,9 +15,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
-from stages.labelme_format import write_annotation
-from stages.skeleton import N_KEYPOINTS, PAIRS, body_length
+from pipeline.errors import DlposeError
+from stages.common.skeleton import N_KEYPOINTS, PAIRS, body_length
+from stages.formats import posetable, rounds
+from stages.formats.labelme import write_annotation
+from stages.formats.truth import load_truth
 
 DESCRIPTION = "simulated annotation: ground truth + click noise + slips (dlpose annotator)"
 
@@ -100,3 +104,96 @@ def annotate(
             json_path, image_path, clicked, width, height, simulated=True, description=DESCRIPTION
         )
     return found
+
+
+def simulated_labels(
+    picks: pd.DataFrame, truth_root: Path, rng: np.random.Generator, round_: int
+) -> pd.DataFrame:
+    """Annotation-table rows for frames (video, source_frame, frame) that the simulated
+    annotator labelled from the truth (its click noise and slips), as of round `round_`."""
+    truths, rows = {}, []
+    for row in picks.itertuples(index=False):
+        if row.video not in truths:
+            truths[row.video] = load_truth(Path(truth_root) / row.video)
+        truth = truths[row.video]
+        clicked, _ = click(truth.keypoints[int(row.source_frame)], (truth.width, truth.height), rng)
+        rows.append(
+            {
+                "video": row.video,
+                "source_frame": int(row.source_frame),
+                "frame": int(row.frame),
+                "round": round_,
+                **dict(zip(posetable.COORD_COLUMNS, clicked.ravel(), strict=True)),
+                "polygon": "",
+                "annotator": "simulated",
+                "file": "",
+                "file_sha256": "",
+                "imported_at": "",
+                "superseded": 0,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+SLIPS_FILE = "simulated_slips.csv"  # what the simulated annotator got wrong, per round
+
+
+# --- the simulated annotator (demo) ----------------------------------------------------------
+def simulated_slips(root: Path) -> pd.DataFrame:
+    """Every round's simulated_slips.csv: round, file (round_NN/x.json), kind, keypoints."""
+    parts = [
+        pd.read_csv(folder / SLIPS_FILE, dtype={"file": str, "kind": str, "keypoints": str})
+        for _, folder in rounds.round_folders(root)
+        if (folder / SLIPS_FILE).is_file()
+    ]
+    return (
+        pd.concat(parts, ignore_index=True)
+        if parts
+        else pd.DataFrame(columns=["round", "file", "kind", "keypoints"])
+    )
+
+
+def simulate_round(
+    round_: rounds.Round,
+    truth_root: Path,
+    seed: int,
+    settings: AnnotatorSettings | None = None,
+) -> int:
+    """Annotate the pending frames of a round as the simulated person: labelme files from the
+    truth with click noise and slips (flagged simulated), and the slips in simulated_slips.csv.
+    Each frame draws from its own random stream, so an interrupted round finishes the same.
+    Returns the number of files written; refuses a round holding a person's files."""
+    people = round_.saved_by_a_person()
+    if people:
+        raise DlposeError(
+            f"{round_.folder}: holds {len(people)} file(s) a person saved; the simulated "
+            "annotator leaves it alone"
+        )
+    truths: dict = {}
+    written, slips = 0, []
+    for frame in round_.frames:
+        if frame.video not in truths:
+            truths[frame.video] = load_truth(truth_root / frame.video)
+        truth = truths[frame.video].keypoints[frame.source_frame]
+        code = [seed, round_.number, frame.source_frame, *map(ord, frame.video)]
+        rng = np.random.default_rng(code)
+        clicked, made = click(
+            truth, (frame.width, frame.height), rng, settings or AnnotatorSettings()
+        )
+        relative = f"{round_.folder.name}/{frame.json}"
+        slips += [(round_.number, relative, kind, " ".join(map(str, k))) for kind, k in made]
+        if round_.state(frame) == "pending":
+            write_annotation(
+                round_.folder / frame.json,
+                frame.image,
+                clicked,
+                frame.width,
+                frame.height,
+                simulated=True,
+                description=DESCRIPTION,
+                flags={rounds.REVIEWED_FLAG: True},
+            )
+            written += 1
+    table = pd.DataFrame(slips, columns=["round", "file", "kind", "keypoints"])
+    table.to_csv(round_.folder / SLIPS_FILE, index=False)
+    return written

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stages.common.skeleton import N_CENTERLINE, N_SEGMENTS
 from stages.simulation.body import BodyPlan, bulged_half_widths
-from stages.skeleton import N_CENTERLINE, N_SEGMENTS
 
 STATE_NAMES = ("run", "pause", "sweep", "turn", "back")
 RUN, PAUSE, SWEEP, TURN, BACK = range(len(STATE_NAMES))

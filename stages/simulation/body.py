@@ -1,9 +1,9 @@
 """The simulated larva's body: rest geometry and the dense centerline.
 
 A body is 12 centerline nodes (11 segments, tail to head) and a half width at the 10 inner nodes;
-stages.skeleton.contour_from_centerline turns them into the 22 keypoints. The body *outline* the
-renderer fills is stages.skeleton.body_outline, a smooth curve through exactly those 22 points,
-rounded at the tail and with a corner at the head; the ground-truth mask is that outline,
+stages.common.skeleton.contour_from_centerline turns them into the 22 keypoints. The body *outline*
+the renderer fills is stages.common.skeleton.body_outline, a smooth curve through exactly those 22
+points, rounded at the tail and with a corner at the head; the ground-truth mask is that outline,
 computed from the keypoints alone (skeleton.body_mask), so the truth can never disagree with
 what was drawn.
 """
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages.skeleton import N_SEGMENTS, catmull_rom
+from stages.common.skeleton import N_SEGMENTS, catmull_rom
 
 #: Rest segment lengths as fractions of the body length, tail (A8/9) to head (T1 + head). The
 #: abdominal segments are about equal; the head segment is longest because it ends in the

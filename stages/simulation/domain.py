@@ -5,11 +5,11 @@ Each sample sequence is one procedural larva (stages/simulation/behaviour.py; ne
 track, so no target video's motion is ever replayed) in its own small dish, drawn by the same
 renderer as `simulate` (stages/simulation/render.py, nuisances included) with its own body, look
 and scene: body length, width, signal, background, read and shot noise, blur and the nuisance
-level are drawn around a `Look` measured on the target recordings (stages/target_look.py), so
-the pretrained model has seen the target's look and a good deal around it without ever seeing
-the target's exact distribution. Headings are the procedural larva's own (uniform over the
-circle), so every rotation occurs. Frames are drawn at random times of each sequence, as a
-3-FPS recording samples a 100-FPS one.
+level are drawn around a `Look` measured on the target recordings
+(stages/refinement/target_look.py), so the pretrained model has seen the target's look and a good
+deal around it without ever seeing the target's exact distribution. Headings are the procedural
+larva's own (uniform over the circle), so every rotation occurs. Frames are drawn at random times
+of each sequence, as a 3-FPS recording samples a 100-FPS one.
 
 The seeds: every sequence's streams come from SeedSequence([seed, DOMAIN_STREAM, i]), a key
 `simulate` never uses (its are (seed, video index, k) with k < 4), so even with the run's seed
@@ -24,8 +24,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from stages.common.skeleton import contour_from_centerline
+from stages.simulation.nuisance import LEVELS
 from stages.simulation.render import calcium_trace
-from stages.skeleton import contour_from_centerline
+from stages.simulation.world import Params, larva_motion, video_renderer
 
 #: The entropy word that keeps pretraining streams apart from the simulate stage's.
 DOMAIN_STREAM = 0x50524554  # "PRET"
@@ -38,8 +40,8 @@ SEQUENCE_S = 40.0
 
 @dataclass(frozen=True)
 class TargetLook:
-    """What the target recordings look like (stages/target_look.py measures it): the larva's
-    rest body length in px (as the simulator's body_length_px), the resting signal and the
+    """What the target recordings look like (stages/refinement/target_look.py measures it): the
+    larva's rest body length in px (as the simulator's body_length_px), the resting signal and the
     background in gray levels, the camera's read noise (gray levels) and the optics' blur
     sigma (px)."""
 
@@ -67,8 +69,6 @@ class Ranges:
     nuisances: tuple[str, ...] = ("none", "mild", "hard")
 
     def __post_init__(self):
-        from stages.simulation.nuisance import LEVELS
-
         for name in ("size", "width_ratio", "signal", "background", "noise", "gain", "blur"):
             low, high = getattr(self, name)
             if not 0 < low <= high:
@@ -84,7 +84,6 @@ def sequence_params(look: TargetLook, ranges: Ranges | None, rng: np.random.Gene
     """The simulate.Params of one sample sequence: the target's look with each quantity drawn
     from its range (`ranges` None: exactly the target's look, no nuisances, frames stored raw).
     The JPEG quality is its `jpeg_quality`."""
-    from stages.simulate import Params
 
     def draw(span):
         return float(np.exp(rng.uniform(np.log(span[0]), np.log(span[1]))))
@@ -128,8 +127,6 @@ def sequence_params(look: TargetLook, ranges: Ranges | None, rng: np.random.Gene
 def render_sequence(params, frames: int, seed: int, index: int):
     """`frames` frames of one procedural larva at random times: (images (n, H, W) uint8,
     keypoints (n, 22, 2) float32, its rest body length px)."""
-    from stages.simulate import larva_motion, video_renderer
-
     motion, length, _ = larva_motion(params, index, seed)
     keypoints = contour_from_centerline(motion.nodes, motion.half_widths).astype(np.float32)
     calcium = calcium_trace(motion.shortening, params.fps)
@@ -161,7 +158,7 @@ def render_samples(
     (images, keypoints, rest length) per sequence (render_sequence's), rendered as it is asked
     for. A view is VIEW_BODY_LENGTHS body lengths square (at the paper's 500 px larva, 2,000 px
     and more: 4 MB a frame), so a caller keeps of each sequence only what it needs of it
-    (stages/pretrain.py: the window its crops reach) and never all the frames at once."""
+    (stages/refinement/pretrain.py: the window its crops reach) and never all the frames at once."""
     per = np.full(sequences, frames // sequences)
     per[: frames % sequences] += 1
     for i, n in enumerate(per, start=first):

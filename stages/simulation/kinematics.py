@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 from scipy.signal import find_peaks
 
-from stages.skeleton import body_length, centerline, segment_lengths
+from stages.common.skeleton import body_length, centerline, segment_lengths
 
 # quantity -> literature range (shared/spec/simulator.md)
 LITERATURE = {
@@ -59,7 +59,8 @@ def _head_angle_deg(kp: np.ndarray) -> np.ndarray:
 
 
 def kinematics(truths: list) -> dict[str, float]:
-    """The table's numbers for a list of stages.simulate.Truth, pooled over the videos."""
+    """The table's numbers for a list of truth files (stages.formats.truth), pooled over the
+    videos."""
     acc: dict[str, list] = {
         k: []
         for k in (

@@ -12,7 +12,7 @@ the three settings `simulate.nuisance` chooses from, the one place their values 
 (illumination, agar, rim, static debris, bubbles) at a few focus levels, the excitation field
 that also lights the larva, the focus (blur) of every frame, and the path of every drifting
 particle. The renderer adds the larva and the drifting particles on top and the camera noise
-over all. The scene is recorded in the truth (stages/simulate.py), so a test or a score can
+over all. The scene is recorded in the truth (stages/formats/truth.py), so a test or a score can
 tell every nuisance's place; the larva's truth (keypoints, mask) never depends on it.
 """
 

@@ -1,6 +1,6 @@
 """The larvaworld drive: a real larva track (dish01) played back as an L1 larva in our dish.
 
-The real tracks (stages/larvaworld.py) are third-instar larvae at 16 Hz, about 3.6 mm long,
+The real tracks (stages/common/larvaworld.py) are third-instar larvae at 16 Hz, about 3.6 mm long,
 crawling at about 1.4 strides/s. Played back here they are scaled to the L1 body length, slowed
 to the L1 stride frequency (0.5 Hz, the procedural drive's), and interpolated to the video rate
 with a monotone cubic (PCHIP, no overshoot), so real body shapes and real sequences of behaviour
@@ -23,10 +23,10 @@ from scipy.interpolate import PchipInterpolator
 from scipy.ndimage import uniform_filter1d
 
 from pipeline.errors import DlposeError
-from stages.larvaworld import TRACK_FPS, LarvaworldUnavailable, load_tracks
+from stages.common.larvaworld import TRACK_FPS, LarvaworldUnavailable, load_tracks
+from stages.common.skeleton import centerline
 from stages.simulation.behaviour import BACK, PAUSE, RUN, SWEEP, TURN, Arena, Motion
 from stages.simulation.body import BodyPlan, bulged_half_widths
-from stages.skeleton import centerline
 
 L3_STRIDE_HZ = 1.42  # free L3 crawling (larvaworld)
 L1_STRIDE_HZ = 0.5  # our L1 target, as in the procedural drive

@@ -9,7 +9,7 @@ the calcium signal. The head carries the dark mouth hooks and the cephalopharyng
 
 Every frame is drawn from the same 22 keypoints the ground truth holds: the filled area is
 skeleton.body_outline(keypoints), and the body coordinates of each pixel (which segment, how far
-from the midline) come from the centerline the keypoints define (stages.skeleton.centerline).
+from the midline) come from the centerline the keypoints define (stages.common.skeleton.centerline).
 Only the larva's bounding box is drawn; the background is precomputed. Noise is
 Poisson-Gaussian.
 """
@@ -22,9 +22,9 @@ import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
+from stages.common.skeleton import N_SEGMENTS, body_outline, centerline, widths
 from stages.simulation.body import dense_centerline
 from stages.simulation.nuisance import Scene, debris_signal, item_box
-from stages.skeleton import N_SEGMENTS, body_outline, centerline, widths
 
 #: Dense centerline samples per segment: the body coordinate of a pixel is read off its
 #: nearest sample (then refined by projection), so this only needs to resolve the bending.

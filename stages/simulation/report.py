@@ -19,10 +19,13 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import InputError
+from stages.common.skeleton import HEAD, TAIL, body_mask, contour_from_centerline
+from stages.formats.truth import load_truth
 from stages.segmentation.classical import classical_mask, mask_iou
 from stages.simulation.kinematics import kinematics_table
 from stages.simulation.nuisance import LEVELS
-from stages.skeleton import HEAD, TAIL, body_mask
+from stages.simulation.render import calcium_trace
+from stages.simulation.world import Params, larva_motion, video_renderer
 
 #: The nuisances the study turns on one at a time (fields of Nuisances, set to their `hard`
 #: value; the debris group sets its companions with it).
@@ -43,8 +46,6 @@ STUDY = {
 
 def write_report(run_dir: Path, report_dir: Path, reference_gif: Path | None) -> list[Path]:
     """The figure, the kinematics table and the nuisance study of a simulated run folder."""
-    from stages.simulate import load_truth
-
     truths = [load_truth(p) for p in sorted((run_dir / "truth").iterdir()) if p.is_dir()]
     drive = truths[0].drive
     report_dir.mkdir(parents=True, exist_ok=True)
@@ -124,8 +125,6 @@ def write_figure(run_dir: Path, out_png: Path, reference_gif: Path | None, n: in
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from stages.simulate import load_truth
 
     truth_dirs = sorted(p for p in (run_dir / "truth").iterdir() if p.is_dir())
     tr = load_truth(truth_dirs[0])
@@ -213,10 +212,6 @@ def nuisance_study(
 ) -> Study:
     """Render `larvae` procedural larvae for `seconds` under each setting (the same motion and
     seeds throughout) and score the classical segmenter on every 25th frame."""
-    from stages.simulate import Params, larva_motion, video_renderer
-    from stages.simulation.render import calcium_trace
-    from stages.skeleton import contour_from_centerline
-
     rows, frames = [], {}
     motions = {}  # the motion depends on the settings only through leave_view_bl
     for name, change in _settings().items():

@@ -1,15 +1,22 @@
 """What counts as a stage's code: its module and the package modules it uses, transitively."""
 
 from pipeline.manifest import code_modules
-from stages import smooth, windows
+from stages.dataset import smooth, windows
 
 
 def test_code_modules_follow_imports_within_the_package():
     modules = code_modules(windows.STAGE)
-    # windows uses smooth, which uses the skeleton: an edit to either reruns windows
-    assert {"stages.windows", "stages.smooth", "stages.skeleton", "stages.posetable"} <= set(
-        modules
-    )
-    # the registry (stages/__init__.py) and other packages' modules do not count
-    assert "stages" not in modules and not any(m.startswith("numpy") for m in modules)
-    assert "stages.windows" not in code_modules(smooth.STAGE)
+    # windows uses the smoothing filters, which use the skeleton: an edit to either reruns it,
+    # as does one of the package __init__ its imports run
+    assert {
+        "stages.dataset",
+        "stages.dataset.windows",
+        "stages.dataset.filters",
+        "stages.common.skeleton",
+        "stages.formats.posetable",
+    } <= set(modules)
+    # the registry and the root package, another stage's module and other packages' modules
+    # do not count
+    assert not {"stages", "stages.registry", "stages.dataset.smooth"} & set(modules)
+    assert not any(m.startswith(("numpy", "pipeline")) for m in modules)
+    assert "stages.dataset.windows" not in code_modules(smooth.STAGE)

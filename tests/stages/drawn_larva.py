@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from stages import labels as label_table
-from stages.posetable import COORD_COLUMNS
-from stages.skeleton import HEAD, body_mask, contour_from_centerline
+from stages.common.skeleton import HEAD, body_mask, contour_from_centerline
+from stages.formats import labels as label_table
+from stages.formats.posetable import COORD_COLUMNS
 
 
 def straight_pose(
@@ -63,7 +63,7 @@ def write_frames(root: Path, video: str, images: list[np.ndarray]) -> Path:
 
 
 def labels_table(video: str, poses: np.ndarray, rounds_: list[int] | None = None) -> pd.DataFrame:
-    """An annotation table (stages/labels.py) of the poses of frames 0..n-1 of one video."""
+    """An annotation table (stages/formats/labels.py) of the poses of frames 0..n-1 of one video."""
     rows = []
     for i, pose in enumerate(poses):
         rows.append(

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from stages.common.skeleton import HEAD, contour_from_centerline
 from stages.path2pose.model import Path2PoseConfig
-from stages.skeleton import HEAD, contour_from_centerline
 
 #: Small widths everywhere (same topology): a CPU step takes milliseconds.
 TINY = dict(
@@ -87,7 +87,7 @@ FAST_EVALUATION = dict(
 
 def train_tiny(dataset: Path, out: Path, model: str = "path2pose") -> Path:
     """One epoch of a tiny model of the comparison on 16 train windows; its checkpoint path."""
-    from stages.path2pose import train as tr
+    from stages.path2pose import trainer as tr
     from stages.path2pose.baselines import BaselineConfig
 
     train, test, facts = tr.load_windows(dataset)

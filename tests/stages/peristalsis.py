@@ -3,14 +3,14 @@
 Forward waves run tail to head: each of the 11 segments shortens by up to `contraction` of its
 rest length during `duty` of the stride cycle, one after the other, while the body advances by
 `stride_length` body lengths per stride and swings its heading slowly. Built with
-stages.skeleton.contour_from_centerline, so it is a valid 22-keypoint pose sequence.
+stages.common.skeleton.contour_from_centerline, so it is a valid 22-keypoint pose sequence.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from stages.skeleton import N_SEGMENTS, contour_from_centerline
+from stages.common.skeleton import N_SEGMENTS, contour_from_centerline
 
 
 def crawl(

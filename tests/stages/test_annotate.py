@@ -14,13 +14,15 @@ import pytest
 from labelme import LabelFile
 
 from pipeline.cli import main
-from stages import labels as label_table
-from stages import rounds
-from stages.annotate import clean, import_rounds, simulate_round, status_lines
-from stages.labelme_format import read_annotation, write_annotation
-from stages.simulate import load_truth
-from stages.simulation.annotator import AnnotatorSettings, click
-from stages.skeleton import KEYPOINT_NAMES, PAIRS, body_length, nmpjpe
+from stages.annotation.commands import clean
+from stages.annotation.import_annotations import import_rounds
+from stages.common.skeleton import KEYPOINT_NAMES, PAIRS, body_length, nmpjpe
+from stages.formats import labels as label_table
+from stages.formats import rounds
+from stages.formats.labelme import read_annotation, write_annotation
+from stages.formats.rounds import status_lines
+from stages.formats.truth import load_truth
+from stages.simulation.annotator import AnnotatorSettings, click, simulate_round
 
 W, H = 96, 64
 ROOT = Path(__file__).resolve().parents[2]
@@ -52,7 +54,7 @@ def pose() -> np.ndarray:
     """A larva lying along x (tail left), side A above: the clockwise order on screen."""
     x = np.linspace(20, 76, 12)
     nodes = np.stack([x, np.full(12, 32.0)], axis=1)
-    from stages.skeleton import contour_from_centerline
+    from stages.common.skeleton import contour_from_centerline
 
     return contour_from_centerline(nodes[None], np.full((1, 10), 6.0))[0].astype(np.float32)
 

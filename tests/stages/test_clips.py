@@ -6,9 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from stages import clips, downsample, ingest, score_clips
-from stages.clips import Params, foreground_mask, mask_change, still_periods
-from stages.video_io import write_video
+from stages.common.video_io import write_video
+from stages.scoring import score_clips
+from stages.video import clips, downsample, ingest
+from stages.video.clips import Params, foreground_mask, mask_change, still_periods
 from tests.stages.synthetic_videos import blob_video, run_stage
 
 FPS = 100

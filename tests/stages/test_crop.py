@@ -9,10 +9,11 @@ import pandas as pd
 import pytest
 
 from pipeline.errors import InputError
+from stages.common.skeleton import HEAD, TAIL, body_mask
+from stages.formats import crops
+from stages.formats.crops import body_axis, crop_transform, to_crop, to_frame, warp
+from stages.formats.segments import COLUMNS
 from stages.segmentation import crop
-from stages.segmentation.crop import body_axis, crop_transform, to_crop, to_frame, warp
-from stages.segmentation.segment import COLUMNS
-from stages.skeleton import HEAD, TAIL, body_mask
 from tests.stages.drawn_larva import draw, straight_pose, write_frames
 from tests.stages.synthetic_videos import run_stage
 
@@ -122,17 +123,17 @@ def test_crop_stage_writes_one_crop_per_frame_and_keeps_missing_frames_missing(t
     _segments(frames, masks).to_csv(segments / "segments.csv", index=False)
     out = tmp_path / "crops"
     run_stage(crop, {"frames": folder, "segments": segments}, out, item="vid", size=(64, 32))
-    stack, table, meta = crop.read_crops(out)
+    stack, table, meta = crops.read_crops(out)
     assert stack.shape == (3, 64, 32) and stack.dtype == np.uint8
     assert table["status"].tolist() == ["ok", "missing", "ok"]
-    assert np.isnan(table.loc[1, crop.AFFINE].to_numpy(float)).all()
+    assert np.isnan(table.loc[1, crops.AFFINE].to_numpy(float)).all()
     assert not stack[1].any() and stack[0].max() > 100 and stack[2].max() > 100
     assert meta["size"] == [64, 32]
     # One scale for the video: the median body length times the margin fills the height.
     lengths = [body_axis(m)[2] for m in masks if m is not None]
     assert meta["scale"] == pytest.approx(64 / (1.3 * np.median(lengths)))
     # The stored transform is the one that maps the frame's keypoints into its crop.
-    affine = table.loc[2, crop.AFFINE].to_numpy(float).reshape(2, 3)
+    affine = table.loc[2, crops.AFFINE].to_numpy(float).reshape(2, 3)
     head = to_crop(poses[2][HEAD], affine)
     assert 0 <= head[0] < 32 and 0 <= head[1] < 64
 

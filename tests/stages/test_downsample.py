@@ -10,9 +10,9 @@ import pandas as pd
 import pytest
 
 from pipeline.errors import InputError
-from stages import downsample, ingest
-from stages.downsample import Params, kept_source_frames
-from stages.video_io import write_video
+from stages.common.video_io import write_video
+from stages.video import downsample, ingest
+from stages.video.downsample import Params, kept_source_frames
 from tests.stages.synthetic_videos import index_frame, read_index, run_stage
 
 

@@ -3,8 +3,8 @@
 import numpy as np
 from PIL import Image
 
-from stages import drawing
-from stages.skeleton import HEAD, PAIRS, TAIL, contour_from_centerline
+from stages.common import drawing
+from stages.common.skeleton import HEAD, PAIRS, TAIL, contour_from_centerline
 
 
 def straight_larva(x0: float = 0.0) -> np.ndarray:

@@ -11,9 +11,9 @@ import pandas as pd
 import sleap_io as sio
 
 from pipeline.stage import Context
-from stages import posetable
+from stages.common.skeleton import PAIRS
+from stages.formats import posetable
 from stages.keypoints import export
-from stages.skeleton import PAIRS
 from tests.stages.peristalsis import crawl
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -12,9 +12,9 @@ import pytest
 import tifffile
 
 from pipeline.errors import InputError
-from stages import ingest
-from stages.ingest import fingerprint
-from stages.video_io import write_video
+from stages.common.video_io import write_video
+from stages.video import ingest, sources
+from stages.video.sources import fingerprint
 from tests.stages.synthetic_videos import index_frame, run_stage
 
 
@@ -112,7 +112,7 @@ def test_fps_override_errors_name_the_key(tmp_path):
                        r"\(its entries: dish_b.tif\)"):  # fmt: skip
         run_stage(ingest, {"videos": videos}, tmp_path / "s", fps_override={"dish_x.tif": 100})
     with pytest.raises(ValueError, match=r"fps_override\['dish_b.tif'\] must be > 0, got -5"):
-        ingest.Params(fps_override={"dish_b.tif": -5})
+        sources.Params(fps_override={"dish_b.tif": -5})
     # a TIFF the mapping does not name still says how to give it its rate
     ctx = run_stage(ingest, {"videos": videos}, tmp_path / "t", fps_override={"dish_b": 10})
     assert ctx.warnings == []

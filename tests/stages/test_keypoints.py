@@ -14,13 +14,16 @@ from torch import nn
 
 from pipeline.errors import InputError
 from pipeline.stage import Context
-from stages import posetable, training
-from stages.annotate import contour_orientation
+from stages.annotation.import_annotations import contour_orientation
+from stages.common import training
+from stages.common.skeleton import MIRROR, N_KEYPOINTS, body_mask
+from stages.formats import posetable
+from stages.formats.crops import AFFINE, body_axis, crop_transform, to_crop, warp
 from stages.keypoints import estimate
+from stages.keypoints import model as kp_model
 from stages.keypoints import train as kp_train
+from stages.keypoints import trainer as kp_trainer
 from stages.keypoints.model import KeypointConfig, decode, heatmap_targets, probabilities
-from stages.segmentation.crop import AFFINE, body_axis, crop_transform, to_crop, warp
-from stages.skeleton import MIRROR, N_KEYPOINTS, body_mask
 from tests.stages.drawn_larva import draw, labels_table, straight_pose, write_frames, write_labels
 
 CROP = (64, 32)
@@ -67,7 +70,7 @@ def test_heatmap_loss_is_lowest_at_the_target():
 
     def loss(at: np.ndarray) -> float:
         logits = np.log(np.maximum(as_distribution(heatmap_targets(at, CFG)[0]), 1e-30))
-        return float(kp_train.heatmap_loss(torch.from_numpy(logits[None]), y, wt))
+        return float(kp_trainer.heatmap_loss(torch.from_numpy(logits[None]), y, wt))
 
     best = loss(points)
     for shift in ([1.0, 0.0], [0.0, -2.0], [3.0, 3.0]):
@@ -81,12 +84,12 @@ def test_heatmap_loss_is_lowest_at_the_target():
     scrambled = logits.clone()
     scrambled[0, 4] = torch.randn_like(scrambled[0, 4]) * 10
     args = (torch.from_numpy(target[None]), torch.from_numpy(weight[None]))
-    assert float(kp_train.heatmap_loss(scrambled, *args)) == pytest.approx(
-        float(kp_train.heatmap_loss(logits, *args))
+    assert float(kp_trainer.heatmap_loss(scrambled, *args)) == pytest.approx(
+        float(kp_trainer.heatmap_loss(logits, *args))
     )
 
 
-def drawn_example(angle: float = 30.0, marked: int = 5) -> kp_train.Example:
+def drawn_example(angle: float = 30.0, marked: int = 5) -> kp_trainer.Example:
     """A drawn larva with a bright spot on keypoint `marked` (instead of the head)."""
     pose = straight_pose((64.0, 64.0), angle, 60.0, 8.0)
     marked_pose = pose.copy()
@@ -94,7 +97,7 @@ def drawn_example(angle: float = 30.0, marked: int = 5) -> kp_train.Example:
     image = draw(marked_pose, (128, 128))
     centre, axis, length = body_axis(body_mask(pose, 128, 128))
     affine = crop_transform(centre, axis, CROP[0] / (1.3 * length), CROP)
-    return kp_train.Example("vid", 0, image, pose.astype(np.float32), affine)
+    return kp_trainer.Example("vid", 0, image, pose.astype(np.float32), affine)
 
 
 def test_mirror_augmentation_swaps_the_sides_with_the_picture():
@@ -102,9 +105,9 @@ def test_mirror_augmentation_swaps_the_sides_with_the_picture():
     clockwise (the annotation convention): a mirrored crop has its sides' labels swapped."""
     import cv2
 
-    params = kp_train.Params(**{**CFG.__dict__}, rotate_deg=10, shift_jitter=0.03)
+    params = kp_trainer.Params(**{**CFG.__dict__}, rotate_deg=10, shift_jitter=0.03)
     ex = drawn_example(marked=5)
-    augment = kp_train.Augment(params, np.random.default_rng(0))
+    augment = kp_trainer.Augment(params, np.random.default_rng(0))
     sides = []
     for _ in range(16):
         image, points = augment(ex)
@@ -147,8 +150,8 @@ class MirrorPairedModel(nn.Module):
 def test_the_flip_test_agrees_with_a_model_that_learnt_the_mirror():
     crops = np.random.default_rng(2).uniform(0, 1, (3, *CROP)).astype(np.float32)
     model = MirrorPairedModel(CFG.heatmap_stride)
-    plain, c_plain = kp_train.predict(model, crops, CFG, "cpu", flip_test=False)
-    flipped, c_flip = kp_train.predict(model, crops, CFG, "cpu", flip_test=True)
+    plain, c_plain = kp_model.predict(model, crops, CFG, "cpu", flip_test=False)
+    flipped, c_flip = kp_model.predict(model, crops, CFG, "cpu", flip_test=True)
     np.testing.assert_allclose(flipped, plain, atol=1e-3)
     np.testing.assert_allclose(c_flip, c_plain, atol=1e-4)
     # The test can tell: without the side swap, the mirrored heatmaps land on the wrong side.
@@ -179,7 +182,7 @@ def trained(tmp_path_factory):
     pretrained = tmp / "pretrained"  # the pretrain stage's output when it is off
     pretrained.mkdir()
     (pretrained / "pretrain.json").write_text('{"enabled": false}')
-    params = kp_train.Params(
+    params = kp_trainer.Params(
         **{**CFG.__dict__},
         steps=30,
         epoch_steps=10,
@@ -296,7 +299,7 @@ def test_a_checkpoint_of_another_keypoint_count_is_refused(trained, tmp_path):
     folder.mkdir()
     torch.save(ckpt, folder / training.CHECKPOINT)
     with pytest.raises(InputError) as info:
-        kp_train.load_model(folder, "cpu")
+        kp_model.load_model(folder, "cpu")
     message = str(info.value)
     assert "17 keypoints" in message and "22" in message and "\n" not in message
     assert str(folder / training.CHECKPOINT) in message
@@ -314,11 +317,11 @@ def test_resuming_with_another_crop_size_names_both(trained):
 
 def test_to_crop_of_the_training_example_matches_the_augment_without_jitter():
     # No random change at all but the mirror / turn: the keypoints are the crop's exactly.
-    params = kp_train.Params(**{**CFG.__dict__}, rotate_deg=0, scale_jitter=0, shift_jitter=0)
+    params = kp_trainer.Params(**{**CFG.__dict__}, rotate_deg=0, scale_jitter=0, shift_jitter=0)
     ex = drawn_example()
     base = to_crop(ex.keypoints, ex.affine)
     h, w = CROP
-    augment = kp_train.Augment(params, np.random.default_rng(4))
+    augment = kp_trainer.Augment(params, np.random.default_rng(4))
     seen = set()
     for _ in range(12):
         _, points = augment(ex)

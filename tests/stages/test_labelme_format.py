@@ -10,9 +10,9 @@ import pytest
 from labelme import LabelFile
 
 from pipeline.errors import InputError
-from stages.labelme_format import read_annotation, write_annotation
+from stages.common.skeleton import KEYPOINT_NAMES, PAIRS, body_length
+from stages.formats.labelme import read_annotation, write_annotation
 from stages.simulation.annotator import AnnotatorSettings, annotate
-from stages.skeleton import KEYPOINT_NAMES, PAIRS, body_length
 from tests.stages.peristalsis import crawl
 
 

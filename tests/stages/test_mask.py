@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from pipeline.errors import InputError
-from stages.segmentation.crop import body_axis
+from stages.formats.crops import body_axis
 from stages.segmentation.mask import FrameMask
-from stages.segmentation.segment import prefetched, read_frames
+from stages.segmentation.segmenters import prefetched, read_frames
 
 
 def an_ellipse(shape=(120, 200)) -> np.ndarray:

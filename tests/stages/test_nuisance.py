@@ -11,10 +11,12 @@ import pytest
 
 from pipeline.config import load_config
 from pipeline.errors import ConfigError
-from stages import simulate as sim
+from stages.common.skeleton import body_mask
+from stages.formats import truth as truth_file
 from stages.segmentation.classical import classical_mask, mask_iou
+from stages.simulation import simulate as sim
+from stages.simulation import world
 from stages.simulation.nuisance import LEVELS, Nuisances
-from stages.skeleton import body_mask
 
 
 def _frames(path) -> np.ndarray:
@@ -23,9 +25,9 @@ def _frames(path) -> np.ndarray:
 
 
 def _simulate(tmp_path, name: str, **change):
-    params = sim.Params(larvae=2, seconds=0.5, size=(160, 160), codec="raw", **change)
-    sim.simulate(params, 7, tmp_path / name / "videos", tmp_path / name / "truth")
-    return [sim.load_truth(tmp_path / name / "truth" / v) for v in ("larva_00", "larva_01")]
+    params = world.Params(larvae=2, seconds=0.5, size=(160, 160), codec="raw", **change)
+    world.simulate(params, 7, tmp_path / name / "videos", tmp_path / name / "truth")
+    return [truth_file.load_truth(tmp_path / name / "truth" / v) for v in ("larva_00", "larva_01")]
 
 
 def test_no_nuisance_gives_the_frames_of_before_byte_for_byte(tmp_path):
@@ -78,8 +80,8 @@ def test_the_truth_says_where_each_nuisance_is(tmp_path):
 def test_hard_frames_defeat_the_threshold_that_clean_ones_do_not(tmp_path):
     scores = {}
     for level in ("none", "hard"):
-        params = sim.Params(larvae=2, seconds=3.0, size=(192, 192), nuisance=level)
-        ids = sim.simulate(params, 1, tmp_path / level / "videos", tmp_path / level / "truth")
+        params = world.Params(larvae=2, seconds=3.0, size=(192, 192), nuisance=level)
+        ids = world.simulate(params, 1, tmp_path / level / "videos", tmp_path / level / "truth")
         scores[level] = sim.classical_ious(tmp_path / level / "truth", ids)
     assert scores["none"].min() > 0.85
     assert scores["hard"].mean() < scores["none"].mean() - 0.2
@@ -100,7 +102,7 @@ def test_the_classical_segmenter_finds_the_largest_bright_object():
 def test_levels_grow_harder_and_single_fields_override():
     assert LEVELS["none"] == Nuisances() and LEVELS["none"].is_none
     assert LEVELS["mild"].debris_per_mm2 < LEVELS["hard"].debris_per_mm2
-    params = sim.Params(nuisance="mild", bubbles=4)
+    params = world.Params(nuisance="mild", bubbles=4)
     assert params.nuisances.bubbles == 4
     assert params.nuisances.debris_per_mm2 == LEVELS["mild"].debris_per_mm2
 
@@ -122,6 +124,6 @@ def test_bad_nuisance_settings_name_the_param(assignment, message):
 
 
 def test_debris_that_would_bury_the_larva_is_refused(tmp_path):
-    params = sim.Params(larvae=1, seconds=0.1, size=(160, 160), debris_per_mm2=200.0)
+    params = world.Params(larvae=1, seconds=0.1, size=(160, 160), debris_per_mm2=200.0)
     with pytest.raises(ValueError, match=r"simulate\.debris_per_mm2 = 200 .* covers \d+ %"):
-        sim.simulate(params, 0, tmp_path / "videos", tmp_path / "truth")
+        world.simulate(params, 0, tmp_path / "videos", tmp_path / "truth")

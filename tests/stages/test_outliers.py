@@ -7,9 +7,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from stages import outliers, posetable, score_outliers
-from stages.outliers import persist_ad
-from stages.skeleton import HEAD_TAIL_SWAP
+from stages.common.skeleton import HEAD_TAIL_SWAP
+from stages.formats import posetable
+from stages.refinement import detector
+from stages.refinement.detector import persist_ad
+from stages.scoring import score_outliers
 from tests.stages.peristalsis import crawl
 
 NAN = np.nan
@@ -72,7 +74,7 @@ def test_persist_ad_refuses_bad_settings(bad, match):
 )
 def test_the_ratio_passes_1_exactly_where_persist_ad_flags(settings):
     x = np.array([0, 1, 0, 1, 0, 1, 10, 1, 0, 1, 0, 1, 5, 5, 5, 0, 1], float)
-    flags, ratio = persist_ad(x, **settings), outliers.persist_ad_ratio(x, **settings)
+    flags, ratio = persist_ad(x, **settings), detector.persist_ad_ratio(x, **settings)
     np.testing.assert_array_equal(np.isnan(ratio), np.isnan(flags))
     defined = ~np.isnan(flags)
     np.testing.assert_array_equal(ratio[defined] > 1, flags[defined] == 1)
@@ -81,21 +83,21 @@ def test_the_ratio_passes_1_exactly_where_persist_ad_flags(settings):
 def test_the_ratio_is_the_deviation_over_the_threshold():
     # the spike series of the first test: threshold 1, |d| = 1 everywhere but 9 at t = 6, 7
     x = np.array([0, 1, 0, 1, 0, 1, 10, 1, 0, 1, 0, 1], float)
-    np.testing.assert_array_equal(outliers.persist_ad_ratio(x), [NAN] + [1] * 5 + [9, 9] + [1] * 4)
+    np.testing.assert_array_equal(detector.persist_ad_ratio(x), [NAN] + [1] * 5 + [9, 9] + [1] * 4)
     # side "positive" leaves d(7) = -9 out: 0 there
-    assert outliers.persist_ad_ratio(x, side="positive")[7] == 0
+    assert detector.persist_ad_ratio(x, side="positive")[7] == 0
     # a flat series has a zero threshold: any step is infinitely far past it
     flat = np.array([2] * 10 + [3, 2], float)
-    np.testing.assert_array_equal(outliers.persist_ad_ratio(flat), [NAN] + [0] * 9 + [np.inf] * 2)
+    np.testing.assert_array_equal(detector.persist_ad_ratio(flat), [NAN] + [0] * 9 + [np.inf] * 2)
 
 
 def test_a_frame_is_flagged_where_it_departs_from_both_neighbours():
     # PersistAD on the series forwards flags the spike at 6 and the return at 7; backwards, 6
     # and 5; both ways: the spike alone. At the ends, the one direction defined decides.
     def both(x):
-        forward = outliers.persist_ad_ratio(x)
-        backward = outliers.persist_ad_ratio(x[::-1])[::-1]
-        return list(np.flatnonzero(outliers.both_ways(forward, backward) > 1))
+        forward = detector.persist_ad_ratio(x)
+        backward = detector.persist_ad_ratio(x[::-1])[::-1]
+        return list(np.flatnonzero(detector.both_ways(forward, backward) > 1))
 
     assert both(np.array([0, 1, 0, 1, 0, 1, 10, 1, 0, 1, 0, 1], float)) == [6]
     y = np.tile([0.0, 1.0], 15)
@@ -133,7 +135,7 @@ def test_injected_gross_errors_are_found():
     assert set(kind[kind >= 0]) == {0, 1, 2, 3} and (kind >= 0).sum() == round(0.05 * 900)
     moved = ~np.isclose(posetable.keypoints(injected), posetable.keypoints(poses)).all(axis=(1, 2))
     np.testing.assert_array_equal(moved, kind >= 0)  # every injected pose changed, no other
-    flags = outliers.signals(injected, outliers.Params())
+    flags = detector.signals(injected, detector.Params())
     figures = score_outliers.score((flags["count"] > 0).to_numpy(), kind, np.zeros(len(kind), bool))
     assert figures["outliers.recall"] >= 0.8, figures
     assert figures["outliers.precision"] >= 0.5, figures
@@ -160,7 +162,7 @@ def test_low_confidence_is_judged_against_the_models_own_confidences():
         conf,
         source_frame=poses[posetable.SOURCE_COLUMN].to_numpy(),
     )
-    flags = outliers.signals(table, outliers.Params())
+    flags = detector.signals(table, detector.Params())
     assert list(np.flatnonzero(flags["confidence"])) == [123]
 
 
@@ -171,17 +173,17 @@ def test_the_queue_takes_the_flagged_frames_first_then_the_nearest_to_a_bar():
     kp = posetable.keypoints(poses).copy()
     kp[40] = kp[40][HEAD_TAIL_SWAP]
     table = posetable.with_keypoints(poses, kp)
-    params = outliers.Params(queue_size=6, min_gap=3)
-    flags = outliers.signals(table, params)
+    params = detector.Params(queue_size=6, min_gap=3)
+    flags = detector.signals(table, params)
     assert list(np.flatnonzero(flags["count"] > 0)) == [40]
-    queue = outliers.choose(table, flags, params, set(), np.random.default_rng(0))
+    queue = detector.choose(table, flags, params, set(), np.random.default_rng(0))
     assert len(queue) == 6 and queue.loc[0, "frame"] == table.loc[40, "frame"]
     assert "flip" in queue.loc[0, "signals"].split(",")
-    assert (queue.loc[1:, "signals"] == outliers.NEAREST).all()
+    assert (queue.loc[1:, "signals"] == detector.NEAREST).all()
     assert queue["score"].is_monotonic_decreasing
     ranked = flags.drop(index=40)["strength"].sort_values(ascending=False)
     assert queue.loc[1, "frame"] == table.loc[ranked.index[0], "frame"]  # the nearest first
     # an annotated frame is never queued again, flagged or not
     done = {(table.loc[40, "video"], int(table.loc[40, posetable.SOURCE_COLUMN]))}
-    again = outliers.choose(table, flags, params, done, np.random.default_rng(0))
+    again = detector.choose(table, flags, params, done, np.random.default_rng(0))
     assert table.loc[40, "frame"] not in set(again.loc[again["video"] == "larva_00", "frame"])

@@ -5,12 +5,12 @@ import pytest
 import torch
 
 from pipeline.stage import Context
+from stages.common.skeleton import joint_angles, segment_lengths
 from stages.path2pose import baselines as bl
-from stages.path2pose import train as tr
 from stages.path2pose import train_baselines as tb
+from stages.path2pose import trainer as tr
 from stages.path2pose.inference import InferenceGenerator, inference_model
 from stages.path2pose.model import Generator, Path2PoseConfig, skeleton_adjacency
-from stages.skeleton import joint_angles, segment_lengths
 from tests.stages.path2pose_fixtures import TINY, TINY_CONFIG, crawl, make_dataset, windows_of
 
 SMALL = bl.BaselineConfig(hidden=16, layers=1, experts=2, gate_hidden=8)

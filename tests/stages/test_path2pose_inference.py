@@ -4,8 +4,8 @@ import pytest
 import torch
 
 from stages.path2pose.inference import InferenceGenerator
+from stages.path2pose.long_sequences import synthesize_long
 from stages.path2pose.model import Generator, Path2PoseConfig
-from stages.path2pose.synthesize import synthesize_long
 from tests.stages.path2pose_fixtures import TINY, TINY_CONFIG
 
 #: Widths at which the Mix shortcut (2 + 16 + 2 -> 20) and the first decoder block's residual

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from stages.common.skeleton import HEAD, TAIL, body_length, contour_from_centerline
 from stages.path2pose import classifier as cl
 from stages.path2pose import evaluate as ev
 from stages.path2pose.metrics import (
@@ -14,7 +15,6 @@ from stages.path2pose.metrics import (
     pearson,
     travel_distance,
 )
-from stages.skeleton import HEAD, TAIL, body_length, contour_from_centerline
 from tests.stages.path2pose_fixtures import crawl, windows_of
 
 TINY_CLASSIFIER = cl.ClassifierConfig(channels=(4, 8, 8, 8, 8), epochs=3, batch_size=16, lr=1e-3)

@@ -7,6 +7,7 @@ import pytest
 import torch
 from torch.nn.utils import parametrize
 
+from stages.common.skeleton import body_length, to_grid
 from stages.path2pose.model import (
     Discriminator,
     Generator,
@@ -16,8 +17,7 @@ from stages.path2pose.model import (
     count_parameters,
     sinusoid_table,
 )
-from stages.path2pose.train import Params
-from stages.skeleton import body_length, to_grid
+from stages.path2pose.trainer import Params
 from tests.stages.path2pose_fixtures import TINY, TINY_CONFIG, crawl, windows_of
 
 

@@ -12,10 +12,11 @@ from PIL import Image
 
 from pipeline.errors import InputError
 from pipeline.stage import Context
+from stages.common.skeleton import HEAD
+from stages.path2pose import long_sequences
 from stages.path2pose import synthesize as sy
-from stages.path2pose import train as tr
+from stages.path2pose import trainer as tr
 from stages.path2pose.model import Generator, Path2PoseConfig, body_lengths
-from stages.skeleton import HEAD
 from tests.stages.path2pose_fixtures import TINY, TINY_CONFIG, crawl, make_dataset, windows_of
 
 
@@ -53,7 +54,7 @@ def test_recursion_is_continuous_and_recentred():
     G = Spy()
     init = torch.randn(2, 5, 22, 2) + torch.tensor([3.0, -2.0])
     path = torch.cumsum(torch.full((2, 140, 2), 0.05), dim=1) + init[:, -1:, HEAD]
-    poses = sy.synthesize_long(G, init, path)
+    poses = long_sequences.synthesize_long(G, init, path)
     assert poses.shape == (2, 5 + 4 * 35, 22, 2)  # 140 frames: 4 whole pieces
     assert torch.equal(poses[:, :5], init)
     assert len(G.calls) == 4
@@ -74,7 +75,7 @@ def test_a_path_of_36_frames_is_walked_to_its_end():
     init = torch.randn(1, 5, 22, 2)
     step = torch.tensor([0.05, -0.02])
     path = init[:, -1:, HEAD] + torch.arange(1, 37)[None, :, None] * step
-    poses = sy.synthesize_long(G, init, path)
+    poses = long_sequences.synthesize_long(G, init, path)
     assert poses.shape == (1, 5 + 36, 22, 2)  # every path frame, nothing beyond its end
     assert len(G.calls) == 2
     second_path, _, second_out = G.calls[1]
@@ -84,9 +85,9 @@ def test_a_path_of_36_frames_is_walked_to_its_end():
     torch.testing.assert_close(second_path[0] + offset[0], expected)
     assert torch.equal(poses[0, 40], second_out[0, 0] + offset[0])
     # Shorter than one piece works the same way; an empty path is an error.
-    assert sy.synthesize_long(G, init, path[:, :3]).shape == (1, 8, 22, 2)
+    assert long_sequences.synthesize_long(G, init, path[:, :3]).shape == (1, 8, 22, 2)
     with pytest.raises(ValueError, match="path has 0 frames"):
-        sy.synthesize_long(G, init, path[:, :0])
+        long_sequences.synthesize_long(G, init, path[:, :0])
 
 
 def test_a_body_unit_model_keeps_the_first_pieces_length_for_every_piece():
@@ -95,7 +96,7 @@ def test_a_body_unit_model_keeps_the_first_pieces_length_for_every_piece():
         windows_of(crawl(60, np.random.default_rng(0)))[:1, :5].astype(np.float32)
     )
     path = init[:, -1:, HEAD] + torch.arange(1, 71)[None, :, None] * torch.tensor([0.05, 0.0])
-    poses = sy.synthesize_long(G, init, path)
+    poses = long_sequences.synthesize_long(G, init, path)
     first = body_lengths(init).mean(dim=1)
     assert len(G.units) == 2 and all(torch.equal(u, first) for u in G.units)
     # The second piece starts from the first's last 5 frames scaled about their last head to
@@ -118,11 +119,13 @@ def test_keep_length_scales_about_the_last_head():
         windows_of(crawl(60, np.random.default_rng(2)))[:2, :5].astype(np.float32)
     )
     wanted = torch.tensor([1.5, 0.5]) * body_lengths(init).mean(dim=1)
-    kept = sy.keep_length(init, wanted)
+    kept = long_sequences.keep_length(init, wanted)
     torch.testing.assert_close(body_lengths(kept).mean(dim=1), wanted)
     torch.testing.assert_close(kept[:, -1, HEAD], init[:, -1, HEAD])
     # Lengths already right: unchanged.
-    torch.testing.assert_close(sy.keep_length(init, body_lengths(init).mean(dim=1)), init)
+    torch.testing.assert_close(
+        long_sequences.keep_length(init, body_lengths(init).mean(dim=1)), init
+    )
 
 
 def test_bad_shapes_are_clear_errors():
@@ -130,15 +133,15 @@ def test_bad_shapes_are_clear_errors():
     with pytest.raises(
         ValueError, match=r"init must have shape \(B, 5, 22, 2\), got \(1, 4, 22, 2\)"
     ):
-        sy.synthesize_long(G, torch.zeros(1, 4, 22, 2), torch.zeros(1, 35, 2))
+        long_sequences.synthesize_long(G, torch.zeros(1, 4, 22, 2), torch.zeros(1, 35, 2))
     with pytest.raises(ValueError, match=r"path must have shape \(1, N, 2\)"):
-        sy.synthesize_long(G, torch.zeros(1, 5, 22, 2), torch.zeros(1, 35, 3))
+        long_sequences.synthesize_long(G, torch.zeros(1, 5, 22, 2), torch.zeros(1, 35, 3))
 
 
 def test_stitching_consecutive_windows_restores_the_sequence():
     sequence = crawl(100, np.random.default_rng(1))
     windows = windows_of(sequence)  # head-origin windows every 10 frames
-    stitched = sy.stitch(windows.astype(np.float32), step=10)
+    stitched = long_sequences.stitch(windows.astype(np.float32), step=10)
     assert stitched.shape == (40 + 10 * (len(windows) - 1), 22, 2)
     expected = sequence[: len(stitched)] - sequence[0, HEAD]
     np.testing.assert_allclose(stitched, expected, atol=1e-4)
@@ -150,7 +153,7 @@ def test_long_test_sequences_come_from_one_clip_and_do_not_overlap():
     per_clip = len(windows) // 2
     table = pd.DataFrame({"video": "v", "clip": np.repeat(["c0", "c1"], per_clip),
                           "first_frame": np.tile(np.arange(per_clip) * 10, 2)})  # fmt: skip
-    sequences, rows = sy.long_test_sequences(windows.astype(np.float32), table, 75)
+    sequences, rows = long_sequences.long_test_sequences(windows.astype(np.float32), table, 75)
     # 160 frames per clip hold two non-overlapping 75-frame sequences each, the second
     # starting at the first window after frame 74.
     assert sequences.shape == (4, 75, 22, 2)

@@ -11,7 +11,8 @@ import torch
 from pipeline.errors import DlposeError, InputError
 from pipeline.stage import Context
 from stages.path2pose import train as tr
-from stages.path2pose.train import CHECKPOINT, HISTORY, Params, load_checkpoint, load_windows
+from stages.path2pose import trainer as p2p_trainer
+from stages.path2pose.trainer import CHECKPOINT, HISTORY, Params, load_checkpoint, load_windows
 from tests.stages.path2pose_fixtures import TINY, make_dataset
 
 
@@ -26,7 +27,7 @@ def tiny(**changes) -> Params:
 
 def test_tiny_overfit_run_the_path_loss_falls(dataset, tmp_path):
     train, test, _ = load_windows(dataset)
-    _, history = tr.train(train[:8], test, tiny(epochs=25, lr_g=2e-3), tmp_path, seed=0)
+    _, history = p2p_trainer.train(train[:8], test, tiny(epochs=25, lr_g=2e-3), tmp_path, seed=0)
     path_loss = [row["g_loss_path"] for row in history]
     assert np.mean(path_loss[-3:]) < 0.5 * np.mean(path_loss[:3])
     table = pd.read_csv(tmp_path / HISTORY)
@@ -37,7 +38,7 @@ def test_tiny_overfit_run_the_path_loss_falls(dataset, tmp_path):
 def test_bf16_cpu_training_still_learns_the_path(dataset, tmp_path):
     train, test, _ = load_windows(dataset)
     params = tiny(epochs=25, lr_g=2e-3, cpu_precision="bf16")
-    trainer, history = tr.train(train[:8], test, params, tmp_path, seed=0)
+    trainer, history = p2p_trainer.train(train[:8], test, params, tmp_path, seed=0)
     assert trainer.amp_dtype == torch.bfloat16
     path_loss = [row["g_loss_path"] for row in history]
     assert np.mean(path_loss[-3:]) < 0.5 * np.mean(path_loss[:3])
@@ -47,7 +48,7 @@ def test_bf16_cpu_training_still_learns_the_path(dataset, tmp_path):
 def test_learning_rate_follows_the_public_schedule(dataset, tmp_path):
     train, test, _ = load_windows(dataset)
     p = tiny(epochs=3, lr_decay=0.5)  # a fast decay, to see it in 3 epochs
-    _, history = tr.train(train[:8], test, p, tmp_path, seed=0)
+    _, history = p2p_trainer.train(train[:8], test, p, tmp_path, seed=0)
     for row in history:
         factor = np.exp(-0.5 * (row["epoch"] - 1)) * 0.5 + 0.5
         assert row["lr_g"] == pytest.approx(1e-4 * factor)
@@ -56,8 +57,8 @@ def test_learning_rate_follows_the_public_schedule(dataset, tmp_path):
 
 def test_checkpoint_holds_everything_and_loads_without_pickle(dataset, tmp_path):
     train, test, facts = load_windows(dataset)
-    data = tr.data_summary(train, facts, np.random.default_rng(0))
-    tr.train(train[:16], test, tiny(epochs=1), tmp_path, seed=0, data=data)
+    data = p2p_trainer.data_summary(train, facts, np.random.default_rng(0))
+    p2p_trainer.train(train[:16], test, tiny(epochs=1), tmp_path, seed=0, data=data)
     ckpt = load_checkpoint(tmp_path / CHECKPOINT)  # weights_only=True inside
     assert ckpt["epoch"] == 1
     for key in ("generator", "discriminator", "opt_g", "opt_d", "sched_g", "sched_d", "rng",
@@ -74,9 +75,9 @@ def test_two_epochs_equal_one_plus_resume_bit_identically(dataset, tmp_path):
     straight, first, resumed = tmp_path / "straight", tmp_path / "first", tmp_path / "resumed"
     for folder in (straight, first, resumed):
         folder.mkdir()
-    tr.train(train, test, tiny(epochs=2), straight, seed=3)
-    tr.train(train, test, tiny(epochs=1), first, seed=3)
-    tr.train(train, test, tiny(epochs=2, resume=str(first / CHECKPOINT)), resumed, seed=3)
+    p2p_trainer.train(train, test, tiny(epochs=2), straight, seed=3)
+    p2p_trainer.train(train, test, tiny(epochs=1), first, seed=3)
+    p2p_trainer.train(train, test, tiny(epochs=2, resume=str(first / CHECKPOINT)), resumed, seed=3)
     a, b = load_checkpoint(straight / CHECKPOINT), load_checkpoint(resumed / CHECKPOINT)
     for net in ("generator", "discriminator"):
         assert a[net].keys() == b[net].keys()
@@ -93,11 +94,11 @@ def test_two_epochs_equal_one_plus_resume_bit_identically(dataset, tmp_path):
 
 def test_resume_with_another_model_config_names_the_fields(dataset, tmp_path):
     train, test, _ = load_windows(dataset)
-    tr.train(train[:8], test, tiny(epochs=1), tmp_path, seed=0)
+    p2p_trainer.train(train[:8], test, tiny(epochs=1), tmp_path, seed=0)
     other = tiny(epochs=2, dec_widths=(8, 4), head_hidden=8, resume=str(tmp_path / CHECKPOINT))
     with pytest.raises(InputError, match=r"dec_widths \(checkpoint \(16, 8\), requested \(8, 4\)\)"
                        r"; head_hidden \(checkpoint 16, requested 8\)"):  # fmt: skip
-        tr.train(train[:8], test, other, tmp_path / "again", seed=0)
+        p2p_trainer.train(train[:8], test, other, tmp_path / "again", seed=0)
 
 
 def test_resume_from_a_foreign_file_is_an_input_error(tmp_path):
@@ -140,7 +141,7 @@ def test_a_checkpoint_from_before_cpu_precision_resumes(dataset, tmp_path):
     train, test, _ = load_windows(dataset)
     old = tmp_path / "old" / CHECKPOINT
     old.parent.mkdir()
-    tr.train(train[:8], test, tiny(epochs=1), old.parent, seed=0)
+    p2p_trainer.train(train[:8], test, tiny(epochs=1), old.parent, seed=0)
     ckpt = load_checkpoint(old)
     del ckpt["params"]["cpu_precision"]
     torch.save(ckpt, old)
@@ -154,24 +155,24 @@ def test_a_checkpoint_from_before_cpu_precision_resumes(dataset, tmp_path):
 
 def test_a_checkpoint_from_before_decoder_and_body_units_loads_with_them_named(dataset, tmp_path):
     train, test, _ = load_windows(dataset)
-    tr.train(train[:8], test, tiny(epochs=1), tmp_path, seed=0)
+    p2p_trainer.train(train[:8], test, tiny(epochs=1), tmp_path, seed=0)
     ckpt = load_checkpoint(tmp_path / CHECKPOINT)
     for key in ("decoder", "body_units"):
         del ckpt["config"][key], ckpt["params"][key]
     del ckpt["model"]
     warnings = []
-    G = tr.generator_of(ckpt, "old.pt", warnings.append)
+    G = p2p_trainer.generator_of(ckpt, "old.pt", warnings.append)
     assert G.cfg.decoder == "attn" and G.cfg.body_units is False  # as it was trained
     assert warnings == [
         "old.pt: a checkpoint from an older dlpose; its model lacks decoder = 'attn', "
         "body_units = False (taken so)"
     ]
-    tr.check_config(ckpt, tiny().model_config(), "old.pt")  # resumable: no difference
+    p2p_trainer.check_config(ckpt, tiny().model_config(), "old.pt")  # resumable: no difference
     with pytest.raises(InputError, match=r"body_units \(checkpoint False, requested True\)"):
-        tr.check_config(ckpt, tiny(body_units=True).model_config(), "old.pt")
+        p2p_trainer.check_config(ckpt, tiny(body_units=True).model_config(), "old.pt")
     ckpt["config"]["attention_kind"] = "linear"
     with pytest.raises(InputError, match="model fields unknown to this dlpose: attention_kind"):
-        tr.generator_of(ckpt, "new.pt")
+        p2p_trainer.generator_of(ckpt, "new.pt")
 
 
 def test_stage_run_writes_the_artifact_and_the_path_metrics(dataset, tmp_path):
@@ -244,7 +245,7 @@ def test_path_speeds_are_the_progress_not_the_head_sweeps():
     windows[:, :, :, 0] = 0.02 * t[:, None]
     windows[1, :, :, 1] = 0.05 * (t % 2)[:, None]
     raw = np.linalg.norm(np.diff(windows[1, :, 11], axis=0), axis=-1).mean()
-    speeds = tr.path_speeds(windows, fps=3.0)
+    speeds = p2p_trainer.path_speeds(windows, fps=3.0)
     assert speeds.shape == (2, 39) and raw > 0.05
     np.testing.assert_allclose(speeds[0], 0.02, rtol=1e-9)
     np.testing.assert_allclose(speeds[1, 5:-5], 0.02, rtol=0.05)

@@ -3,7 +3,7 @@ import pandas as pd
 import pytest
 
 from pipeline.errors import InputError
-from stages import posetable
+from stages.formats import posetable
 
 
 def _table(n=6, conf=True, seed=0):

@@ -1,5 +1,6 @@
-"""Pretraining on simulated larvae (stages/pretrain.py, target_look.py, simulation/domain.py):
-the look measured on frames of a known look, the bad inputs the issue names, the renders."""
+"""Pretraining on simulated larvae (stages/refinement/pretrain.py, target_look.py,
+simulation/domain.py): the look measured on frames of a known look, the bad inputs the issue names,
+the renders."""
 
 from __future__ import annotations
 
@@ -14,11 +15,16 @@ import torch
 from pipeline import registry
 from pipeline.config import load_config
 from pipeline.errors import ConfigError, InputError
-from stages import pretrain
-from stages.keypoints import train as kp
+from stages.formats import pretrained
+from stages.keypoints import train as train_keypoints
+from stages.keypoints import trainer as kp
+from stages.keypoints.model import FORMAT as KEYPOINT_FORMAT
 from stages.keypoints.model import KeypointConfig
+from stages.refinement import pretrain
+from stages.refinement.target_look import estimate_look
+from stages.segmentation import train as train_segmenter
+from stages.segmentation.model import FORMAT as SEGMENTER_FORMAT
 from stages.simulation.domain import Ranges, TargetLook, render_samples
-from stages.target_look import estimate_look
 
 
 def test_the_look_of_frames_rendered_at_known_settings_comes_back():
@@ -61,9 +67,9 @@ def test_a_pretraining_budget_of_zero_is_a_config_error():
 
 def _pretrained_folder(folder: Path, crop_size) -> Path:
     folder.mkdir()
-    (folder / pretrain.INFO_FILE).write_text(json.dumps({"enabled": True}))
+    (folder / pretrained.INFO_FILE).write_text(json.dumps({"enabled": True}))
     config = asdict(KeypointConfig(backbone="hrnet_w18_small", crop_size=crop_size))
-    torch.save({"format": kp.FORMAT, "config": config}, folder / pretrain.WEIGHTS_FILE)
+    torch.save({"format": KEYPOINT_FORMAT, "config": config}, folder / pretrained.WEIGHTS_FILE)
     return folder
 
 
@@ -71,23 +77,23 @@ def test_weights_pretrained_on_another_crop_size_are_refused(tmp_path):
     folder = _pretrained_folder(tmp_path / "pretrained", (64, 32))
     wanted = KeypointConfig(backbone="hrnet_w18_small", crop_size=(128, 64))
     with pytest.raises(InputError) as info:
-        pretrain.pretrained_weights(folder, wanted, "train-keypoints")
+        pretrained.pretrained_weights(folder, wanted, "train-keypoints")
     message = str(info.value)
     assert "keypoints.pt" in message and "(64, 32)" in message and "(128, 64)" in message
     assert "train-keypoints.crop_size" in message and "\n" not in message
     same = KeypointConfig(backbone="hrnet_w18_small", crop_size=(64, 32))
-    assert pretrain.pretrained_weights(folder, same, "train-keypoints") == (
-        folder / pretrain.WEIGHTS_FILE
+    assert pretrained.pretrained_weights(folder, same, "train-keypoints") == (
+        folder / pretrained.WEIGHTS_FILE
     )
     off = tmp_path / "off"
     off.mkdir()
-    (off / pretrain.INFO_FILE).write_text(json.dumps({"enabled": False}))
-    assert pretrain.pretrained_weights(off, same, "train-keypoints") is None
+    (off / pretrained.INFO_FILE).write_text(json.dumps({"enabled": False}))
+    assert pretrained.pretrained_weights(off, same, "train-keypoints") is None
 
 
 def test_renders_are_procedural_larvae_of_their_own_seeds_with_keypoints_on_the_larva():
-    from stages.simulate import video_ids
     from stages.simulation.domain import DOMAIN_STREAM, sequence_params
+    from stages.simulation.world import video_ids
 
     look = TargetLook(60.0, 120.0, 4.0, 1.0, 1.0)
     params = sequence_params(look, Ranges(), np.random.default_rng(0))
@@ -115,18 +121,17 @@ def test_train_keypoints_refuses_a_weights_file_beside_pretraining(tmp_path):
     params = kp.Params(backbone="hrnet_w18_small", crop_size=(64, 32), weights="mine.pt")
     ctx = Context("train-keypoints", params, {"pretrained": folder}, {}, "cpu", 0)
     with pytest.raises(ConfigError, match=r"train-keypoints\.weights = 'mine\.pt' and pretrain"):
-        kp.run(ctx)
+        train_keypoints.run(ctx)
 
 
 # --- the segmenter ----------------------------------------------------------------------------
 def _pretrained_segmenter_folder(folder: Path, backbone: str, input_size: int) -> Path:
-    from stages.segmentation import train as seg
     from stages.segmentation.model import SegmenterConfig
 
     folder.mkdir()
-    (folder / pretrain.INFO_FILE).write_text(json.dumps({"enabled": True}))
+    (folder / pretrained.INFO_FILE).write_text(json.dumps({"enabled": True}))
     config = asdict(SegmenterConfig(backbone=backbone, input_size=input_size))
-    torch.save({"format": seg.FORMAT, "config": config}, folder / pretrain.SEGMENTER_FILE)
+    torch.save({"format": SEGMENTER_FORMAT, "config": config}, folder / pretrained.SEGMENTER_FILE)
     return folder
 
 
@@ -136,7 +141,7 @@ def test_a_segmenter_pretrained_at_another_input_size_or_backbone_is_refused(tmp
     folder = _pretrained_segmenter_folder(tmp_path / "pretrained", "resnet18", 192)
     for wanted in (SegmenterConfig("resnet18", 512), SegmenterConfig("resnet50", 192)):
         with pytest.raises(InputError) as info:
-            pretrain.pretrained_segmenter(folder, wanted, "train-segmenter")
+            pretrained.pretrained_segmenter(folder, wanted, "train-segmenter")
         message = str(info.value)
         assert "segmenter.pt" in message and "\n" not in message
         assert "as resnet18 at input_size 192 (pretrain.segmenter_backbone" in message
@@ -144,27 +149,27 @@ def test_a_segmenter_pretrained_at_another_input_size_or_backbone_is_refused(tmp
         assert has in message
     # any other model field: check_config's line names it
     with pytest.raises(InputError, match=r"mask_head \(checkpoint 128, requested 64\)"):
-        pretrain.pretrained_segmenter(
+        pretrained.pretrained_segmenter(
             folder, SegmenterConfig("resnet18", 192, mask_head=64), "train-segmenter"
         )
     same = SegmenterConfig("resnet18", 192)
-    found = pretrain.pretrained_segmenter(folder, same, "train-segmenter")
-    assert found == folder / pretrain.SEGMENTER_FILE
+    found = pretrained.pretrained_segmenter(folder, same, "train-segmenter")
+    assert found == folder / pretrained.SEGMENTER_FILE
     off = tmp_path / "off"
     off.mkdir()
-    (off / pretrain.INFO_FILE).write_text(json.dumps({"enabled": False}))
-    assert pretrain.pretrained_segmenter(off, same, "train-segmenter") is None
+    (off / pretrained.INFO_FILE).write_text(json.dumps({"enabled": False}))
+    assert pretrained.pretrained_segmenter(off, same, "train-segmenter") is None
 
 
 def test_train_segmenter_refuses_a_weights_file_beside_pretraining(tmp_path):
     from pipeline.stage import Context
-    from stages.segmentation import train as seg
+    from stages.segmentation import trainer as seg
 
     folder = _pretrained_segmenter_folder(tmp_path / "pretrained", "resnet18", 192)
     params = seg.Params(backbone="resnet18", input_size=192, crop=128, weights="mine.pt")
     ctx = Context("train-segmenter", params, {"pretrained": folder}, {}, "cpu", 0)
     with pytest.raises(ConfigError, match=r"train-segmenter\.weights = 'mine\.pt' and pretrain"):
-        seg.run(ctx)
+        train_segmenter.run(ctx)
 
 
 def test_the_segmenter_settings_are_checked_as_the_pretrain_sections():
@@ -180,7 +185,7 @@ def test_the_segmenter_settings_are_checked_as_the_pretrain_sections():
 
 
 def test_the_segmenter_learns_the_truths_masks_at_the_target_frames_scale():
-    from stages.skeleton import body_mask
+    from stages.common.skeleton import body_mask
 
     look = TargetLook(60.0, 120.0, 4.0, 1.0, 1.0)
     samples = list(render_samples(look, None, 2, 6, seed=0))
@@ -228,9 +233,9 @@ def test_the_pretrained_segmenter_is_seeded_on_its_own(tmp_path):
         figures = pretrain.pretrain_segmenter(ctx, params, examples, examples[:1], 0.4)
         assert figures["frames"] == 2 and figures["held_out"] == 1 and figures["steps"] == 1
         assert 0 <= figures["val_mask_iou_sim"] <= 1
-        (out / pretrain.INFO_FILE).write_text(json.dumps({"enabled": True}))
+        (out / pretrained.INFO_FILE).write_text(json.dumps({"enabled": True}))
         wanted = SegmenterConfig(backbone="resnet18", input_size=64)
-        path = pretrain.pretrained_segmenter(out, wanted, "train-segmenter")
+        path = pretrained.pretrained_segmenter(out, wanted, "train-segmenter")
         ckpt = torch.load(path, weights_only=True)
         assert ckpt["round"] == -1 and ckpt["step"] == 1 and len(ckpt["history"]) == 1
         assert {"optimizer", "scheduler", "rng"} <= set(ckpt)  # resumable

@@ -7,14 +7,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stages import pretrain
-from stages.keypoints import train as kp
-from stages.segmentation import train as seg
-from stages.segmentation.crop import body_axis, crop_transform, to_frame
+from stages.common.skeleton import body_mask
+from stages.formats.crops import body_axis, crop_transform, to_frame
+from stages.keypoints import trainer as kp
+from stages.refinement import pretrain
+from stages.segmentation import trainer as seg
 from stages.segmentation.model import reduce
 from stages.simulation import domain
 from stages.simulation.domain import Ranges, TargetLook, render_samples
-from stages.skeleton import body_mask
 
 LOOK = TargetLook(60.0, 120.0, 4.0, 1.0, 1.0)
 
@@ -73,7 +73,7 @@ def test_rendered_windows_give_the_crops_of_the_whole_rendered_frames():
             np.testing.assert_allclose(pa, pb, atol=1e-9)
     # validation reads the example's own crop and maps its points back to the example's frame:
     # the window's frame is the whole frame moved, so the errors are the same
-    from stages.segmentation.crop import warp
+    from stages.formats.crops import warp
 
     for a, b in zip(whole, windows, strict=True):
         ca = warp(a.image, a.affine, params.crop_size)

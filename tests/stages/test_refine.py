@@ -13,10 +13,12 @@ import pytest
 
 from pipeline import cli
 from pipeline.stage import Context
-from stages import annotate, rounds
-from stages.labelme_format import read_annotation, write_annotation
-from stages.outliers import QUEUE_FILE
-from stages.posetable import COORD_COLUMNS
+from stages.annotation import export
+from stages.formats import labels as label_table
+from stages.formats import rounds
+from stages.formats.labelme import read_annotation, write_annotation
+from stages.formats.posetable import COORD_COLUMNS
+from stages.formats.queue import QUEUE_FILE
 from tests.stages.drawn_larva import draw, labels_table, straight_pose, write_frames, write_labels
 
 POSES = [straight_pose((64.0, 64.0), a, 60.0, 8.0) for a in (0, 45, 90)]
@@ -83,7 +85,7 @@ def test_a_finished_round_runs_one_pass_and_ends_where_export_queue_says(work, m
         (work / "labels").mkdir(exist_ok=True)
         problem = {"file": "round_00/vid_0000010.json", "problem": "the two sides are swapped"}
         report = [{"round": "round_00", "problems": [problem]}]
-        (work / "labels" / annotate.REPORT_FILE).write_text(json.dumps(report))
+        (work / "labels" / label_table.REPORT_FILE).write_text(json.dumps(report))
         return True, SimpleNamespace(waiting=[], ran=[], reused=[])
 
     assert refine_with(monkeypatch, work, one_pass) == 0
@@ -110,7 +112,7 @@ def queue_context(tmp_path, queue: pd.DataFrame, rounds_: list[int], **params) -
     out.mkdir()
     return Context(
         stage="export-queue",
-        params=annotate.QueueParams(**params),
+        params=export.QueueParams(**params),
         inputs={
             "queue": folder,
             "frames": tmp_path / "frames",
@@ -138,7 +140,7 @@ def queue_of(frames: list[int]) -> pd.DataFrame:
 
 def test_export_queue_writes_the_next_round_prefilled(tmp_path):
     ctx = queue_context(tmp_path, queue_of([1, 2]), [0, 0, 0])
-    annotate.run_export_queue(ctx)
+    export.run_export_queue(ctx)
     record = json.loads((ctx.out / "next_round.json").read_text())
     assert record["exported"] and record["round"] == 1 and record["frames"] == 2
     (round_,) = rounds.read_rounds(tmp_path / "annotations")
@@ -151,12 +153,12 @@ def test_export_queue_writes_the_next_round_prefilled(tmp_path):
 
 def test_export_queue_says_why_no_round_is_written(tmp_path):
     ctx = queue_context(tmp_path / "a", queue_of([]), [0, 0, 0])
-    annotate.run_export_queue(ctx)
+    export.run_export_queue(ctx)
     record = json.loads((ctx.out / "next_round.json").read_text())
     assert record["exported"] is False and "queue is empty" in record["why"]
     assert any("queue is empty" in w for w in ctx.warnings)
     ctx = queue_context(tmp_path / "b", queue_of([1]), [0, 0, 1], max_rounds=1)
-    annotate.run_export_queue(ctx)
+    export.run_export_queue(ctx)
     record = json.loads((ctx.out / "next_round.json").read_text())
     assert record["exported"] is False and record["round"] == 2 and "max_rounds" in record["why"]
     assert rounds.read_rounds(tmp_path / "b" / "annotations") == []

@@ -11,9 +11,10 @@ import pytest
 from PIL import Image
 
 from pipeline.stage import Context
-from stages import posetable, report
+from stages.common.skeleton import body_mask
+from stages.formats import posetable
 from stages.path2pose import evaluate as ev
-from stages.simulate import body_mask
+from stages.path2pose import report
 from tests.stages.path2pose_fixtures import FAST_EVALUATION, crawl, make_dataset, train_tiny
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

@@ -14,12 +14,16 @@ import torch
 
 from pipeline.errors import InputError, Waiting
 from pipeline.stage import Context
-from stages import labels as label_table
-from stages import training
-from stages.segmentation import segment
+from stages.common import training
+from stages.common.skeleton import body_mask
+from stages.formats import labels as label_table
+from stages.formats import segments
+from stages.segmentation import model as seg_model
+from stages.segmentation import segment, segmenters
 from stages.segmentation import train as seg_train
+from stages.segmentation import trainer as seg_trainer
 from stages.segmentation.classical import mask_iou
-from stages.segmentation.mask import FrameMask
+from stages.segmentation.mask import FrameMask, box_iou
 from stages.segmentation.model import (
     SegmenterConfig,
     build_maskrcnn,
@@ -28,8 +32,7 @@ from stages.segmentation.model import (
     load_weights,
     reduce,
 )
-from stages.segmentation.segment import MaskRCNNSegmenter, box_iou
-from stages.skeleton import body_mask
+from stages.segmentation.segmenters import MaskRCNNSegmenter
 from tests.stages.drawn_larva import draw, labels_table, straight_pose, write_frames, write_labels
 
 SIZE = 64  # frames of 64 x 64 px, a larva 40 px long: the detector sees them unreduced
@@ -64,7 +67,7 @@ def train_context(tmp_path, poses, **params) -> Context:
     (pretrained / "pretrain.json").write_text('{"enabled": false}')
     return Context(
         stage="train-segmenter",
-        params=seg_train.Params(**{**TINY, "amp": False, "val_fraction": 0.3, **params}),
+        params=seg_trainer.Params(**{**TINY, "amp": False, "val_fraction": 0.3, **params}),
         inputs={"labels": labels, "frames": frames, "pretrained": pretrained},
         outputs={"segmenter": out},
         device="cpu",
@@ -118,7 +121,7 @@ def test_a_larger_frame_is_reduced_to_the_models_size_and_answered_at_full_size(
     """The detector sees every frame reduced to input_size on its long side (never enlarged):
     a frame twice the training size showing a larva twice as long is found where it is, with
     the mask and box at the frame's own resolution."""
-    model, cfg = seg_train.load_model(trained.out / seg_train.CHECKPOINT, "cpu")
+    model, cfg = seg_model.load_model(trained.out / seg_train.CHECKPOINT, "cpu")
     poses = random_poses(np.random.default_rng(7), 3, scale=2.0)
     frames = [draw(p, (2 * SIZE, 2 * SIZE), seed=70 + i) for i, p in enumerate(poses)]
     reduced = [reduce(f, cfg.input_size) for f in frames]
@@ -157,14 +160,14 @@ def test_training_lowers_the_loss(trained):
     def loss(model) -> float:
         torch.manual_seed(0)  # the same proposals sampled for both
         model.train()
-        batch = [seg_train.as_input(i, "cpu") for i in images]
+        batch = [seg_model.as_input(i, "cpu") for i in images]
         with torch.no_grad():
-            losses = model(batch, [seg_train.target_of(m) for m in masks])
+            losses = model(batch, [seg_trainer.target_of(m) for m in masks])
         return float(sum(losses.values()))
 
     torch.manual_seed(1)
     fresh = build_maskrcnn(params.model_config())
-    after, _ = seg_train.load_model(trained.out / seg_train.CHECKPOINT, "cpu")
+    after, _ = seg_model.load_model(trained.out / seg_train.CHECKPOINT, "cpu")
     assert loss(after) < 0.7 * loss(fresh)
 
 
@@ -209,11 +212,11 @@ def test_no_annotation_yet_waits(tmp_path):
 
 def test_ap50_counts_one_match_per_larva():
     # Two detections on the one larva of frame 0: the second is a false positive.
-    assert seg_train.ap50([(0.9, 0.8, 0), (0.8, 0.7, 0)], 1) == pytest.approx(1.0)
-    assert seg_train.ap50([(0.9, 0.8, 0), (0.8, 0.7, 0), (0.7, 0.9, 1)], 2) == pytest.approx(
+    assert seg_trainer.ap50([(0.9, 0.8, 0), (0.8, 0.7, 0)], 1) == pytest.approx(1.0)
+    assert seg_trainer.ap50([(0.9, 0.8, 0), (0.8, 0.7, 0), (0.7, 0.9, 1)], 2) == pytest.approx(
         0.5 + 0.5 * 2 / 3
     )
-    assert seg_train.ap50([(0.9, 0.2, 0)], 1) == 0.0
+    assert seg_trainer.ap50([(0.9, 0.2, 0)], 1) == 0.0
 
 
 # --- the segment stage, with the classical segmenter ----------------------------------------
@@ -236,7 +239,7 @@ def run_segment(tmp_path, images) -> tuple[Context, pd.DataFrame]:
     out.mkdir()
     ctx = Context(
         stage="segment",
-        params=segment.Params(),
+        params=segmenters.Params(),
         inputs=segment_inputs(tmp_path, images),
         outputs={"segments": out},
         device="cpu",
@@ -245,7 +248,7 @@ def run_segment(tmp_path, images) -> tuple[Context, pd.DataFrame]:
         show_progress=False,
     )
     segment.run(ctx)
-    return ctx, pd.read_csv(out / segment.SEGMENTS_FILE)
+    return ctx, pd.read_csv(out / segments.SEGMENTS_FILE)
 
 
 def test_an_empty_frame_is_recorded_as_missing_not_an_error(tmp_path):
@@ -254,12 +257,12 @@ def test_an_empty_frame_is_recorded_as_missing_not_an_error(tmp_path):
     ctx, table = run_segment(tmp_path, images)
     assert table["status"].tolist() == ["ok", "missing", "ok"]
     assert table.loc[1, ["score", "x0", "cx", "angle"]].isna().all()
-    meta = json.loads((ctx.out / segment.META_FILE).read_text())
+    meta = json.loads((ctx.out / segments.META_FILE).read_text())
     assert meta["missing"] == 1 and meta["frames"] == 3
     assert ctx.metrics["segment.missing.vid"] == 1 and any("missing" in w for w in ctx.warnings)
-    assert segment.read_mask(ctx.out, table.iloc[1], (SIZE, SIZE)) is None
+    assert segments.read_mask(ctx.out, table.iloc[1], (SIZE, SIZE)) is None
     # The stored mask of a found frame is the larva's, at full resolution.
-    mask = segment.read_mask(ctx.out, table.iloc[0], (SIZE, SIZE))
+    mask = segments.read_mask(ctx.out, table.iloc[0], (SIZE, SIZE))
     assert mask_iou(mask, body_mask(pose, SIZE, SIZE)) > 0.8
 
 
@@ -271,9 +274,9 @@ def test_the_larva_wins_over_a_second_bright_object_which_is_reported(tmp_path):
     ctx, table = run_segment(tmp_path, [image.astype(np.uint8), draw(pose, (96, 96))])
     assert table["status"].tolist() == ["ok", "ok"]
     assert table["others"].tolist() == [1, 0]
-    mask = segment.read_mask(ctx.out, table.iloc[0], (96, 96))
+    mask = segments.read_mask(ctx.out, table.iloc[0], (96, 96))
     assert mask_iou(mask, body_mask(pose, 96, 96)) > 0.8 and not mask[14, 14]
-    assert json.loads((ctx.out / segment.META_FILE).read_text())["others"] == 1
+    assert json.loads((ctx.out / segments.META_FILE).read_text())["others"] == 1
     assert any("another bright object" in w for w in ctx.warnings)
 
 
@@ -336,7 +339,7 @@ def test_the_larva_is_followed_from_frame_to_frame_not_a_brighter_clump(monkeypa
             out.append({"scores": torch.tensor(scores), "boxes": boxes, "masks": masks})
         return out
 
-    monkeypatch.setattr(segment, "detect", fake_detect)
+    monkeypatch.setattr(segmenters, "detect", fake_detect)
     segmenter = MaskRCNNSegmenter.load(
         trained.out / seg_train.CHECKPOINT, "cpu", score_threshold=0.3
     )

@@ -12,16 +12,17 @@ import tifffile
 
 from pipeline.errors import ConfigError, DlposeError
 from pipeline.stage import Context
-from stages import simulate as sim
-from stages.larvaworld import LarvaworldUnavailable
-from stages.simulation import playback
+from stages.common.larvaworld import LarvaworldUnavailable
+from stages.common.skeleton import body_mask, body_outline, contour_from_centerline
+from stages.formats import truth as truth_file
+from stages.simulation import playback, world
+from stages.simulation import simulate as sim
 from stages.simulation.behaviour import STATE_NAMES, Arena, ProceduralLarva
 from stages.simulation.body import make_body_plan
 from stages.simulation.kinematics import kinematics
 from stages.simulation.render import Renderer, body_texture, calcium_trace
-from stages.skeleton import body_mask, body_outline, contour_from_centerline
 
-TINY = sim.Params(larvae=2, seconds=0.3, size=(96, 96))
+TINY = world.Params(larvae=2, seconds=0.3, size=(96, 96))
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -31,8 +32,8 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 @pytest.fixture(scope="module")
 def procedural():
     """60 s of one procedural larva at 320 px (about 80 px long), with its renderer."""
-    params = sim.Params(larvae=1, seconds=60.0, size=(320, 320))
-    motion, length, _ = sim.larva_motion(params, 0, seed=3)
+    params = world.Params(larvae=1, seconds=60.0, size=(320, 320))
+    motion, length, _ = world.larva_motion(params, 0, seed=3)
     kp = contour_from_centerline(motion.nodes, motion.half_widths).astype(np.float32)
     renderer = Renderer(
         320, 320, params.look, body_texture(np.random.default_rng(0)), np.random.default_rng(1)
@@ -99,7 +100,7 @@ def test_waves_give_strides_at_the_drawn_frequency():
     motion = larva.simulate(6000)
     kp = contour_from_centerline(motion.nodes, motion.half_widths).astype(np.float32)
     n = len(kp)
-    truth = sim.Truth(
+    truth = truth_file.Truth(
         video_id="x", keypoints=kp, frame=np.arange(n), time_s=np.arange(n) / 100,
         state=motion.state, state_names=STATE_NAMES, box=np.zeros((n, 4)),
         shortening=motion.shortening, calcium=motion.shortening, fps=100.0, width=320,
@@ -126,7 +127,7 @@ def test_same_seed_gives_identical_files_whatever_the_jobs(tmp_path):
     for name in ("a", "b", "c"):
         seed = 1 if name == "c" else 0
         jobs = 2 if name == "b" else 1
-        sim.simulate(TINY, seed, tmp_path / name / "videos", tmp_path / name / "truth", jobs=jobs)
+        world.simulate(TINY, seed, tmp_path / name / "videos", tmp_path / name / "truth", jobs=jobs)
     for rel in ("videos/larva_00.avi", "videos/larva_01.avi", "truth/larva_00/truth.npz"):
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes()
         assert (tmp_path / "a" / rel).read_bytes() != (tmp_path / "c" / rel).read_bytes()
@@ -152,12 +153,12 @@ def test_stage_writes_videos_and_truth(tmp_path):
     n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     ok, frame = cap.read()
     assert ok and frame.shape[:2] == (96, 96) and n == TINY.n_frames
-    tr = sim.load_truth(out["truth"] / "larva_00")
+    tr = truth_file.load_truth(out["truth"] / "larva_00")
     with np.load(out["truth"] / "larva_00" / "truth.npz", allow_pickle=False) as z:
         assert z["keypoints"].dtype == np.float32 and z["frame"].dtype == np.int64
         assert z["state"].dtype == np.int8 and z["box"].shape == (TINY.n_frames, 4)
     assert tr.keypoints.shape == (TINY.n_frames, 22, 2)
-    assert set(sim.STATE_NAMES) >= {"run", "pause", "sweep", "turn", "back"}
+    assert set(STATE_NAMES) >= {"run", "pause", "sweep", "turn", "back"}
     np.testing.assert_allclose(tr.time_s, tr.frame / 100.0)
     assert (tr.box[:, :2] <= tr.keypoints.min(axis=1) + 1e-4).all()
     assert (tr.box[:, 2:] >= tr.keypoints.max(axis=1) - 1e-4).all()
@@ -166,8 +167,8 @@ def test_stage_writes_videos_and_truth(tmp_path):
 
 @pytest.mark.parametrize("codec", ["raw", "tiff"])
 def test_other_codecs_hold_the_same_frames(tmp_path, codec):
-    params = sim.Params(larvae=1, seconds=0.1, size=(96, 96), codec=codec)
-    sim.simulate(params, 0, tmp_path / "videos", tmp_path / "truth")
+    params = world.Params(larvae=1, seconds=0.1, size=(96, 96), codec=codec)
+    world.simulate(params, 0, tmp_path / "videos", tmp_path / "truth")
     path = tmp_path / "videos" / ("larva_00.tif" if codec == "tiff" else "larva_00.avi")
     if codec == "tiff":
         frames = tifffile.imread(path)
@@ -195,7 +196,7 @@ def test_other_codecs_hold_the_same_frames(tmp_path, codec):
 )
 def test_bad_params_name_the_field(change, field):
     with pytest.raises(ValueError, match=rf"simulate\.{field}"):
-        sim.Params(**change)
+        world.Params(**change)
 
 
 def test_command_turns_bad_values_into_a_config_error(tmp_path):
@@ -225,7 +226,7 @@ def test_command_writes_what_the_stage_writes(tmp_path):
         ]
     )
     assert sim.COMMAND.run(args) == 0
-    sim.simulate(TINY, 0, tmp_path / "fn" / "videos", tmp_path / "fn" / "truth")
+    world.simulate(TINY, 0, tmp_path / "fn" / "videos", tmp_path / "fn" / "truth")
     for rel in ("videos/larva_01.avi", "truth/larva_01/truth.npz"):
         assert (tmp_path / "cmd" / rel).read_bytes() == (tmp_path / "fn" / rel).read_bytes()
 
@@ -235,14 +236,14 @@ def test_unavailable_larvaworld_names_the_fallback(tmp_path, monkeypatch):
         raise LarvaworldUnavailable("no network")
 
     monkeypatch.setattr(playback, "load_tracks", offline)
-    params = sim.Params(larvae=1, seconds=0.1, size=(96, 96), drive="larvaworld")
+    params = world.Params(larvae=1, seconds=0.1, size=(96, 96), drive="larvaworld")
     with pytest.raises(DlposeError, match="--drive procedural"):
-        sim.simulate(params, 0, tmp_path / "videos", tmp_path / "truth")
+        world.simulate(params, 0, tmp_path / "videos", tmp_path / "truth")
 
 
 def test_the_dish_wall_bounds_the_motion():
-    params = sim.Params(larvae=1, seconds=120.0, size=(200, 200))
-    motion, length, _ = sim.larva_motion(params, 0, seed=5)
+    params = world.Params(larvae=1, seconds=120.0, size=(200, 200))
+    motion, length, _ = world.larva_motion(params, 0, seed=5)
     kp = contour_from_centerline(motion.nodes, motion.half_widths)
     assert kp.min() >= 0 and kp.max() <= 200  # never leaves the view (4 mm < the 5 mm dish)
     travelled = np.linalg.norm(np.diff(motion.nodes[:, -1], axis=0), axis=1).sum()
@@ -250,9 +251,9 @@ def test_the_dish_wall_bounds_the_motion():
 
 
 def test_procedural_larva_is_reproducible():
-    plan_params = sim.Params(larvae=1, seconds=5.0, size=(200, 200))
-    a, _, _ = sim.larva_motion(plan_params, 0, seed=9)
-    b, _, _ = sim.larva_motion(plan_params, 0, seed=9)
+    plan_params = world.Params(larvae=1, seconds=5.0, size=(200, 200))
+    a, _, _ = world.larva_motion(plan_params, 0, seed=9)
+    b, _, _ = world.larva_motion(plan_params, 0, seed=9)
     np.testing.assert_array_equal(a.nodes, b.nodes)
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stages import skeleton as sk
+from stages.common import skeleton as sk
 
 
 def straight(length_per_segment=1.0, half_width=0.5):

@@ -6,8 +6,10 @@ import pytest
 
 from pipeline.errors import InputError
 from pipeline.stage import Context
-from stages import posetable, score_smooth, smooth
-from stages.score_smooth import add_jitter
+from stages.dataset import filters, smooth
+from stages.formats import posetable
+from stages.scoring import score_smooth
+from stages.scoring.score_smooth import add_jitter
 from tests.stages.peristalsis import crawl
 from tests.stages.truthfile import write_truth
 
@@ -34,7 +36,7 @@ def as_table(clips, video="larva_00", source_frames=False):
 @pytest.mark.parametrize("stride_hz", [0.3, 0.5, 0.8])
 def test_defaults_lower_error_and_jitter_and_keep_the_wave(stride_hz):
     truths, jittered = crawl_clips(stride_hz)
-    table, summary = smooth.smooth_table(as_table(jittered), smooth.Params())
+    table, summary = filters.smooth_table(as_table(jittered), filters.Params())
     smoothed = [posetable.keypoints(rows).astype(np.float64) for _, rows in posetable.clips(table)]
     scores = score_smooth.score(truths, jittered, smoothed)
     assert scores["smooth.nmpjpe_before"] == pytest.approx(0.01, rel=0.05)
@@ -48,35 +50,35 @@ def test_defaults_lower_error_and_jitter_and_keep_the_wave(stride_hz):
 def test_a_wide_savgol_window_flattens_the_wave():
     # Why the defaults are narrow: the measure must catch a filter that flattens the wave.
     truths, jittered = crawl_clips(0.5)
-    wide = smooth.Params(shape_components=0, method="savgol", window=9, polyorder=2)
-    smoothed = [smooth.smooth_poses(kp, wide).astype(np.float64) for kp in jittered]
+    wide = filters.Params(shape_components=0, method="savgol", window=9, polyorder=2)
+    smoothed = [filters.smooth_poses(kp, wide).astype(np.float64) for kp in jittered]
     assert score_smooth.score(truths, jittered, smoothed)["smooth.wave_amplitude_ratio"] < 0.5
 
 
 def test_short_gaps_filled_long_gaps_split():
-    p = smooth.Params(shape_components=0, method="savgol", window=5, polyorder=2, max_gap=2)
+    p = filters.Params(shape_components=0, method="savgol", window=5, polyorder=2, max_gap=2)
     x = np.sin(np.arange(40) / 3.0)
     holed = x.copy()
     holed[10:12] = np.nan  # short: interpolated
     holed[25:28] = np.nan  # long: stays missing and splits the series
-    out = smooth.smooth_series(holed, p)
+    out = filters.smooth_series(holed, p)
     assert np.isfinite(out[10:12]).all()
     assert np.isnan(out[25:28]).all()
     # Either side of the long gap is filtered on its own, as if the other side did not exist.
-    np.testing.assert_allclose(out[28:], smooth.smooth_series(holed[28:], p))
-    np.testing.assert_allclose(out[:25], smooth.smooth_series(holed[:25], p))
+    np.testing.assert_allclose(out[28:], filters.smooth_series(holed[28:], p))
+    np.testing.assert_allclose(out[:25], filters.smooth_series(holed[:25], p))
 
 
 def test_never_across_clip_boundaries_and_missing_frames_become_rows():
-    p = smooth.Params(shape_components=0)
+    p = filters.Params(shape_components=0)
     _, jittered = crawl_clips(0.5, n_clips=2, n_frames=30)
     table = as_table(jittered)
     table = table.drop(index=[5, 6]).reset_index(drop=True)  # two missing frames in clip 0
-    out, summary = smooth.smooth_table(table, p)
+    out, summary = filters.smooth_table(table, p)
     first = out[out["clip"] == "larva_00_c00"]
     assert len(first) == 30 and summary["frames_interpolated"] == 2
     np.testing.assert_allclose(first["time_s"].iloc[5:7], (np.arange(5, 7)) / 3.0)
-    alone, _ = smooth.smooth_table(table[table["clip"] == "larva_00_c01"], p)
+    alone, _ = filters.smooth_table(table[table["clip"] == "larva_00_c01"], p)
     np.testing.assert_array_equal(
         posetable.keypoints(out[out["clip"] == "larva_00_c01"]), posetable.keypoints(alone)
     )
@@ -86,11 +88,11 @@ def test_shape_projection_is_exact_on_low_rank_shapes_and_skipped_when_too_few()
     kp = crawl(300, stride_hz=0.4)
     # A noise-free crawl has few shape degrees of freedom: 12 components reproduce it to within
     # 0.2% of its 200 px body length (the jitter it is meant to remove is 1%).
-    assert np.abs(smooth.project_shapes(kp, 12) - kp).max() < 0.002 * 200
-    assert smooth.project_shapes(kp[: smooth.MIN_SHAPE_FRAMES - 1], 12) is None
+    assert np.abs(filters.project_shapes(kp, 12) - kp).max() < 0.002 * 200
+    assert filters.project_shapes(kp[: filters.MIN_SHAPE_FRAMES - 1], 12) is None
     with_nan = kp.copy()
     with_nan[7, 3, 0] = np.nan
-    projected = smooth.project_shapes(with_nan, 12)
+    projected = filters.project_shapes(with_nan, 12)
     np.testing.assert_array_equal(projected[7], with_nan[7])  # left to the temporal step
 
 
@@ -103,7 +105,7 @@ def test_params_are_checked():
         {"shape_components": 45},
     ):
         with pytest.raises(ValueError, match=next(iter(bad))):
-            smooth.Params(**bad)
+            filters.Params(**bad)
 
 
 def _stage_inputs(tmp_path, video="larva_00"):
@@ -131,7 +133,7 @@ def test_run_writes_smoothed_table_and_summary_then_scores(tmp_path):
     out.mkdir(parents=True)
     ctx = Context(
         stage="smooth",
-        params=smooth.Params(),
+        params=filters.Params(),
         inputs={"poses": poses, "clips": clips},
         outputs={"smoothed": out},
         device="cpu",
@@ -180,7 +182,7 @@ def test_clip_missing_from_clips_csv_is_an_input_error(tmp_path):
     out.mkdir()
     ctx = Context(
         stage="smooth",
-        params=smooth.Params(),
+        params=filters.Params(),
         inputs={"poses": poses, "clips": clips},
         outputs={"smoothed": out},
         device="cpu",

@@ -1,5 +1,6 @@
-"""What the vision trainers share (stages/training.py): checkpoints, random states, the chain of
-round keys and train_rounds' reuse of earlier rounds; and the ledger's one row per round."""
+"""What the vision trainers share (stages/common/training.py): checkpoints, random states, the
+chain of round keys and train_rounds' reuse of earlier rounds; and the ledger's one row per
+round."""
 
 from __future__ import annotations
 
@@ -14,7 +15,8 @@ from torch import nn
 
 from pipeline.errors import InputError
 from pipeline.stage import Context
-from stages import refine, training
+from stages.common import training
+from stages.refinement import ledger as ledger_stage
 from tests.stages.drawn_larva import draw, labels_table, straight_pose, write_frames, write_labels
 
 
@@ -269,7 +271,7 @@ def test_the_ledger_has_one_row_per_round(tmp_path, annotated):
             previous={"ledger": previous},
             show_progress=False,
         )
-        refine.run_ledger(ctx)
+        ledger_stage.run(ctx)
         previous = out
     ledger = pd.read_csv(previous / "ledger.csv")
     assert ledger["round"].tolist() == [0, 1]
@@ -293,8 +295,8 @@ def test_the_ledger_has_one_row_per_round(tmp_path, annotated):
     ],
 )
 def test_round_settings_are_checked_and_named(stage, bad, message):
-    from stages.keypoints.train import Params as KeypointParams
-    from stages.segmentation.train import Params as SegmenterParams
+    from stages.keypoints.trainer import Params as KeypointParams
+    from stages.segmentation.trainer import Params as SegmenterParams
 
     params = KeypointParams if stage == "keypoints" else SegmenterParams
     with pytest.raises(ValueError, match=message):
@@ -311,9 +313,9 @@ native_bf16 = pytest.mark.skipif(
 @pytest.mark.parametrize("section", ["train-keypoints", "train-segmenter", "segment", "estimate"])
 def test_cpu_precision_is_checked_and_named(section):
     from stages.keypoints.estimate import Params as EstimateParams
-    from stages.keypoints.train import Params as KeypointParams
-    from stages.segmentation.segment import Params as SegmentParams
-    from stages.segmentation.train import Params as SegmenterParams
+    from stages.keypoints.trainer import Params as KeypointParams
+    from stages.segmentation.segmenters import Params as SegmentParams
+    from stages.segmentation.trainer import Params as SegmenterParams
 
     params = {
         "train-keypoints": KeypointParams,
@@ -368,8 +370,7 @@ def test_without_native_bf16_it_runs_float32_and_the_stage_says_so(monkeypatch):
 
 @native_bf16
 def test_keypoints_and_detections_in_bf16_come_back_float32_and_close_to_fp32():
-    from stages.keypoints.model import HeatmapNet, KeypointConfig
-    from stages.keypoints.train import predict
+    from stages.keypoints.model import HeatmapNet, KeypointConfig, predict
     from stages.segmentation.model import SegmenterConfig, build_maskrcnn, detect
 
     torch.manual_seed(0)

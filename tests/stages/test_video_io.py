@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import tifffile
 
-from stages.video_io import VideoProblem, numbered_images, probe, read_frames, write_video
+from stages.common.video_io import VideoProblem, numbered_images, probe, read_frames, write_video
 from tests.stages.synthetic_videos import index_frame, read_index
 
 WANTED = [0, 5, 13, 14, 50, 119]

@@ -7,8 +7,9 @@ import pytest
 
 from pipeline.errors import InputError
 from pipeline.stage import Context
-from stages import posetable, windows
-from stages.larvaworld import LarvaworldUnavailable
+from stages.common.larvaworld import LarvaworldUnavailable
+from stages.dataset import windows
+from stages.formats import posetable
 from tests.stages.peristalsis import crawl
 
 # (video, clip length in frames): lengths around the window edges, and one short clip.

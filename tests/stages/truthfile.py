@@ -1,5 +1,5 @@
-"""A complete truth file (as stages.simulate writes it) around given poses, for the scoring
-tests that need the simulator's truth without rendering a video."""
+"""A complete truth file (as stages.simulation.simulate writes it) around given poses, for the
+scoring tests that need the simulator's truth without rendering a video."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.simulate import STATE_NAMES, TRUTH_FILE
+from stages.formats.truth import TRUTH_FILE
+from stages.simulation.behaviour import STATE_NAMES
 
 
 def write_truth(folder: Path, keypoints: np.ndarray, fps: float = 100.0, size=(1000, 1000)):

@@ -1,0 +1,1 @@
+"""`make bench`: speed and memory figures as ratios against baselines run in the same process."""

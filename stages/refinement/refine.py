@@ -1,0 +1,120 @@
+"""`dlpose refine`: the refinement rounds' driver (a command, not a stage).
+
+A round is a person's work between two runs, so the loop lives outside the DAG: each pass of
+`dlpose refine` runs the DAG up to the next round's export (import the saved files, retrain the
+segmenter and the keypoint model from the last round's, estimate, flag, export the queue),
+then, if the newest round waits for annotation, either stops and says what to open in labelme
+(a person) or, in the demo (`--annotator simulated`), lets the simulated annotator fill it
+through the same files and import, and passes again. It stops when the refinement is finished
+(`export-queue.max_rounds`) or a person is needed. Every pass is a plain DAG run, so an
+interrupted refine resumes where it stopped.
+
+The round ledger is the stage `ledger` (ledger.py); the demo's random-frames baseline of round 1
+is `refine-baseline` (stages/scoring/refine_baseline.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from pipeline import cli, dag, registry
+from pipeline.command import Command
+from pipeline.errors import DlposeError
+from stages.formats import rounds
+from stages.formats.labels import rejected_lines
+from stages.formats.rounds import status_lines
+from stages.simulation.annotator import simulate_round
+
+#: What a refine pass runs up to: everything that makes the next round, and the round's figures.
+#: Not refine-baseline: it trains a model of its own and would retrain after every round (its
+#: inputs change), while only round 1 counts for it; `dlpose run` runs it once, at the end.
+PASS_TARGETS = ("export-round", "export-queue", "ledger", "score-poses", "score-segment",
+                "score-annotations")  # fmt: skip
+
+
+# --- the driver ---------------------------------------------------------------------------
+def _configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--annotator",
+        choices=["person", "simulated"],
+        default="person",
+        help="who annotates a new round: a person in labelme (the pass stops and says how), "
+        "or the demo's simulated annotator (needs the simulator's truth)",
+    )
+    parser.add_argument("--jobs", type=int, default=1, help="worker processes per-video stages use")
+    cli.add_common_arguments(parser)
+
+
+def _pending(root: Path) -> rounds.Round | None:
+    """The newest round, if some of its frames still wait for annotation."""
+    found = rounds.read_rounds(root)
+    if not found:
+        return None
+    newest = found[-1]
+    return newest if any(newest.state(f) == "pending" for f in newest.frames) else None
+
+
+def _refine(args: argparse.Namespace) -> int:
+    return refine_rounds(args)[0]
+
+
+def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
+    """`dlpose refine`: its exit code, the jobs its passes ran, and those they found up to
+    date."""
+    reg = registry.load()
+    config = cli.resolve_config(args, reg)
+    graph = dag.build_graph(reg.stages, bound=config.inputs)
+    targets = [t for t in PASS_TARGETS if t in graph.stages and t not in graph.unavailable]
+    root = config.inputs["annotations"]
+    truth = Path(args.workdir) / "truth"
+    ran: list[str] = []
+    reused: list[str] = []
+    for _ in range(1000):  # each pass either annotates a round or ends the loop
+        waiting = _pending(root)
+        if waiting is not None:
+            if args.annotator == "person":
+                if not waiting.saved():
+                    # Not started: first a pass, so that what changed since the round was
+                    # exported shows now, not after it is annotated: a video added or a setting
+                    # changed (a frame rate given to a TIFF stack the last pass skipped), or
+                    # frames of the round before saved after a `dlpose run` exported this one
+                    # from a model of fewer frames. A round without saved files is exported
+                    # anew where its inputs changed.
+                    ok, runner = cli.run_pipeline(args, reg, targets, jobs=args.jobs)
+                    ran += runner.ran
+                    reused += runner.reused
+                    if not ok:
+                        return 1, ran, reused
+                print("\n".join(status_lines(root) + rejected_lines(args.workdir)))
+                print(f"annotate {waiting.folder.name} in labelme, then run `dlpose refine` again")
+                return 0, ran, reused
+            if "truth" in config.inputs or not truth.is_dir():
+                raise DlposeError(f"{truth}: the simulated annotator needs the simulator's truth")
+            written = simulate_round(waiting, truth, config.run.seed)
+            print(f"{waiting.folder}: the simulated annotator annotated {written} frames")
+        ok, runner = cli.run_pipeline(args, reg, targets, jobs=args.jobs)
+        ran += runner.ran
+        reused += runner.reused
+        if not ok:
+            return 1, ran, reused
+        if _pending(root) is not None:
+            continue
+        if runner.waiting:
+            return 0, ran, reused  # a stage waits for something a pass cannot make (it said what)
+        record = Path(args.workdir) / "next_round" / "next_round.json"
+        finished = record.is_file() and not json.loads(record.read_text()).get("exported")
+        if finished:
+            print("refinement finished: " + json.loads(record.read_text()).get("why", ""))
+            print("\n".join(status_lines(root) + rejected_lines(args.workdir)))
+            return 0, ran, reused
+    raise DlposeError("dlpose refine: no end after 1000 passes (a round keeps coming back)")
+
+
+REFINE_COMMAND = Command(
+    name="refine",
+    help="refinement rounds: import, retrain, re-estimate, flag, export the next round",
+    configure=_configure,
+    run=_refine,
+)

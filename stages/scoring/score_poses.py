@@ -1,0 +1,101 @@
+"""Stage `score-poses` (demo): the poses of every kept frame against the simulator's truth, round
+after round (pose.nmpjpe.round<r> and the other figures; rounds.csv, rounds.png)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.stage import Context, Stage
+from stages.formats import labels as label_table
+from stages.formats import posetable
+from stages.formats.truth import load_truth
+from stages.formats.videos import videos_of
+from stages.keypoints.accuracy import model_info, pose_errors, read_poses, write_results
+
+HISTORY_FILE = "rounds.json"
+
+
+def run(ctx: Context) -> None:
+    info = model_info(ctx.inputs["keypoint_model"])
+    round_ = info["round"]
+    videos = videos_of(ctx.inputs["poses"])
+    annotated = set(label_table.read(ctx.inputs["labels"])["video"])
+    held_out = [v for v in videos if v not in annotated] or videos
+    results = {}
+    for name, chosen in (("held_out", held_out), ("all", videos)):
+        poses = read_poses(ctx.inputs["poses"], chosen)
+        truth = {v: load_truth(ctx.inputs["truth"] / v) for v in chosen}
+        reference = np.stack(
+            [
+                truth[v].keypoints[int(s)]
+                for v, s in zip(poses["video"], poses["source_frame"], strict=True)
+            ]
+        )
+        results[name] = (pose_errors(posetable.keypoints(poses), reference), poses)
+    result, poses = results["held_out"]
+    scores = write_results(
+        ctx.out,
+        result,
+        poses[["video", "frame", "time_s"]],
+        f"larvae {', '.join(held_out)} (no annotation from them), every kept frame in a clip, "
+        f"against the truth; keypoint model of round {round_}",
+    )
+    scores["videos"] = held_out
+    scores["all_videos"] = {
+        k: v for k, v in results["all"][0].items() if k not in ("per_frame", "per_keypoint")
+    }
+    (ctx.out / "scores.json").write_text(json.dumps(scores, indent=1))
+    # The figures of the earlier rounds' models, kept while those models are still the chain's
+    # (each round is scored when it is the newest; an earlier model is not run again).
+    history = {}
+    previous = ctx.previous.get("pose_scores")
+    if previous is not None and (previous / HISTORY_FILE).is_file():
+        history = json.loads((previous / HISTORY_FILE).read_text())
+    chain = {str(r): k for r, k in info["chain"]}
+    history = {r: h for r, h in history.items() if chain.get(r) == h["model"]}
+    history[str(round_)] = {
+        "model": info["model"],
+        **{k: scores[k] for k in ("nmpjpe", "pck05", "swap_rate", "side_swap_rate")},
+        "nmpjpe_all": scores["all_videos"]["nmpjpe"],
+    }
+    (ctx.out / HISTORY_FILE).write_text(json.dumps(history, indent=1))
+    write_rounds(ctx.out, history, held_out)
+    for r, h in sorted(history.items(), key=lambda item: int(item[0])):
+        for name in ("nmpjpe", "pck05", "swap_rate", "side_swap_rate", "nmpjpe_all"):
+            ctx.metric(f"pose.{name}.round{r}", h[name])
+
+
+def write_rounds(out: Path, history: dict, held_out: list[str]) -> None:
+    """rounds.csv and rounds.png: the truth's NMPJPE of every round's model (the ledger's
+    column a lab cannot have)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    table = pd.DataFrame([{"round": int(r), **h} for r, h in history.items()]).sort_values("round")
+    table.to_csv(out / "rounds.csv", index=False)
+    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
+    ax.plot(table["round"], table["nmpjpe"], "o-", label=f"{', '.join(held_out)} (no labels)")
+    ax.plot(table["round"], table["nmpjpe_all"], "s-", label="every larva")
+    ax.axhline(0.0105, color="gray", ls="--", lw=0.8, label="DLPose (paper): 0.0105")
+    ax.set_xticks(table["round"])
+    ax.set_xlabel("refinement round")
+    ax.set_ylabel("NMPJPE against the truth")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "rounds.png")
+    plt.close(fig)
+
+
+STAGE = Stage(
+    name="score-poses",
+    run=run,
+    inputs=("poses", "labels", "keypoint_model", "truth"),
+    outputs=("pose_scores",),
+    doc="demo: pose NMPJPE, PCK and swap rates of every kept frame against the truth",
+)

@@ -1,0 +1,233 @@
+"""The segmenters a `segment` run uses: Mask R-CNN (with its edge redraw) and the classical
+threshold, loaded from a `segmenter` artifact, and the loop that segments one video's kept
+frames."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import torch
+
+from pipeline.errors import InputError
+from stages.common import training
+from stages.common.training import check_cpu_precision
+from stages.formats.clips import clip_frames
+from stages.formats.segments import COLUMNS, MASKS, SEGMENTS_FILE
+from stages.segmentation.classical import classical_segment, refined_mask
+from stages.segmentation.mask import FrameMask, box_iou
+from stages.segmentation.model import detect, detection_mask, load_model, reduce, reduce_factor
+
+
+@dataclass(frozen=True)
+class Params:
+    batch_size: int = 4  # frames per forward pass
+    score_threshold: float = 0.5  # a detection below this is no larva
+    # The mask's edge redrawn by the classical threshold within this many detector pixels of
+    # the mask head's mask (0: the mask head's mask as it is). On the demo's test larva: mask
+    # IoU 0.88 as the mask head draws it, 0.94 redrawn (stages/segmentation/classical.py).
+    refine_margin: float = 2.0
+    # On the CPU, "bf16" runs Mask R-CNN under bfloat16 autocast (training.cpu_autocast: 2.1x
+    # faster on AMX, the demo's mask IoU 0.9333 -> 0.9331); "fp32" is plain float32.
+    cpu_precision: str = "fp32"
+
+    def __post_init__(self):
+        if self.batch_size < 1:
+            raise ValueError(f"segment.batch_size must be at least 1, got {self.batch_size}")
+        check_cpu_precision(self.cpu_precision, "segment")
+        if self.refine_margin < 0:
+            raise ValueError(f"segment.refine_margin must be >= 0, got {self.refine_margin}")
+        if not 0 <= self.score_threshold < 1:
+            raise ValueError(
+                f"segment.score_threshold must be in [0, 1), got {self.score_threshold}"
+            )
+
+
+class MaskRCNNSegmenter:
+    """A trained Mask R-CNN run on reduced frames in batches; masks back at full resolution."""
+
+    def __init__(
+        self,
+        model,
+        cfg,
+        device: str,
+        score_threshold: float,
+        refine_margin: float = 0.0,
+        cpu_precision: str = "fp32",
+    ):
+        # Channels-last weights make the convolutions channels-last (oneDNN's native layout):
+        # the demo's detector on 8 frames 0.157 -> 0.123 s (bf16), detections equal to 1e-5.
+        # Inference only: a training step is no faster, and the trajectory would change.
+        self.model, self.cfg = model.to(memory_format=torch.channels_last), cfg
+        self.device, self.threshold = device, score_threshold
+        self.refine_margin, self.cpu_precision = refine_margin, cpu_precision
+        self.last: tuple[np.ndarray, float] | None = None  # the larva's centre and length
+
+    @classmethod
+    def load(
+        cls,
+        checkpoint: Path,
+        device: str,
+        score_threshold: float,
+        refine_margin: float = 0.0,
+        cpu_precision: str = "fp32",
+    ) -> MaskRCNNSegmenter:
+        """The segmenter of a train-segmenter checkpoint."""
+        model, cfg = load_model(checkpoint, device)
+        return cls(model, cfg, device, score_threshold, refine_margin, cpu_precision)
+
+    def reset(self) -> None:
+        """Forget the larva of the frames before (a new video starts)."""
+        self.last = None
+
+    def __call__(self, images: list[np.ndarray]):
+        """(mask, score, box, other objects) of each frame, in order, or None where no larva is
+        found. The larva is the best-scoring confident detection within one body length of
+        where it was in the frame before (one larva per dish: it does not jump across the dish
+        in a third of a second, and a food clump the detector also likes stays where it is);
+        the best-scoring one when none is near (the first frame, or after the larva was lost)."""
+        reduced = [reduce(image, self.cfg.input_size)[0] for image in images]
+        sizes = [i.shape[:2] for i in images]
+        outputs = detect(self.model, reduced, sizes, self.device, self.cpu_precision)
+        results = []
+        for image, out in zip(images, outputs, strict=True):
+            scores = out["scores"].cpu().numpy()
+            keep = np.flatnonzero(scores >= self.threshold)
+            if not len(keep):
+                results.append(None)
+                continue
+            keep = keep[np.argsort(-scores[keep], kind="stable")]
+            boxes = out["boxes"].cpu().numpy()
+            best = keep[0]
+            if self.last is not None:
+                centres = (boxes[keep, :2] + boxes[keep, 2:]) / 2
+                near = np.linalg.norm(centres - self.last[0], axis=1) <= self.last[1]
+                if near.any():
+                    best = keep[np.argmax(near)]
+            others = sum(box_iou(boxes[i], boxes[best]) < 0.5 for i in keep if i != best)
+            mask = detection_mask(out, best, image.shape[:2])
+            if self.refine_margin > 0:  # in detector pixels: the frame's are 1 / factor times
+                factor = reduce_factor(image.shape, self.cfg.input_size)
+                mask = refined_mask(image, mask, self.refine_margin / factor)
+            mask = mask.tight()
+            axis = mask.axis()
+            if axis is not None:
+                self.last = (np.asarray(axis[0], np.float64), float(axis[2]))
+            # the larva's box is its mask's (the redrawn edge may reach past the detector's box)
+            box = mask.box()
+            results.append((mask, float(scores[best]), boxes[best] if box is None else box, others))
+        return results
+
+
+class ClassicalSegmenter:
+    """The classical segmenter on full frames: blur, Otsu, largest component (the others of
+    some size are counted as other bright objects)."""
+
+    def reset(self) -> None:
+        """Nothing to forget: every frame is segmented on its own."""
+
+    def __call__(self, images: list[np.ndarray]):
+        results = []
+        for image in images:
+            full, others = classical_segment(image)
+            mask = FrameMask.from_full(full)
+            results.append(None if not mask.area else (mask, 1.0, mask.box(), others))
+        return results
+
+
+def load_segmenter(folder: Path, device: str, params: Params):
+    """The segmenter a `segmenter` artifact holds (see train-segmenter)."""
+    info_path = folder / training.MODEL_FILE
+    if not info_path.is_file():
+        raise InputError(info_path, "missing (the `segmenter` artifact of train-segmenter)")
+    info = json.loads(info_path.read_text())
+    if info["method"] == "classical":
+        return ClassicalSegmenter(), info
+    segmenter = MaskRCNNSegmenter.load(
+        folder / training.CHECKPOINT,
+        device,
+        params.score_threshold,
+        params.refine_margin,
+        params.cpu_precision,
+    )
+    return segmenter, info
+
+
+def read_frames(folder: Path, files: list[str]) -> list[np.ndarray]:
+    """The stored gray frames `files` of `folder`; InputError naming one that cannot be read."""
+    images = []
+    for file in files:
+        image = cv2.imread(str(folder / file), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise InputError(folder / file, "cannot read the stored frame")
+        images.append(image)
+    return images
+
+
+def prefetched(folder: Path, batches: list[list[str]]):
+    """Each batch of frames, read while the batch before is segmented: a PNG's decoding
+    (41 ms at 2,000 x 2,000 px) runs in a thread (OpenCV releases the GIL) on the core the
+    detector leaves idle between its multi-threaded layers and during the mask's steps."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(read_frames, folder, batches[0]) if batches else None
+        for k in range(len(batches)):
+            images = pending.result()
+            if k + 1 < len(batches):
+                pending = pool.submit(read_frames, folder, batches[k + 1])
+            yield images
+
+
+def segment_video(
+    frames_dir: Path, clips_dir: Path, out: Path, segmenter, params: Params, progress
+):
+    """Segment one video's kept frames in clips; writes segments.csv and masks/."""
+    todo = clip_frames(frames_dir, clips_dir)
+    (out / MASKS).mkdir()
+    segmenter.reset()
+    rows = []
+    starts = range(0, len(todo), params.batch_size)
+    batches = [list(todo["file"].iloc[start : start + params.batch_size]) for start in starts]
+    images = prefetched(frames_dir, batches)
+    for start in progress(starts):
+        chunk = todo.iloc[start : start + params.batch_size]
+        for row, found in zip(chunk.itertuples(index=False), segmenter(next(images)), strict=True):
+            axis = found[0].axis() if found is not None else None
+            if found is None or axis is None:
+                rows.append((row.frame, row.source_frame, "missing", *[np.nan] * 10, 0))
+                continue
+            mask, score, box, others = found
+            (cx, cy), angle, length = axis
+            x0, y0 = int(np.floor(box[0])), int(np.floor(box[1]))
+            x1, y1 = int(np.ceil(box[2])), int(np.ceil(box[3]))
+            x0, y0 = max(x0, 0), max(y0, 0)
+            cv2.imwrite(
+                str(out / MASKS / f"{int(row.frame):06d}.png"),
+                mask.window(x0, y0, x1, y1).astype(np.uint8) * 255,
+            )
+            rows.append(
+                (
+                    row.frame,
+                    row.source_frame,
+                    "ok",
+                    score,
+                    x0,
+                    y0,
+                    x1,
+                    y1,
+                    mask.area,
+                    cx,
+                    cy,
+                    angle,
+                    length,
+                    others,
+                )
+            )
+    table = pd.DataFrame(rows, columns=COLUMNS)
+    table.to_csv(out / SEGMENTS_FILE, index=False)
+    return table
