@@ -13,6 +13,7 @@ file's folder).
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -209,8 +210,8 @@ def coerce(value: Any, tp: Any) -> Any:
 
     Raises TypeError with the expected type. Supported: bool, int, float, str, tuple[...],
     dict[K, V] (a mapping: values per file, say), Literal[...], X | None, and unions of these.
-    A float takes every spelling float() takes (`1e-3`, `1E-3`, `.001`, `inf`), an int every
-    spelling int() takes, never a float.
+    A float takes every spelling float() takes (`1e-3`, `1E-3`, `.001`) of a finite number, an
+    int every spelling int() takes, never a float.
     """
     origin = typing.get_origin(tp)
     if tp is Any:
@@ -271,6 +272,10 @@ def coerce(value: Any, tp: Any) -> Any:
         value = _from_text(value, float)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise TypeError(f"expected a number, got {type(value).__name__}")
+        # YAML's .inf and .nan and float()'s "inf" and "nan" are floats, but no setting is a
+        # limit that infinity could stand for: a non-finite value is a typo or a broken file
+        if not math.isfinite(value):
+            raise TypeError(f"expected a finite number, got {value}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):

@@ -14,6 +14,7 @@ mistaken for a person's work. Image-level flags a person can tick in labelme (su
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -102,7 +103,8 @@ def read_annotation(json_path: str | Path) -> Annotation:
     """
     json_path = Path(json_path)
     try:
-        raw = json.loads(json_path.read_text(encoding="utf-8"))
+        # utf-8-sig: some editors save JSON with a byte-order mark, which plain utf-8 refuses
+        raw = json.loads(json_path.read_text(encoding="utf-8-sig"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise InputError(json_path, f"not a readable labelme JSON file: {exc}") from None
     if not isinstance(raw, dict) or not isinstance(raw.get("shapes"), list):
@@ -110,6 +112,10 @@ def read_annotation(json_path: str | Path) -> Annotation:
     for key in ("imagePath", "imageWidth", "imageHeight"):
         if key not in raw:
             raise InputError(json_path, f"not a labelme file: no {key!r}")
+    for key in ("imageWidth", "imageHeight"):
+        value = raw[key]
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise InputError(json_path, f"{key} must be a whole number of pixels, got {value!r}")
     keypoints = np.full((N_KEYPOINTS, 2), np.nan, dtype=np.float32)
     polygon = None
     for shape in raw["shapes"]:
@@ -119,6 +125,15 @@ def read_annotation(json_path: str | Path) -> Annotation:
         points = shape.get("points")
         if not isinstance(points, list) or not all(_is_point(p) for p in points):
             raise InputError(json_path, f"label {label!r}: points must be [x, y] numbers")
+        for point in points:
+            # JSON's NaN, Infinity and 1e999 parse as floats; a point not seen is deleted,
+            # never written as a number that is not one
+            if not all(math.isfinite(v) for v in point):
+                raise InputError(
+                    json_path,
+                    f"label {label!r}: point {point} is not a finite position (NaN or "
+                    "infinity); delete a point that cannot be seen",
+                )
         if label == BODY_LABEL:
             if shape.get("shape_type") != "polygon" or len(points) < 3:
                 raise InputError(json_path, f"label {label!r} must be a polygon of 3+ points")

@@ -43,6 +43,12 @@ def test_defaults_then_file_then_set(tmp_path):
         ("demo.window=2.0", "expected an integer, got float"),
         ("demo.window=1e3", "expected an integer, got str"),
         ("demo.sigma=1e-3x", "expected a number, got str"),
+        ("demo.sigma=inf", "expected a finite number, got inf"),
+        ("demo.sigma=-inf", "expected a finite number, got -inf"),
+        ("demo.sigma=nan", "expected a finite number, got nan"),
+        ("demo.sigma=.inf", "expected a finite number, got inf"),  # YAML's own spelling
+        ("demo.sigma=1e999", "expected a finite number, got inf"),
+        ("demo.override=.nan", "expected a finite number, got nan or null"),
         ("demo.window=true", "expected an integer, got bool"),
         ("demo.on=1", "expected true or false"),
         ("demo.size=[1, 2, 3]", "expected a list of 2 values, got 3"),

@@ -142,6 +142,10 @@ def _damaged(raw: dict, damage: str) -> str:
         raw["imageWidth"] = 200
     elif damage == "escape":
         raw["imagePath"] = "../../secret.png"
+    elif damage == "nan":  # json.dumps writes NaN, and Infinity for inf: both valid to json
+        shapes[11]["points"] = [[float("nan"), 10.0]]
+    elif damage == "inf":
+        shapes[11]["points"] = [[12.0, float("inf")]]
     return json.dumps(raw)
 
 
@@ -157,6 +161,8 @@ def _damaged(raw: dict, damage: str) -> str:
         ("line", "label 'tail' must be a single point shape, got a 'line'"),
         ("swapped", "the two sides are swapped"),
         ("escape", "imagePath '../../secret.png' points outside the round folder (not followed)"),
+        ("nan", "label 'head': point [nan, 10.0] is not a finite position"),
+        ("inf", "label 'head': point [12.0, inf] is not a finite position"),
     ],
 )
 def test_a_bad_file_is_named_with_its_problem_and_the_rest_imported(round0, damage, message):
@@ -174,6 +180,7 @@ def test_a_bad_file_is_named_with_its_problem_and_the_rest_imported(round0, dama
     assert len(found) == 1 and found[0]["file"] == f"round_00/{path.name}"
     assert message in found[0]["problem"]
     assert len(table) == 1 and reports[0].imported == 1 and reports[0].rejected == 1
+    assert np.isfinite(label_table.keypoints(table)).all()  # the good file, whole
 
 
 def test_a_fixed_file_imports(round0):

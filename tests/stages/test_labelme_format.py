@@ -61,6 +61,42 @@ def test_bad_files_name_the_problem(tmp_path, shape, message):
         read_annotation(path)
 
 
+def _labelme_text(shapes: str, width: object = 9) -> str:
+    """A labelme file's text around `shapes` (JSON text: NaN and Infinity are kept as written)."""
+    size = json.dumps({"imagePath": "x.png", "imageWidth": width, "imageHeight": 9})
+    return '{"shapes": [' + shapes + "], " + size[1:]
+
+
+@pytest.mark.parametrize("x", ["NaN", "Infinity", "-Infinity", "1e999"])
+def test_a_coordinate_that_is_not_a_finite_number_is_refused_by_name(tmp_path, x):
+    # JSON's NaN and Infinity (and 1e999, which parses as infinity) are floats to Python: a
+    # hidden point is a deleted point, never a number that is not one
+    path = tmp_path / "bad.json"
+    path.write_text(_labelme_text(f'{{"label": "head", "points": [[{x}, 10.0]]}}'))
+    with pytest.raises(InputError, match=r"label 'head': point \[.*\] is not a finite position"):
+        read_annotation(path)
+
+
+@pytest.mark.parametrize(
+    ("width", "shown"), [(-4, "-4"), (1.5, "1.5"), ("9", "'9'"), (True, "True")]
+)
+def test_an_image_size_that_is_not_a_whole_number_of_pixels_is_refused(tmp_path, width, shown):
+    path = tmp_path / "bad.json"
+    path.write_text(_labelme_text("", width=width))
+    with pytest.raises(
+        InputError, match=f"imageWidth must be a whole number of pixels, got {shown}"
+    ):
+        read_annotation(path)
+
+
+def test_a_file_saved_with_a_byte_order_mark_reads_as_any_other(tmp_path, image):
+    kp = np.random.default_rng(1).uniform(10, 100, (22, 2)).astype(np.float32)
+    plain = write_annotation(tmp_path / "frames" / "f0000.json", "f0000.png", kp, 160, 120)
+    marked = tmp_path / "frames" / "marked.json"
+    marked.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    np.testing.assert_array_equal(read_annotation(marked).keypoints, kp)
+
+
 def test_annotator_click_noise_and_marking(tmp_path, image):
     truth = crawl(60, body_length=100.0)
     jsons = [tmp_path / "frames" / f"f{i:04d}.json" for i in range(60)]
