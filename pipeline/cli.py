@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import logging
 import os
@@ -65,6 +66,11 @@ def add_common_arguments(common: argparse.ArgumentParser) -> None:
         metavar="SECTION.KEY=VALUE",
         dest="sets",
         help="override one config value (repeatable)",
+    )
+    common.add_argument(
+        "--reconfigure",
+        action="store_true",
+        help="make this command's --preset and --config the work folder's settings from now on",
     )
     common.add_argument("--device", help="auto | cpu | cuda | cuda:N (default: run.device)")
     common.add_argument("--seed", type=int, help="global seed (default: run.seed)")
@@ -183,16 +189,69 @@ def _executor(args, config: Config, jobs: int) -> LocalExecutor | DaskExecutor:
     return DaskExecutor(address, config.run.scheduler_timeout_s)
 
 
+def _file_sha256(path: Path) -> str:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as exc:
+        raise ConfigError(f"--config {path}: {exc.strerror or exc}") from None
+
+
+def _settings_of(preset: str | None, configs: list[Path]) -> dict:
+    """What a work folder records of the settings it was made with: the preset's name and each
+    config file's absolute path and content hash (--set values are per command, and the DAG
+    reruns what they change)."""
+    files = [{"path": str(Path(c).resolve()), "sha256": _file_sha256(Path(c))} for c in configs]
+    return {"preset": preset, "configs": files}
+
+
+def _described(settings: dict) -> str:
+    parts = [f"--preset {settings['preset']}"] if settings["preset"] else []
+    parts += [f"--config {c['path']}" for c in settings["configs"]]
+    return " ".join(parts) or "the defaults (no preset, no config file)"
+
+
+def folder_settings(args) -> tuple[str | None, list[Path]]:
+    """The preset and config files a command on a work folder runs with: the folder's own, as
+    recorded by its first run (.dlpose/settings.json), when the command names none; the
+    command's where they are the folder's, or with --reconfigure. A command that names other
+    settings is refused with both: its outputs would be replaced by others made from settings
+    no one chose for that folder."""
+    given = (args.preset, [Path(c) for c in args.config])
+    workdir = getattr(args, "workdir", None)
+    made = Workdir(workdir).settings() if workdir is not None else None
+    if made is None or getattr(args, "reconfigure", False):
+        return given
+    if not args.preset and not args.config:
+        for config in made["configs"]:
+            if _file_sha256(Path(config["path"])) != config["sha256"]:
+                raise ConfigError(
+                    f"{workdir}: its config file {config['path']} changed since the folder was "
+                    f"made with it: name it (--config) with --reconfigure to take the new content"
+                )
+        if made["preset"] or made["configs"]:
+            log.info("%s: made with %s", workdir, _described(made))
+        return made["preset"], [Path(c["path"]) for c in made["configs"]]
+    if _settings_of(*given) != made:
+        raise ConfigError(
+            f"{workdir} was made with {_described(made)}; this command gives "
+            f"{_described(_settings_of(*given))}: give the folder's settings (or none: its own "
+            "are used), or add --reconfigure to make these the folder's"
+        )
+    return given
+
+
 def resolve_config(args, reg: registry.Registry) -> Config:
-    """The config of the command line; source artifacts (folders people fill) that the config
-    does not bind elsewhere are bound to their place in the work folder."""
-    preset = reg.preset(args.preset) if args.preset else None
+    """The config of the command line (on the work folder's own settings, folder_settings);
+    source artifacts (folders people fill) that the config does not bind elsewhere are bound
+    to their place in the work folder."""
+    preset_name, configs = folder_settings(args)
+    preset = reg.preset(preset_name) if preset_name else None
     sets = list(args.sets)
     if args.device:
         sets.append(f"run.device={args.device}")
     if args.seed is not None:
         sets.append(f"run.seed={args.seed}")
-    config = load_config(reg.param_types(), preset, tuple(args.config), tuple(sets))
+    config = load_config(reg.param_types(), preset, tuple(configs), tuple(sets))
     workdir = getattr(args, "workdir", Path("work"))
     sources = {name: workdir / name for name in reg.sources if name not in config.inputs}
     return dataclasses.replace(config, inputs={**sources, **config.inputs})
@@ -284,6 +343,8 @@ def run_pipeline(
     plan = runner.plan(targets, until)
     skipped = [n for n in graph.unavailable if n not in plan]
     workdir.open()
+    if workdir.settings() is None or args.reconfigure:
+        workdir.record_settings(_settings_of(*folder_settings(args)))
     for name in reg.sources:  # a source folder nobody has filled yet is an empty one
         config.inputs[name].mkdir(parents=True, exist_ok=True)
     try:

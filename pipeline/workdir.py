@@ -8,6 +8,7 @@ Layout:
     <workdir>/.dlpose/lock                held by the one run allowed at a time
     <workdir>/.dlpose/hashes.json         content-hash cache keyed by (path, size, mtime)
     <workdir>/.dlpose/figures.json        run-level figures a command recorded (demo.wall_s)
+    <workdir>/.dlpose/settings.json       the preset and config files the folder was made with
     <workdir>/metrics.json                the named figures of all stages and those, flat
 """
 
@@ -70,6 +71,23 @@ class Workdir:
         kept = {name: value for name, value in self.run_figures().items() if name not in drop}
         merged = kept | {name: float(value) for name, value in figures.items()}
         write_json_atomic(self.run_figures_file, merged)
+
+    @property
+    def settings_file(self) -> Path:
+        return self.engine_dir / "settings.json"
+
+    def settings(self) -> dict | None:
+        """The preset and config files (path and sha256) the folder was made with; None for a
+        folder no run has recorded them in."""
+        try:
+            made = json.loads(self.settings_file.read_text())
+        except (OSError, ValueError):
+            return None
+        return made if isinstance(made, dict) else None
+
+    def record_settings(self, settings: dict) -> None:
+        self.engine_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.settings_file, settings)
 
     # -- guarding the folder -----------------------------------------------------------
     def open(self) -> None:

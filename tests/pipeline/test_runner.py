@@ -444,3 +444,41 @@ def test_local_workers_start_once_and_serve_every_per_video_stage_until_closed(t
     assert all(result.ok for result in first + second)
     assert (tmp_path / "second" / "v2" / "value.txt").read_text() == "9"
     assert not started & workers()  # closed: its workers are gone
+
+
+def test_a_work_folder_runs_with_the_settings_it_was_made_with(tmp_path, toy_registry, capsys):
+    work, mine, other = tmp_path / "work", tmp_path / "mine.yaml", tmp_path / "other.yaml"
+    mine.write_text("total:\n  scale: 2.0\n")
+    other.write_text("total:\n  scale: 3.0\n")
+    assert run(work, "--config", str(mine)) == 0
+    made = json.loads((work / ".dlpose" / "settings.json").read_text())
+    assert made["preset"] is None and [c["path"] for c in made["configs"]] == [str(mine)]
+    capsys.readouterr()
+    # named no settings: the folder's own are used, so nothing is stale
+    assert main(["status", "--workdir", str(work)]) == 0
+    captured = capsys.readouterr()
+    assert "stale" not in captured.out and "total              up to date" in captured.out
+    assert f"made with --config {mine}" in captured.err
+    # other settings: refused with both, and nothing runs
+    assert run(work, "--config", str(other)) == 2
+    err = capsys.readouterr().err
+    assert f"{work} was made with --config {mine}; this command gives --config {other}" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert (work / "total" / "total.txt").read_text() == "28"  # 2 * (1 + 4 + 9)
+    # --reconfigure takes them, and records them for the commands after it
+    assert run(work, "--config", str(other), "--reconfigure") == 0
+    assert (work / "total" / "total.txt").read_text() == "42"
+    capsys.readouterr()
+    assert run(work) == 0 and ran(capsys) == []
+
+
+def test_a_config_file_changed_since_the_folder_was_made_is_named(tmp_path, toy_registry, capsys):
+    work, mine = tmp_path / "work", tmp_path / "mine.yaml"
+    mine.write_text("total:\n  scale: 2.0\n")
+    assert run(work, "--config", str(mine)) == 0
+    mine.write_text("total:\n  scale: 5.0\n")
+    capsys.readouterr()
+    assert run(work) == 2
+    err = capsys.readouterr().err
+    assert f"its config file {mine} changed since the folder was made with it" in err
+    assert run(work, "--config", str(mine), "--reconfigure") == 0
