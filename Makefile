@@ -48,9 +48,11 @@ quality: install
 # and trains Path2Pose. PRESET=demo runs the demo's small models on them (a CPU); CONFIG=FILE
 # adds a YAML file of your settings over the preset (a frame rate per file, say); lab.yaml first
 # takes away the names of the demo's own test larva.
+# The work folder keeps the preset and config it was first run with: RECONFIGURE=1 makes
+# the ones of this call its own (a CONFIG added or edited later).
 WORK ?= work/lab
 PRESET ?= paper
-LAB_INPUTS = --set inputs.videos=$(VIDEOS) $(if $(ANNOTATIONS),--set inputs.annotations=$(ANNOTATIONS)) $(LAB_CONFIG)
+LAB_INPUTS = --set inputs.videos=$(VIDEOS) $(if $(ANNOTATIONS),--set inputs.annotations=$(ANNOTATIONS)) $(LAB_CONFIG) $(if $(RECONFIGURE),--reconfigure)
 LAB_CONFIG = --config stages/presets/lab.yaml $(if $(CONFIG),--config $(CONFIG))
 refine reproduce: install
 	@if [ -z "$(VIDEOS)" ]; then echo "make $@ needs VIDEOS=DIR, a folder of your videos (make demo runs on synthetic ones)" >&2; exit 2; fi
