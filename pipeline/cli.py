@@ -17,7 +17,7 @@ from pipeline import bench, checks, dag, registry
 from pipeline.config import Config, load_config
 from pipeline.dask_executor import GPU, SCHEDULER_ENV, DaskExecutor, local_cluster
 from pipeline.errors import ConfigError, DlposeError
-from pipeline.runner import LocalExecutor, Runner
+from pipeline.runner import DISK_FULL, LocalExecutor, Runner
 from pipeline.workdir import Workdir
 
 log = logging.getLogger("dlpose")
@@ -387,6 +387,16 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("dlpose: interrupted; rerun to resume", file=sys.stderr)
         return 130
+    except OSError as exc:
+        if exc.errno not in DISK_FULL:
+            raise
+        where = f" (writing {exc.filename})" if exc.filename else ""
+        print(
+            f"dlpose: error: the disk is full{where}: free some space and run again; what was "
+            "finished is kept and the run resumes from there",
+            file=sys.stderr,
+        )
+        return 2
 
 
 if __name__ == "__main__":

@@ -137,10 +137,7 @@ class Workdir:
     def save_hashes(self) -> None:
         if self._hashes is None or not self.engine_dir.is_dir():
             return
-        target = self.engine_dir / "hashes.json"
-        tmp = target.with_suffix(f".tmp{os.getpid()}")
-        tmp.write_text(json.dumps(self._hashes))
-        os.replace(tmp, target)
+        write_json_atomic(self.engine_dir / "hashes.json", self._hashes)
 
     def file_hash(self, path: Path) -> str:
         """sha256 of a file, cached by (absolute path, size, mtime_ns) as make and DVC do."""
@@ -207,6 +204,17 @@ def promote(tmp: Path, final: Path) -> None:
 
 
 def write_json_atomic(path: Path, data) -> None:
+    """`data` as `path`, whole or not at all: a failed write (a full disk) leaves the old file
+    and no partial one beside it."""
     tmp = path.parent / f".tmp-{path.name}-{secrets.token_hex(4)}"
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if exc.filename is None:  # a failed write() names no file: say which one it was
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

@@ -482,3 +482,46 @@ def test_a_config_file_changed_since_the_folder_was_made_is_named(tmp_path, toy_
     err = capsys.readouterr().err
     assert f"its config file {mine} changed since the folder was made with it" in err
     assert run(work, "--config", str(mine), "--reconfigure") == 0
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A tmpfs of a given size (root's `mount`), resized by calling the fixture again."""
+    folder = tmp_path / "small"
+    folder.mkdir()
+    mounted = []
+
+    def size(kib: int) -> Path:
+        options = f"{'remount,' if mounted else ''}size={kib}k"
+        done = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)], capture_output=True
+        )
+        if done.returncode != 0:
+            pytest.skip(f"no tmpfs to fill here: {done.stderr.decode().strip()}")
+        mounted.append(kib)
+        return folder
+
+    yield size
+    if mounted:
+        subprocess.run(["umount", str(folder)], check=True)
+
+
+@pytest.mark.parametrize("kib", range(12, 68, 4))
+def test_a_full_disk_is_one_sentence_and_a_rerun_finishes_the_work(
+    kib, small_disk, toy_registry, capsys, tmp_path
+):
+    # at each size the disk fills at another place: a stage's output, a manifest, metrics.json,
+    # the engine's hash cache (which gave a traceback in the main process before)
+    work = small_disk(kib) / "work"
+    code = main(["run", "--workdir", str(work), "-q"])
+    out, err = capsys.readouterr()
+    assert code in (1, 2) and "Traceback" not in out + err
+    if code == 1:  # a job's write: the job fails, named, and its partial output goes
+        assert "failed: the disk is full" in out
+    else:  # the engine's own write: one line, naming what it was writing
+        assert len(err.strip().splitlines()) == 1
+        assert err.startswith(f"dlpose: error: the disk is full (writing {work}")
+    small_disk(2048)
+    assert main(["run", "--workdir", str(work), "-q"]) == 0
+    assert (work / "total" / "total.txt").read_text() == "14"  # what an uninterrupted run gives
+    assert not [p for p in work.rglob("*") if p.name.startswith((".tmp", ".old"))]
