@@ -32,7 +32,6 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from stages.formats import rounds
 from stages.formats.labelme import SIMULATED_FLAG, write_annotation
 
 ROUND_FILE = "round.json"
@@ -262,14 +261,14 @@ def export_round(
 LABELS_FILE = "labels.txt"  # the 22 labels, written beside the rounds for labelme --labels
 
 
-# --- commands -----------------------------------------------------------------------------
+# --- for people -------------------------------------------------------------------------
 def status_lines(root: Path) -> list[str]:
     """Per round: frames exported, saved, pending; and how to open the next one."""
-    if not Path(root).is_dir() or not rounds.round_folders(root):
+    if not Path(root).is_dir() or not round_folders(root):
         return [f"{root}: no round yet (run `dlpose run` or `dlpose annotate export`)"]
     lines = [f"{'round':<10} {'exported':>8} {'saved':>6} {'pending':>8} {'missing':>8}  state"]
-    for _, folder in rounds.round_folders(root):
-        round_ = rounds.read_round(folder)
+    for _, folder in round_folders(root):
+        round_ = read_round(folder)
         if round_ is None:
             lines.append(f"{folder.name:<10} not exported by dlpose (no round.json)")
             continue
@@ -279,9 +278,7 @@ def status_lines(root: Path) -> list[str]:
         lines.append(
             f"{folder.name:<10} {len(states):>8} {saved:>6} {pending:>8} {missing:>8}  {state}"
         )
-    last = rounds.read_rounds(root)[-1]
+    last = read_rounds(root)[-1]
     if any(last.state(f) == "pending" for f in last.frames):
-        lines.append(
-            "open it with: " + rounds.labelme_command(last.folder, Path(root) / LABELS_FILE)
-        )
+        lines.append("open it with: " + labelme_command(last.folder, Path(root) / LABELS_FILE))
     return lines

@@ -96,7 +96,7 @@ class Params:
             raise ValueError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
 
 
-# ------------------------------------------------------------------------ the recursion
+# ------------------------------------------------------------------- scores of the pieces
 
 
 def piece_scores(synth: np.ndarray, real: np.ndarray, n_init: int, n_synth: int) -> pd.DataFrame:
@@ -118,10 +118,7 @@ def piece_scores(synth: np.ndarray, real: np.ndarray, n_init: int, n_synth: int)
     return pd.DataFrame(rows)
 
 
-# ------------------------------------------------------------ (a) long real test sequences
-
-
-# ----------------------------------------------------------------- (b) hand-drawn paths
+# ----------------------------------------------------------------------- hand-drawn paths
 
 
 @dataclass(frozen=True)
