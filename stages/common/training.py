@@ -163,12 +163,8 @@ def data_digest(rows: pd.DataFrame, frames_root: Path) -> str:
     from which file they were imported) and the bytes of their frames."""
     content = rows[[*ID_COLUMNS, *COORD_COLUMNS, "polygon"]].reset_index(drop=True)
     digest = hashlib.sha256(pd.util.hash_pandas_object(content, index=False).values.tobytes())
-    files: dict[str, dict[int, str]] = {}
-    for video, frame in zip(rows["video"], rows["frame"], strict=True):
-        if video not in files:
-            table = pd.read_csv(frames_root / video / "frames.csv")
-            files[video] = dict(zip(table["frame"], table["file"], strict=True))
-        digest.update((frames_root / video / files[video][int(frame)]).read_bytes())
+    for path in label_table.frame_files(rows, frames_root):
+        digest.update(path.read_bytes())
     return digest.hexdigest()
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -81,6 +82,27 @@ def mask(row: pd.Series, height: int, width: int) -> np.ndarray | None:
     if not np.isfinite(kp).all():
         return None
     return body_mask(kp, height, width)
+
+
+def frame_files(rows: pd.DataFrame, frames_root: Path):
+    """The stored frame each row of the table annotates, in the `frames` artifact (its
+    frames.csv names each kept frame's file), in the rows' order."""
+    files: dict[str, dict[int, str]] = {}
+    for video, frame in zip(rows["video"], rows["frame"], strict=True):
+        if video not in files:
+            table = pd.read_csv(frames_root / video / "frames.csv")
+            files[video] = dict(zip(table["frame"], table["file"], strict=True))
+        yield frames_root / video / files[video][int(frame)]
+
+
+def labelled_frames(rows: pd.DataFrame, frames_root: Path):
+    """(row, the stored gray frame it annotates, its mask or None) for each row of the table."""
+    paths = frame_files(rows, frames_root)
+    for (_, row), path in zip(rows.iterrows(), paths, strict=True):
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise InputError(path, "cannot read the stored frame")
+        yield row, image, mask(row, *image.shape)
 
 
 def write(table: pd.DataFrame, path: str | Path) -> Path:

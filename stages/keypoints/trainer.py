@@ -72,22 +72,13 @@ class Example:
 def load_examples(rows: pd.DataFrame, frames_root: Path, params: Params) -> list[Example]:
     """The annotated frames with a mask to find the body axis from, with their crop transforms
     (one scale per video, from the median length of its annotated masks)."""
-    files: dict[str, dict[int, str]] = {}
     found = []
-    for _, row in rows.iterrows():
-        video = row["video"]
-        if video not in files:
-            table = pd.read_csv(frames_root / video / "frames.csv")
-            files[video] = dict(zip(table["frame"], table["file"], strict=True))
-        path = frames_root / video / files[video][int(row["frame"])]
-        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if image is None:
-            raise InputError(path, "cannot read the stored frame")
-        mask = label_table.mask(row, *image.shape)
+    for row, image, mask in label_table.labelled_frames(rows, frames_root):
         axis = body_axis(mask) if mask is not None else None
         if axis is None:
             continue
-        found.append((video, int(row["source_frame"]), image, label_table.row_keypoints(row), axis))
+        kp = label_table.row_keypoints(row)
+        found.append((row["video"], int(row["source_frame"]), image, kp, axis))
     lengths: dict[str, list[float]] = {}
     for video, _, _, _, (_, _, length) in found:
         lengths.setdefault(video, []).append(length)

@@ -12,7 +12,6 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pipeline.errors import InputError
 from stages.common import training
 from stages.formats import labels as label_table
 from stages.segmentation.classical import mask_iou
@@ -79,21 +78,11 @@ class Example:
 
 def load_examples(rows: pd.DataFrame, frames_root: Path, input_size: int) -> list[Example]:
     """The annotated frames with a complete mask, at the detector's scale."""
-    files: dict[str, dict[int, str]] = {}
     out = []
-    for _, row in rows.iterrows():
-        video = row["video"]
-        if video not in files:
-            table = pd.read_csv(frames_root / video / "frames.csv")
-            files[video] = dict(zip(table["frame"], table["file"], strict=True))
-        path = frames_root / video / files[video][int(row["frame"])]
-        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if image is None:
-            raise InputError(path, "cannot read the stored frame")
-        mask = label_table.mask(row, *image.shape)
+    for row, image, mask in label_table.labelled_frames(rows, frames_root):
         if mask is None:  # a keypoint not clicked and no polygon: no mask to learn from
             continue
-        out.append(example_of(video, int(row["source_frame"]), image, mask, input_size))
+        out.append(example_of(row["video"], int(row["source_frame"]), image, mask, input_size))
     return out
 
 
