@@ -27,6 +27,41 @@ def picture_pose() -> np.ndarray:
     return contour_from_centerline(nodes[None], plan.half_widths[None])[0]
 
 
+def head_up(pose: np.ndarray, width: int) -> np.ndarray:
+    """The pose in the picture turned a quarter counter-clockwise (np.rot90's turn of a frame
+    `width` px wide): the larva lying tail-left, head-right then faces up."""
+    x, y = pose[:, 0], pose[:, 1]
+    return np.stack([y, width - 1 - x], axis=1)
+
+
+def head_up_panel(ax, image: np.ndarray, pose: np.ndarray) -> None:
+    """The same larva facing up, its two sides named: the case the clockwise rule is most
+    often misread in (side A is then the screen-LEFT edge)."""
+    ax.imshow(image, cmap="gray", vmin=0, vmax=255)
+    for side, points, colour in (
+        ("side_a", pose[1:HEAD], "#ffd040"),
+        ("side_b", pose[HEAD + 1 :], "#40e040"),
+    ):
+        ax.plot(*points.T, "o", ms=4, color=colour, mec="black", mew=0.4)
+        x, y = points.mean(axis=0)
+        left = x < pose[:, 0].mean()
+        ax.text(
+            x + (-70 if left else 70),
+            y,
+            f"{side}\n({'left' if left else 'right'})",
+            color=colour,
+            fontsize=9,
+            ha="center",
+            va="center",
+        )
+    for i, name in ((HEAD, "head"), (TAIL, "tail")):
+        ax.plot(*pose[i], "o", ms=6, color="#ff4040" if i == HEAD else "#40a0ff", mec="black")
+        ax.text(*(pose[i] + [0, -30 if i == HEAD else 30]), name, color="white", ha="center")
+    ax.set_title("facing up: side_a is the left edge", fontsize=9)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
 def write_picture(out: Path) -> Path:
     import matplotlib
 
@@ -42,7 +77,9 @@ def write_picture(out: Path) -> Path:
     calcium[3:5] = 0.8  # a contraction wave in A5-A4, as the videos show it
     image = renderer.render(pose, calcium, 1.0)
 
-    fig, ax = plt.subplots(figsize=(12, 6), dpi=110)
+    fig, (ax, up) = plt.subplots(
+        1, 2, figsize=(15, 6), dpi=110, gridspec_kw={"width_ratios": [900, 300]}
+    )
     ax.imshow(image, cmap="gray", vmin=0, vmax=255)
     ax.plot(*np.vstack([pose, pose[:1]]).T, color="#00d0d0", lw=0.8)
     for i in range(1, 11):
@@ -86,6 +123,7 @@ def write_picture(out: Path) -> Path:
     )
     ax.set_xticks([])
     ax.set_yticks([])
+    head_up_panel(up, np.rot90(image), head_up(pose, SIZE[0]))
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -15,7 +15,8 @@ from labelme import LabelFile
 
 from pipeline.cli import main
 from stages.annotation.commands import clean
-from stages.annotation.import_annotations import import_rounds
+from stages.annotation.import_annotations import contour_orientation, import_rounds
+from stages.annotation.picture import head_up, picture_pose
 from stages.common.skeleton import KEYPOINT_NAMES, PAIRS, body_length, nmpjpe
 from stages.formats import labels as label_table
 from stages.formats import rounds
@@ -348,3 +349,15 @@ def test_embedded_image_data_is_not_needed_to_read(round0):
     path = save(round_, 0, pose(), imageData=base64.b64encode(b"junk").decode())
     assert read_annotation(path).keypoints.shape == (22, 2)
     assert frame.json == path.name
+
+
+def test_a_head_up_larva_has_side_a_on_its_left():
+    """The guide's rule as the import check reads it: facing up, side A is the left edge."""
+    pose = head_up(picture_pose(), 900)
+    assert pose[11, 1] < pose[0, 1]  # the head is up
+    side_a, side_b = pose[1:11], pose[12:]
+    assert side_a[:, 0].mean() < side_b[:, 0].mean()
+    assert contour_orientation(pose) > 0  # accepted
+    mirrored = pose.copy()
+    mirrored[:, 0] = 900 - mirrored[:, 0]  # side A on the right: refused as swapped
+    assert contour_orientation(mirrored) < 0
