@@ -28,8 +28,11 @@ test: install
 # each round through the same files and import a person's go through), then the rest of the
 # DAG, then the headline figures; its wall time is the figure demo.wall_s. `make check-demo`
 # holds the figures to the issues' bars (stages/registry.py CHECKS), as CI does.
+# The 40 real DLPose frames with the authors' keypoints (shared/reference/README.md), where
+# this checkout has them: stage score-real runs the demo's models on them (real.* figures).
+REAL_FRAMES ?= $(wildcard ../shared/reference)
 demo: install
-	$(DLPOSE) demo --preset demo --workdir work/demo --jobs $(JOBS)
+	$(DLPOSE) demo --preset demo --workdir work/demo --jobs $(JOBS) $(if $(REAL_FRAMES),--set inputs.real_frames=$(REAL_FRAMES))
 
 check-demo: install
 	$(DLPOSE) metrics --preset demo --workdir work/demo --check

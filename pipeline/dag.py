@@ -74,6 +74,9 @@ def build_graph(stages: Iterable[Stage], bound: Iterable[str] = ()) -> Graph:
                     f"and {stage.name!r}"
                 )
             producers[artifact] = stage.name
+        unknown = [s for s in stage.reads_settings if s not in {t.config_section for t in stages}]
+        if unknown:
+            raise GraphError(f"stage {stage.name!r} reads the settings of no stage: {unknown[0]!r}")
         if stage.scope == "per_video" and not stage.inputs:
             raise GraphError(f"per-video stage {stage.name!r} needs an input to take videos from")
     unknown_bound = sorted(bound - producers.keys() - {a for s in stages for a in s.inputs})

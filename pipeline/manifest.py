@@ -214,6 +214,15 @@ def diff_keys(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     )
     if changed:
         reasons.append("params changed: " + ", ".join(changed))
+    old_settings, new_settings = old.get("settings", {}), new.get("settings", {})
+    changed = sorted(
+        f"{section}.{k}"
+        for section in new_settings.keys() | old_settings.keys()
+        for k in new_settings.get(section, {}).keys() | old_settings.get(section, {}).keys()
+        if old_settings.get(section, {}).get(k) != new_settings.get(section, {}).get(k)
+    )
+    if changed:
+        reasons.append("settings it reads changed: " + ", ".join(changed))
     old_inputs, new_inputs = old.get("inputs", {}), new.get("inputs", {})
     changed = sorted(
         k for k in new_inputs.keys() | old_inputs.keys() if old_inputs.get(k) != new_inputs.get(k)

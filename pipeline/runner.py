@@ -48,6 +48,7 @@ class Job:
     stage: Stage
     item: str | None
     params: Any
+    settings: dict[str, Any]  # the other sections the stage reads (Stage.reads_settings)
     inputs: dict[str, Path]
     finals: dict[str, Path]
     key: dict[str, Any]
@@ -100,6 +101,7 @@ def execute(job: Job) -> Result:
         ctx = Context(
             stage=job.stage.name,
             params=job.params,
+            settings=dict(job.settings),
             inputs=dict(job.inputs),
             outputs=dict(temps),
             device=job.device,
@@ -314,6 +316,10 @@ class Runner:
             for name in stage.outputs
         }
 
+    def settings(self, stage: Stage) -> dict[str, Any]:
+        """The params of the other stages' sections `stage` reads (Stage.reads_settings)."""
+        return {section: self.config.sections[section] for section in stage.reads_settings}
+
     # -- keys and states ---------------------------------------------------------------
     def code(self, stage: Stage) -> str:
         if stage.name not in self._code:
@@ -335,8 +341,14 @@ class Runner:
             if digest is None:
                 return None
             inputs[artifact] = digest
+        key = {"params": to_plain(dataclasses.asdict(params))}
+        if stage.reads_settings:  # only then: the keys of every other stage stay as they were
+            key["settings"] = {
+                section: to_plain(dataclasses.asdict(settings))
+                for section, settings in self.settings(stage).items()
+            }
         return {
-            "params": to_plain(dataclasses.asdict(params)),
+            **key,
             "inputs": inputs,
             "code": self.code(stage),
             "seed": self.config.run.seed,
@@ -465,6 +477,7 @@ class Runner:
             stage=stage,
             item=item,
             params=self.config.sections[stage.config_section],
+            settings=self.settings(stage),
             inputs={a: self.view(a, item) for a in stage.inputs},
             finals=self.finals(stage, item),
             key=key,

@@ -51,6 +51,9 @@ class Stage:
         counts), or one whose place a stage needs but not its content (an empty list).
     gpu: the stage computes on ctx.device (it trains or runs a network): on a Dask cluster with
         a CUDA device its task asks for a worker offering the resource GPU.
+    reads_settings: config sections of other stages whose settings this one also runs with
+        (ctx.settings[section]): a stage that puts other frames through the segmenter as
+        `segment` does uses `segment`'s settings, not copies of them. They count in its key.
     """
 
     name: str
@@ -64,6 +67,7 @@ class Stage:
     key_files: dict[str, Callable[[Path], Iterable[Path]]] = field(default_factory=dict)
     doc: str = ""
     gpu: bool = False
+    reads_settings: tuple[str, ...] = ()
 
     @property
     def config_section(self) -> str:
@@ -78,6 +82,7 @@ class Context:
         per-video input artifact; the whole folder of once-scoped ones).
     outputs: artifact -> an empty temporary folder to fill; promoted atomically on success.
     item: the video id for a per-video stage, else None.
+    settings: section -> params of the other stages' sections the stage declares it reads.
     previous: artifact -> the output folder this stage made last time (complete, read-only), or
         None. The new output replaces it only after run() returns. A stage may reuse costly
         parts of it that its inputs say are still valid (a training stage's earlier refinement
@@ -91,6 +96,7 @@ class Context:
     device: str
     seed: int
     item: str | None = None
+    settings: dict[str, Any] = field(default_factory=dict)
     previous: dict[str, Path | None] = field(default_factory=dict)
     jobs: int = 1  # worker processes a once-scoped stage may use for a fan-out of its own
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("dlpose"))

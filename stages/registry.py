@@ -32,6 +32,7 @@ from stages.scoring import (
     score_clips,
     score_outliers,
     score_poses,
+    score_real,
     score_segment,
     score_smooth,
 )
@@ -69,6 +70,7 @@ STAGES = [
     refine_baseline.STAGE,
     pretrain_curve.STAGE,
     pretrain_segmenter_curve.STAGE,
+    score_real.STAGE,
     smooth.STAGE,
     score_smooth.STAGE,
     score_outliers.STAGE,
@@ -116,6 +118,12 @@ HEADLINE = (
     "pretrain.nmpjpe_baseline.annotated_*",
     "pretrain.mask_iou.annotated_*",
     "pretrain.mask_iou_baseline.annotated_*",
+    "real.found",
+    "real.mask_iou",
+    "real.mask_iou_classical",
+    "real.nmpjpe.round*",
+    "real.swap_rate.round*",
+    "real.nmpjpe.pretrained",
     "outliers.recall",
     "outliers.precision",
     "smooth.nmpjpe_after",
@@ -163,4 +171,10 @@ GOALS = (
     "path2pose.path_cc >= 0.97",
     "synthesize.drawn10_body_length_ratio_min >= 0.9",  # issue 15: 10 pieces of a drawn path
     "synthesize.drawn10_body_length_ratio_max <= 1.1",
+    # issue 31, on the real DLPose frames (`make demo` binds shared/reference when it is
+    # there; without them these figures are absent and the goals say so)
+    "real.found == real.frames",
+    "real.mask_iou >= 0.90",
+    "real.nmpjpe.round2 <= 0.015",
+    "real.swap_rate.round2 == 0",
 )

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from pipeline.cli import main
@@ -189,6 +190,71 @@ def test_pretraining_on_a_finished_run_and_its_hand_over_to_train_keypoints(demo
     for artifact in ("keypoint_model", "segmenter"):
         model = json.loads((tmp_path / "w" / artifact / "model.json").read_text())
         assert model["start"].startswith("pretrained:"), artifact
+
+
+def real_folder(work: Path, out: Path, video: str = "larva_01", n: int = 12) -> np.ndarray:
+    """A real-frames folder made of a simulated larva's stored frames and its true keypoints,
+    as a lab hands its annotated frames over: a TIFF stack and a .npy."""
+    import cv2
+    import tifffile
+
+    from stages.formats.truth import load_truth
+
+    table = pd.read_csv(work / "frames" / video / "frames.csv").iloc[:n]
+    frames = [
+        cv2.imread(str(work / "frames" / video / f), cv2.IMREAD_GRAYSCALE) for f in table["file"]
+    ]
+    truth = load_truth(work / "truth" / video)
+    out.mkdir()
+    tifffile.imwrite(out / "frames.tif", np.stack(frames), photometric="minisblack")
+    points = truth.keypoints[table["source_frame"].to_numpy()]
+    np.save(out / "keypoints.npy", points)
+    return points
+
+
+def test_real_frames_go_through_the_pose_path_of_every_round(demo_run, tmp_path, capsys):
+    """score-real on a finished run's models, the frames bound as inputs.real_frames: the
+    figures of every round and view; frames without keypoints scored as far as they can be;
+    keypoints of other frames refused in one line naming the file."""
+    code, config, work = demo_run
+    assert code == 0
+    real = tmp_path / "real"
+    real_folder(work, real)
+    models = [f"inputs.{a}={work / a}" for a in ("segmenter", "keypoint_model", "pretrained")]
+
+    def score(folder: Path, workdir: Path) -> int:
+        sets = [*models, f"inputs.real_frames={folder}"]
+        args = ["run", "score-real", "--config", str(config), "--workdir", str(workdir), "-q"]
+        return main([*args, *[x for s in sets for x in ("--set", s)]])
+
+    assert score(real, tmp_path / "w") == 0
+    metrics = json.loads((tmp_path / "w" / "metrics.json").read_text())
+    assert metrics["real.frames"] == metrics["real.found"] == 12
+    assert metrics["real.mask_iou"] > 0.6  # the classical segmenter on the simulator's frames
+    for r in (0, 1, 2):
+        assert (
+            np.isfinite(metrics[f"real.nmpjpe.round{r}"])
+            and 0 <= metrics[f"real.swap_rate.round{r}"] <= 1
+        )
+    for view in ("turn035", "turn090", "turn180", "turn270", "scale060", "scale030", "field250"):
+        assert metrics[f"real.found.{view}"] == 12 and np.isfinite(metrics[f"real.nmpjpe.{view}"])
+    out = tmp_path / "w" / "real_scores"
+    assert np.load(out / "poses.npy").shape == (12, 22, 2) and (out / "real.png").is_file()
+    assert set(pd.read_csv(out / "frames.csv")["model"]) == {"round0", "round1", "round2"}
+
+    (real / "keypoints.npy").unlink()  # frames alone: what can be scored is
+    capsys.readouterr()
+    assert score(real, tmp_path / "w2") == 0
+    metrics = json.loads((tmp_path / "w2" / "metrics.json").read_text())
+    assert metrics["real.found"] == 12 and "real.mask_iou" not in metrics
+    assert "no reference keypoints" in capsys.readouterr().err
+
+    np.save(real / "keypoints.npy", np.zeros((5, 22, 2)))  # another count of frames
+    capsys.readouterr()
+    assert score(real, tmp_path / "w3") != 0
+    captured = capsys.readouterr()
+    err = captured.out + captured.err
+    assert "keypoints.npy: keypoints of 5 frames for 12 frames" in err and "Traceback" not in err
 
 
 def test_second_run_is_a_no_op(demo_run, capsys):

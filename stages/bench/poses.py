@@ -25,10 +25,9 @@ import numpy as np
 import torch
 
 from stages.common import training
-from stages.formats.crops import crop_transform, warp
+from stages.formats.crops import crop_transform, video_scale, warp
 from stages.keypoints.model import HeatmapNet, KeypointConfig, predict
 from stages.segmentation.crop import Params as CropParams
-from stages.segmentation.crop import video_scale
 from stages.segmentation.model import SegmenterConfig, build_maskrcnn
 from stages.segmentation.segmenters import ClassicalSegmenter, MaskRCNNSegmenter, prefetched
 from stages.segmentation.segmenters import Params as SegmentParams
@@ -78,7 +77,7 @@ def _segment_and_crop(paths: list[Path], segmenter, crop_size) -> tuple[list[np.
             if axis is None:
                 continue
             (cx, cy), angle, length = axis
-            scale = video_scale(np.array([length]), CropParams(size=crop_size))
+            scale = video_scale(np.array([length]), crop_size, CropParams().margin)
             crops.append(
                 warp(image, crop_transform(np.array([cx, cy]), angle, scale, crop_size), crop_size)
             )

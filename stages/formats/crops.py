@@ -38,6 +38,15 @@ def body_axis(mask: np.ndarray) -> tuple[np.ndarray, float, float] | None:
     return centre, angle, float(along.max() - along.min() + 1.0)
 
 
+def video_scale(lengths: np.ndarray, size: tuple[int, int], margin: float) -> float:
+    """One scale for a video (crop px per frame px): its median body length times `margin`
+    fills the crop's height (size is height, width)."""
+    lengths = lengths[np.isfinite(lengths)]
+    if not len(lengths):
+        return 1.0
+    return size[0] / (margin * float(np.median(lengths)))
+
+
 def crop_transform(
     centre: np.ndarray, angle_deg: float, scale: float, size: tuple[int, int]
 ) -> np.ndarray:

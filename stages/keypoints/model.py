@@ -230,7 +230,12 @@ def load_model(folder: Path, device: str, round_: int | None = None):
     """The trained keypoint model of a `keypoint_model` folder (its last round's, or round
     `round_`'s), in eval mode, and its config."""
     name = training.CHECKPOINT if round_ is None else training.round_file(round_)
-    path = Path(folder) / name
+    return load_checkpoint_model(Path(folder) / name, device)
+
+
+def load_checkpoint_model(path: Path, device: str):
+    """The keypoint model of one checkpoint file (a round's, or the pretrained one), in eval
+    mode, and its config."""
     ckpt = training.load_checkpoint(path, FORMAT, "keypoint")
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["config"].items()}
     cfg = KeypointConfig(**values)

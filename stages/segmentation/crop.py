@@ -23,7 +23,15 @@ import pandas as pd
 
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
-from stages.formats.crops import AFFINE, CROPS_FILE, META_FILE, TABLE_FILE, crop_transform, warp
+from stages.formats.crops import (
+    AFFINE,
+    CROPS_FILE,
+    META_FILE,
+    TABLE_FILE,
+    crop_transform,
+    video_scale,
+    warp,
+)
 from stages.formats.segments import SEGMENTS_FILE
 
 
@@ -41,14 +49,6 @@ class Params:
             raise ValueError(f"crop.margin must be at least 1, got {self.margin}")
 
 
-def video_scale(lengths: np.ndarray, params: Params) -> float:
-    """One scale for a video: its median body length times the margin fills the height."""
-    lengths = lengths[np.isfinite(lengths)]
-    if not len(lengths):
-        return 1.0
-    return params.size[0] / (params.margin * float(np.median(lengths)))
-
-
 def run(ctx: Context) -> None:
     params: Params = ctx.params
     frames_dir, segments_dir = ctx.inputs["frames"], ctx.inputs["segments"]
@@ -57,7 +57,8 @@ def run(ctx: Context) -> None:
     found = segments["status"] == "ok"
     if not found.any():
         raise InputError(segments_dir / SEGMENTS_FILE, "the segmenter found the larva in no frame")
-    scale = video_scale(segments.loc[found, "length"].to_numpy(float), params)
+    lengths = segments.loc[found, "length"].to_numpy(float)
+    scale = video_scale(lengths, params.size, params.margin)
     height, width = params.size
     stack = np.lib.format.open_memmap(
         ctx.out / CROPS_FILE, mode="w+", dtype=np.uint8, shape=(len(segments), height, width)

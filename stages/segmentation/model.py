@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 import torch
 from torch import nn
+from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
 from pipeline.errors import InputError
 from stages.common import training
@@ -94,10 +95,25 @@ def build_maskrcnn(cfg: SegmenterConfig) -> nn.Module:
         mask_head=MaskRCNNHeads(backbone.out_channels, [cfg.mask_head] * 4, 1),
         mask_predictor=MaskRCNNPredictor(cfg.mask_head, cfg.mask_head, 2),
     )
-    # The frames are reduced to input_size by the caller (training feeds crops at that
-    # scale): torchvision's own resizing would undo the crops.
-    model.transform._skip_resize = True
+    # The frames are reduced by the caller (training feeds crops at the detector's scale,
+    # `segment` brings each video's larva to it): torchvision's own resizing would undo both.
+    model.transform = FixedScale(model.transform)
     return model
+
+
+class FixedScale(GeneralizedRCNNTransform):
+    """torchvision's detection transform (normalization, batching) without its resizing, in
+    training and inference alike. torchvision skips it only in training (`_skip_resize`); in
+    inference it would enlarge a frame reduced below input_size back to it, and shrink a frame
+    enlarged past it: the larva would come back to the size the caller took it from."""
+
+    def __init__(self, transform: GeneralizedRCNNTransform):
+        super().__init__(
+            transform.min_size, transform.max_size, transform.image_mean, transform.image_std
+        )
+
+    def resize(self, image, target=None):
+        return image, target
 
 
 def load_weights(model: nn.Module, path: str | Path) -> list[str]:
@@ -251,7 +267,11 @@ FORMAT = "dlpose.segmenter/1"
 
 def load_model(path: Path, device: str):
     """The trained model of a checkpoint, in eval mode, and its config."""
-    ckpt = training.load_checkpoint(path, FORMAT, "segmenter")
+    return model_of(training.load_checkpoint(path, FORMAT, "segmenter"), device)
+
+
+def model_of(ckpt: dict, device: str):
+    """The trained model of a loaded checkpoint, in eval mode, and its config."""
     cfg = SegmenterConfig(**ckpt["config"])
     model = build_maskrcnn(cfg)
     model.load_state_dict(ckpt["model"])

@@ -20,7 +20,14 @@ from stages.formats.clips import clip_frames
 from stages.formats.segments import COLUMNS, MASKS, SEGMENTS_FILE
 from stages.segmentation.classical import classical_segment, refined_mask
 from stages.segmentation.mask import FrameMask, box_iou
-from stages.segmentation.model import detect, detection_mask, load_model, reduce, reduce_factor
+from stages.segmentation.model import (
+    FORMAT,
+    detect,
+    detection_mask,
+    model_of,
+    reduce,
+    reduce_factor,
+)
 
 
 @dataclass(frozen=True)
@@ -47,8 +54,59 @@ class Params:
             )
 
 
+#: The scales a video's frames are tried at to find its larva's size (scale_frames): the
+#: default reduction times 2^(k/2) for these k, coarse to fine. From an eighth of the default
+#: (a larva that fills a 2,000 px frame) to 2.8 times it (one a tenth as long as the field).
+SCALE_STEPS = tuple(range(-6, 4))
+#: The most a frame is enlarged (frame px -> detector px) to bring a small larva to size.
+MAX_ENLARGE = 2.0
+#: A larva within this factor of the size the detector learned on is left at the default
+#: reduction: the training crops' own scale jitter covers it (trainer.Augment: 0.85-1.2).
+SIZE_TOLERANCE = 1.5
+#: Frames of a video its larva's size is measured on, spread over it.
+SCALE_FRAMES = 5
+
+
+def sample_frames(n: int) -> np.ndarray:
+    """Which of a video's n frames its larva's size is measured on: SCALE_FRAMES, spread."""
+    return np.unique(np.linspace(0, n - 1, min(SCALE_FRAMES, n)).round().astype(int))
+
+
+def border_level(image: np.ndarray) -> float:
+    """The median gray level of a frame's outermost pixels: the dish around the larva."""
+    return float(np.median(np.r_[image[0], image[-1], image[:, 0], image[:, -1]]))
+
+
+def scaled_input(image: np.ndarray, factor: float, input_size: int, fill: float):
+    """A gray frame scaled by `factor` (area interpolation down, linear up) as the detector
+    reads it, float32 in [0, 1]; a frame scaled below input_size is set into a field of its
+    border's level up to it (torchvision would pad it with black), at its top left so that
+    detector px / factor is the frame px. Returns it and the frame size it stands for."""
+    height, width = image.shape[:2]
+    if factor == 1:
+        small = image
+    else:
+        size = (max(round(width * factor), 1), max(round(height * factor), 1))
+        interpolation = cv2.INTER_AREA if factor < 1 else cv2.INTER_LINEAR
+        small = cv2.resize(image, size, interpolation=interpolation)
+    h, w = small.shape
+    if max(h, w) < input_size:
+        field = np.full((input_size, input_size), fill, small.dtype)
+        field[:h, :w] = small
+        small = field
+    # the frame px the detector's pixels stand for, per axis (resize rounds the size)
+    full = (round(small.shape[0] * height / h), round(small.shape[1] * width / w))
+    return small.astype(np.float32) / 255.0, full
+
+
 class MaskRCNNSegmenter:
-    """A trained Mask R-CNN run on reduced frames in batches; masks back at full resolution."""
+    """A trained Mask R-CNN run on scaled frames in batches; masks back at full resolution.
+
+    A video's frames are reduced so their long side is the detector's input size, unless its
+    larva is of another size than those the detector learned on (`larva_length`, in detector
+    px, from the checkpoint): `scale_frames` measures it on a few frames and then every frame
+    of the video is scaled so its larva is the learned size. A larva that fills the frame is
+    otherwise three times too long for the detector, which then finds pieces of it."""
 
     def __init__(
         self,
@@ -58,6 +116,7 @@ class MaskRCNNSegmenter:
         score_threshold: float,
         refine_margin: float = 0.0,
         cpu_precision: str = "fp32",
+        larva_length: float | None = None,
     ):
         # Channels-last weights make the convolutions channels-last (oneDNN's native layout):
         # the demo's detector on 8 frames 0.157 -> 0.123 s (bf16), detections equal to 1e-5.
@@ -65,7 +124,9 @@ class MaskRCNNSegmenter:
         self.model, self.cfg = model.to(memory_format=torch.channels_last), cfg
         self.device, self.threshold = device, score_threshold
         self.refine_margin, self.cpu_precision = refine_margin, cpu_precision
+        self.larva_length = larva_length
         self.last: tuple[np.ndarray, float] | None = None  # the larva's centre and length
+        self.factor: float | None = None  # detector px per frame px; None: the default
 
     @classmethod
     def load(
@@ -76,13 +137,62 @@ class MaskRCNNSegmenter:
         refine_margin: float = 0.0,
         cpu_precision: str = "fp32",
     ) -> MaskRCNNSegmenter:
-        """The segmenter of a train-segmenter checkpoint."""
-        model, cfg = load_model(checkpoint, device)
-        return cls(model, cfg, device, score_threshold, refine_margin, cpu_precision)
+        """The segmenter of a train-segmenter (or pretrain) checkpoint."""
+        ckpt = training.load_checkpoint(checkpoint, FORMAT, "segmenter")
+        model, cfg = model_of(ckpt, device)
+        length = ckpt.get("larva_length")
+        return cls(model, cfg, device, score_threshold, refine_margin, cpu_precision, length)
 
-    def reset(self) -> None:
-        """Forget the larva of the frames before (a new video starts)."""
+    def reset(self, sample: list[np.ndarray] = ()) -> None:
+        """Forget the larva of the frames before (a new video starts), and measure its size on
+        `sample`, a few of the new video's frames (scale_frames)."""
         self.last = None
+        self.factor = self.scale_frames(list(sample)) if len(sample) else None
+
+    def default_factor(self, image: np.ndarray) -> float:
+        return reduce_factor(image.shape, self.cfg.input_size)
+
+    def _detect(self, images: list[np.ndarray], factor: float):
+        """Detections of frames scaled by `factor`, boxes in frame px."""
+        inputs = [
+            scaled_input(image, factor, self.cfg.input_size, border_level(image))
+            for image in images
+        ]
+        return detect(
+            self.model, [i[0] for i in inputs], [i[1] for i in inputs], self.device,
+            self.cpu_precision,
+        )  # fmt: skip
+
+    def scale_frames(self, sample: list[np.ndarray]) -> float | None:
+        """The factor (detector px per frame px) that brings the larva of `sample` to the
+        length the detector learned on; None (the default reduction) when it is that length
+        already within SIZE_TOLERANCE, or when the checkpoint does not record it.
+
+        The sample is tried from the coarsest of SCALE_STEPS to the finest; the first scale at
+        which the larva is found in most sample frames gives its length in frame px. Coarse
+        first, because at too fine a scale a detector finds pieces of a larva of the length it
+        learned on (a real larva filling the frame: the tail at its learned length, mask IoU
+        0.13), while a larva seen smaller than it learned is still found whole."""
+        if self.larva_length is None:
+            return None
+        default = self.default_factor(sample[0])
+        for k in SCALE_STEPS:
+            factor = default * 2 ** (k / 2)
+            if factor > MAX_ENLARGE:
+                break
+            lengths = []
+            for image, out in zip(sample, self._detect(sample, factor), strict=True):
+                scores = out["scores"].cpu().numpy()
+                if len(scores) and scores[0] >= self.threshold:
+                    axis = detection_mask(out, 0, image.shape[:2]).axis()
+                    if axis is not None:
+                        lengths.append(axis[2])
+            if 2 * len(lengths) > len(sample):
+                wanted = self.larva_length / float(np.median(lengths))
+                if 1 / SIZE_TOLERANCE <= wanted / default <= SIZE_TOLERANCE:
+                    return None
+                return min(wanted, MAX_ENLARGE)
+        return None
 
     def __call__(self, images: list[np.ndarray]):
         """(mask, score, box, other objects) of each frame, in order, or None where no larva is
@@ -90,9 +200,12 @@ class MaskRCNNSegmenter:
         where it was in the frame before (one larva per dish: it does not jump across the dish
         in a third of a second, and a food clump the detector also likes stays where it is);
         the best-scoring one when none is near (the first frame, or after the larva was lost)."""
-        reduced = [reduce(image, self.cfg.input_size)[0] for image in images]
-        sizes = [i.shape[:2] for i in images]
-        outputs = detect(self.model, reduced, sizes, self.device, self.cpu_precision)
+        if self.factor is None:
+            reduced = [reduce(image, self.cfg.input_size)[0] for image in images]
+            sizes = [i.shape[:2] for i in images]
+            outputs = detect(self.model, reduced, sizes, self.device, self.cpu_precision)
+        else:
+            outputs = self._detect(images, self.factor)
         results = []
         for image, out in zip(images, outputs, strict=True):
             scores = out["scores"].cpu().numpy()
@@ -111,7 +224,7 @@ class MaskRCNNSegmenter:
             others = sum(box_iou(boxes[i], boxes[best]) < 0.5 for i in keep if i != best)
             mask = detection_mask(out, best, image.shape[:2])
             if self.refine_margin > 0:  # in detector pixels: the frame's are 1 / factor times
-                factor = reduce_factor(image.shape, self.cfg.input_size)
+                factor = self.factor or self.default_factor(image)
                 mask = refined_mask(image, mask, self.refine_margin / factor)
             mask = mask.tight()
             axis = mask.axis()
@@ -127,8 +240,8 @@ class ClassicalSegmenter:
     """The classical segmenter on full frames: blur, Otsu, largest component (the others of
     some size are counted as other bright objects)."""
 
-    def reset(self) -> None:
-        """Nothing to forget: every frame is segmented on its own."""
+    def reset(self, sample: list[np.ndarray] = ()) -> None:
+        """Nothing to forget or measure: every frame is segmented on its own, at full size."""
 
     def __call__(self, images: list[np.ndarray]):
         results = []
@@ -189,7 +302,7 @@ def segment_video(
     """Segment one video's kept frames in clips; writes segments.csv and masks/."""
     todo = clip_frames(frames_dir, clips_dir)
     (out / MASKS).mkdir()
-    segmenter.reset()
+    segmenter.reset(read_frames(frames_dir, list(todo["file"].iloc[sample_frames(len(todo))])))
     rows = []
     starts = range(0, len(todo), params.batch_size)
     batches = [list(todo["file"].iloc[start : start + params.batch_size]) for start in starts]

@@ -14,6 +14,7 @@ import torch
 
 from stages.common import training
 from stages.formats import labels as label_table
+from stages.formats.crops import body_axis
 from stages.segmentation.classical import mask_iou
 from stages.segmentation.mask import FrameMask, box_iou
 from stages.segmentation.model import (
@@ -216,6 +217,7 @@ class Trainer:
         self.autocast, self.scaler = training.autocast(
             self.device, params.amp, params.cpu_precision
         )
+        self.larva_length: float | None = None  # set by fit from its examples
 
     def reset_schedule(self, total_steps: int) -> None:
         """One cycle per round: warm up over the first tenth, then cosine down."""
@@ -242,6 +244,7 @@ class Trainer:
             "optimizer": self.opt.state_dict(),
             "scheduler": self.sched.state_dict(),
             "scaler": self.scaler.state_dict(),
+            "larva_length": self.larva_length,
         }
 
     def load_weights(self, path) -> list[str]:
@@ -249,10 +252,17 @@ class Trainer:
 
     def load_state(self, ckpt: dict, model_only: bool = False) -> None:
         self.model.load_state_dict(ckpt["model"])
+        self.larva_length = ckpt.get("larva_length")
         if not model_only:
             self.opt.load_state_dict(ckpt["optimizer"])
             self.sched.load_state_dict(ckpt["scheduler"])
             self.scaler.load_state_dict(ckpt["scaler"])
+
+
+def larva_length(examples: list[Example]) -> float:
+    """The median length of the larvae the detector learns on, in detector pixels: the size
+    `segment` brings a larva of another magnification to (segmenters.MaskRCNNSegmenter)."""
+    return float(np.median([body_axis(e.mask)[2] for e in examples]))
 
 
 def fit(trainer, train_set, val_set, steps, round_, first_step, rng, history, save, progress):
@@ -261,6 +271,7 @@ def fit(trainer, train_set, val_set, steps, round_, first_step, rng, history, sa
     save(step). Shared by the annotation rounds and pretraining on rendered larvae."""
     p = trainer.params
     augment = Augment(p, rng)
+    trainer.larva_length = larva_length(train_set)
     for step in progress(range(first_step, steps), f"round {round_} steps"):
         picks = rng.integers(len(train_set), size=p.batch_size)
         crops = [augment(train_set[i]) for i in picks]

@@ -419,7 +419,7 @@ def test_local_workers_start_once_and_serve_every_per_video_stage_until_closed(t
             numbers = tmp_path / "numbers" / item
             numbers.mkdir(parents=True, exist_ok=True)
             (numbers / "value.txt").write_text("3")
-            made.append(Job(stage=square, item=item, params=SquareParams(),
+            made.append(Job(stage=square, item=item, params=SquareParams(), settings={},
                             inputs={"numbers": numbers},
                             finals={"squares": tmp_path / batch / item}, key={}, device="cpu",
                             seed=0, threads=1, jobs=1, show_progress=False))  # fmt: skip
@@ -525,3 +525,34 @@ def test_a_full_disk_is_one_sentence_and_a_rerun_finishes_the_work(
     assert main(["run", "--workdir", str(work), "-q"]) == 0
     assert (work / "total" / "total.txt").read_text() == "14"  # what an uninterrupted run gives
     assert not [p for p in work.rglob("*") if p.name.startswith((".tmp", ".old"))]
+
+
+def _summary(ctx) -> None:
+    (ctx.out / "scale.txt").write_text(str(ctx.settings["total"].scale))
+
+
+def test_a_stage_runs_with_the_settings_it_reads_and_reruns_when_they_change(
+    tmp_path, toy_registry, monkeypatch, capsys
+):
+    """Stage.reads_settings: `summary` is not downstream of `total`, yet reads its settings
+    (as score-real runs frames with segment's): it sees them, and a change in them reruns it,
+    saying so."""
+    import tests.pipeline.toy_stages as toy
+    from pipeline.stage import Stage
+
+    summary = Stage(
+        "summary", _summary, inputs=("numbers",), outputs=("summary",), reads_settings=("total",)
+    )
+    monkeypatch.setattr(toy, "STAGES", [*toy.STAGES, summary])
+    assert run(tmp_path) == 0
+    assert (tmp_path / "summary" / "scale.txt").read_text() == "1.0"
+    capsys.readouterr()
+    assert run(tmp_path, "--set", "total.scale=2") == 0
+    assert ran(capsys) == ["total", "summary"]
+    assert (tmp_path / "summary" / "scale.txt").read_text() == "2.0"
+    assert main(["status", "--workdir", str(tmp_path)]) == 0
+    assert "settings it reads changed: total.scale" in capsys.readouterr().out
+    wrong = Stage("wrong", _summary, inputs=("numbers",), outputs=("w",), reads_settings=("nope",))
+    monkeypatch.setattr(toy, "STAGES", [*toy.STAGES, wrong])
+    assert run(tmp_path) != 0
+    assert "stage 'wrong' reads the settings of no stage: 'nope'" in capsys.readouterr().err

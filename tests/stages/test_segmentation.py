@@ -351,3 +351,60 @@ def test_the_larva_is_followed_from_frame_to_frame_not_a_brighter_clump(monkeypa
     segmenter.reset()  # a new video: nothing to follow, the best score wins
     mask = segmenter(frames[:1])[0][0].full()
     assert mask[52, 52] and not mask[20, 20]
+
+
+def test_the_checkpoint_records_the_larva_length_the_detector_learned(trained):
+    ckpt = training.load_checkpoint(trained.out / seg_train.CHECKPOINT, seg_model.FORMAT, "seg")
+    # the drawn larvae are 40 px long and the detector sees the 64 px frames unreduced
+    assert 38 <= ckpt["larva_length"] <= 43
+    assert MaskRCNNSegmenter.load(trained.out / seg_train.CHECKPOINT, "cpu", 0.3).larva_length
+
+
+@pytest.mark.parametrize("larva_px", [100.0, 600.0, 900.0])
+def test_a_larva_of_another_size_is_brought_to_the_size_the_detector_learned(
+    monkeypatch, trained, larva_px
+):
+    """A detector that learned 40 px larvae finds a larva whole while it looks at most 1.3
+    times that long, and a 40 px piece of one that looks longer (what the demo's detector does
+    on a real larva filling the frame). The coarse-to-fine search measures the larva where it
+    is whole and scales the video to bring it to 40 px; near 40 px it keeps the default."""
+    frame = np.zeros((1000, 1000), np.uint8)
+
+    def fake_detect(model, reduced, sizes, device, cpu_precision):
+        out = []
+        for image, full in zip(reduced, sizes, strict=True):
+            factor = image.shape[1] / full[1]
+            seen = larva_px * factor  # the larva's length in detector px
+            length = seen if seen <= 1.3 * 40 else 40.0  # whole, or a piece
+            found = seen >= 8  # too small to see below 8 px
+            box = np.array([100, 100, 100 + length / factor, 100 + 8 / factor])[None]
+            out.append({
+                "scores": torch.tensor([0.9] if found else []),
+                "boxes": torch.tensor(box if found else np.zeros((0, 4)), dtype=torch.float32),
+                "masks": torch.ones((1 if found else 0, 1, 28, 28)),
+            })  # fmt: skip
+        return out
+
+    monkeypatch.setattr(segmenters, "detect", fake_detect)
+    segmenter = MaskRCNNSegmenter.load(trained.out / seg_train.CHECKPOINT, "cpu", 0.3)
+    segmenter.larva_length = 40.0
+    segmenter.reset([frame] * 3)
+    default = 64 / 1000
+    if 40 / 1.5 <= larva_px * default <= 40 * 1.5:
+        assert segmenter.factor is None  # the default reduction: the larva is about 40 px
+    else:
+        # measured at the coarsest scale that finds it (a box's length to a pixel or two)
+        assert segmenter.factor * larva_px == pytest.approx(40, rel=0.08)
+    segmenter.reset()
+    assert segmenter.factor is None  # a new video is measured anew
+
+
+def test_a_frame_shrunk_below_the_detectors_size_is_set_into_a_field_of_its_border():
+    image = np.full((100, 60), 30, np.uint8)
+    image[40:60, 20:40] = 200
+    scaled, full = segmenters.scaled_input(image, 0.5, 64, segmenters.border_level(image))
+    assert scaled.shape == (64, 64)
+    assert full == (128, 128)  # detector px / 0.5 = frame px, per axis
+    assert scaled[63, 63] == pytest.approx(30 / 255) and scaled[25, 15] == pytest.approx(200 / 255)
+    same, full = segmenters.scaled_input(image, 1.0, 64, 0.0)
+    assert same.shape == (100, 60) and full == (100, 60)
