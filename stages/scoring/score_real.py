@@ -16,7 +16,11 @@ found counts as mask IoU 0 and is left out of the pose means, counted in `real.f
 `real.frames`, `real.found`, `real.mask_iou`, `real.mask_iou_classical` (the threshold on the
 same frames), `real.{nmpjpe,pck05,swap_rate,side_swap_rate}.round<r>`, and for the pretrained
 models `real.*.pretrained`; per view `real.found.<view>`, `real.mask_iou.<view>`,
-`real.nmpjpe.<view>` (views turn035, scale030, field250, ...). Without reference keypoints only
+`real.nmpjpe.<view>` (views turn035, scale030, field250, ...); `real.nmpjpe.k<k>`, the last
+round's model fine-tuned on k of the first frames and scored on the later ones (a lab's first
+round on its own larvae; Params.first_*); the frames' look
+(stages/common/appearance.py) as `real.look.*`, beside the renders' `simulate.look.*`. Without
+reference keypoints only
 `real.frames` and `real.found` are scored, and the stage says so.
 
 Output `real_scores/`: scores.json (the figures), frames.csv (per view, model and frame: found,
@@ -36,11 +40,13 @@ import numpy as np
 import pandas as pd
 
 from pipeline.stage import Context, Stage
+from stages.common.appearance import LOOK_FIGURES, look
 from stages.common.skeleton import HEAD, TAIL, body_mask, nmpjpe_of
 from stages.common.training import warn_cpu_precision
 from stages.formats import real_frames
-from stages.formats.crops import crop_transform, to_crop, to_frame, video_scale, warp
+from stages.formats.crops import body_axis, crop_transform, to_crop, to_frame, video_scale, warp
 from stages.formats.pretrained import INFO_FILE, SEGMENTER_FILE, WEIGHTS_FILE
+from stages.keypoints import trainer as kp
 from stages.keypoints.accuracy import model_info, pose_errors
 from stages.keypoints.model import load_checkpoint_model, load_model, predict
 from stages.segmentation.classical import mask_iou
@@ -65,8 +71,28 @@ class Params:
     turns: tuple[float, ...] = (35.0, 90.0, 180.0, 270.0)
     scales: tuple[float, ...] = (0.6, 0.3)
     fields: tuple[float, ...] = (2.5,)
+    # A lab's first frames: the last round's keypoint model fine-tuned on k of the real frames
+    # (k = each of `first_frames`, spread over the first `first_pool` frames), as a round
+    # fine-tunes (train-keypoints' settings and augmentation), `first_steps` steps, then scored
+    # on the frames from `first_scored_from` on: real.nmpjpe.k<k> (k = 0: the model as it is).
+    first_frames: tuple[int, ...] = (0, 2, 5)
+    first_pool: int = 10
+    first_scored_from: int = 20
+    first_steps: int = 100
 
     def __post_init__(self):
+        if any(k < 0 or k > self.first_pool for k in self.first_frames):
+            raise ValueError(
+                f"score-real.first_frames must each be in 0..first_pool ({self.first_pool}), "
+                f"got {self.first_frames}"
+            )
+        if self.first_scored_from < self.first_pool:
+            raise ValueError(
+                f"score-real.first_scored_from ({self.first_scored_from}) must not be below "
+                f"first_pool ({self.first_pool}): the frames trained on are not scored"
+            )
+        if self.first_steps < 1:
+            raise ValueError(f"score-real.first_steps must be at least 1, got {self.first_steps}")
         if any(not 0 < s <= 1 for s in self.scales):
             raise ValueError(f"score-real.scales must each be in (0, 1], got {self.scales}")
         if any(not f >= 1 for f in self.fields):
@@ -228,12 +254,14 @@ def run(ctx: Context) -> None:
     rounds = [int(r) for r, _ in model_info(kp_folder)["chain"]]
     figures: dict[str, float] = {"real.frames": len(real.frames)}
     rows: list[pd.DataFrame] = []
+    segmented: dict[str, Found] = {}
 
     def score(view: View, seg, models: dict[str, tuple], suffix: str = "") -> dict:
         """Segment `view`, run each model on its crops; figures real.found<suffix>,
         real.mask_iou<suffix> and each model's pose figures real.<figure><suffix or .label>
         (all of them as the frames are, NMPJPE alone in a transformed view)."""
         found = segment_frames(seg, view.frames, segment.batch_size)
+        segmented[view.name + suffix] = found
         figures[f"real.found{suffix}"] = found.count
         ious = mask_ious(found, view.keypoints, view.frames[0].shape)
         if ious is not None:
@@ -259,12 +287,19 @@ def run(ctx: Context) -> None:
     models = {f"round{r}": load_model(kp_folder, ctx.device, r) for r in rounds}
     last = f"round{rounds[-1]}"
     poses = score(as_is, segmenter, models)[last]
+    found_as_is = segmented[AS_IS]
     classical = segment_frames(ClassicalSegmenter(), real.frames, segment.batch_size)
     if reference is not None:
         ious = mask_ious(classical, reference, real.size)
         figures["real.mask_iou_classical"] = float(np.nanmean(ious))
         errors = pose_errors(poses, reference)
         errors["per_keypoint"].round(5).to_csv(ctx.out / "keypoints.csv", index=False)
+        measured = look(real.frames, reference)  # to hold the renders to (simulate.look.*)
+        for name in LOOK_FIGURES:
+            figures[f"real.look.{name}"] = measured[name]
+    if reference is not None:
+        first = first_frames(ctx, real, found_as_is, models[last], estimate, crop.margin)
+        figures.update(first)
     pretrained = ctx.inputs["pretrained"]
     if json.loads((pretrained / INFO_FILE).read_text()).get("enabled"):
         seg = MaskRCNNSegmenter.load(
@@ -294,6 +329,54 @@ def run(ctx: Context) -> None:
         write_picture(ctx.out / "real.png", real.frames, reference, poses)
     for name, value in figures.items():
         ctx.metric(name, value)
+
+
+def first_frames(ctx: Context, real, found: Found, model, settings, margin: float) -> dict:
+    """real.nmpjpe.k<k>: the model fine-tuned on k of the first frames (Params.first_*), on
+    the later frames. The k frames' crops are cut as train-keypoints cuts an annotated frame
+    (the axis of the reference's outline, one scale from their median length); the scored
+    frames go through the segmenter's crops, as every other figure here."""
+    params: Params = ctx.params
+    trained_model, cfg = model
+    info = json.loads((ctx.inputs["keypoint_model"] / "model.json").read_text())
+    stored = {k: tuple(v) if isinstance(v, list) else v for k, v in info["params"].items()}
+    train = kp.Params(**{**stored, "steps": params.first_steps})
+    scored = np.arange(params.first_scored_from, len(real.frames))
+    if not len(scored):
+        ctx.warn(f"no frame from {params.first_scored_from} on: no real.nmpjpe.k* figures")
+        return {}
+    later = Found([found.masks[i] for i in scored], [found.axes[i] for i in scored])
+    frames = [real.frames[i] for i in scored]
+    figures = {}
+    for k in params.first_frames:
+        chosen = np.unique(np.linspace(0, params.first_pool - 1, k).round().astype(int))
+        net = trained_model
+        if k:
+            trainer = kp.Trainer(train, ctx.device, params.first_steps)
+            trainer.model.load_state_dict(trained_model.state_dict())
+            examples = reference_examples([real.frames[i] for i in chosen],
+                                          real.keypoints[chosen], train)  # fmt: skip
+            rng = np.random.default_rng([ctx.seed, k])
+            kp.fit(
+                trainer, examples, [], params.first_steps, 0, 0, rng, [], lambda step: None,
+                lambda it, desc, k=k: ctx.progress(it, desc=f"{k} first frames"),
+            )  # fmt: skip
+            net = trainer.model.eval()
+        poses = estimate_poses(net, cfg, frames, later, margin, ctx.device, settings)
+        figures[f"real.nmpjpe.k{k}"] = pose_errors(poses, real.keypoints[scored])["nmpjpe"]
+    return figures
+
+
+def reference_examples(frames, keypoints: np.ndarray, params) -> list:
+    """Training examples of frames with reference keypoints, cut as train-keypoints cuts an
+    annotated frame: the body axis of the keypoints' outline, one scale for them all."""
+    axes = [body_axis(body_mask(points, *frame.shape)) for frame, points in
+            zip(frames, keypoints, strict=True)]  # fmt: skip
+    scale = video_scale(np.array([a[2] for a in axes]), params.crop_size, params.margin)
+    return [
+        kp.Example("real", i, frame, points, crop_transform(a[0], a[1], scale, params.crop_size))
+        for i, (frame, points, a) in enumerate(zip(frames, keypoints, axes, strict=True))
+    ]
 
 
 def write_picture(path: Path, frames, reference: np.ndarray, poses: np.ndarray) -> None:

@@ -20,7 +20,9 @@ Artifacts:
   The nuisances (stages/simulation/nuisance.py; `nuisance` names the level) are recorded too:
   blur_sigma_px (T,) and visible_fraction (T,); debris (n, 5), debris_parts (p, 4),
   debris_xy (T, n_drifting, 2), bubbles (m, 3), rim (3,), in pixels (Truth's fields say what
-  each holds); classical_iou: the classical segmenter's IoU on every CLASSICAL_EVERY_S-th frame.
+  each holds); classical_iou: the classical segmenter's IoU on every CLASSICAL_EVERY_S-th frame;
+  look_core, look_glow, look_band_contrast, look_noise: the renders' look, measured on
+  LOOK_FRAMES frames as real frames' are (stages/common/appearance.py).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from pipeline.command import Command
 from pipeline.config import load_config
 from pipeline.errors import ConfigError
 from pipeline.stage import Context, Stage
+from stages.common.appearance import LOOK_FIGURES
 from stages.common.skeleton import contour_from_centerline
 from stages.formats.truth import TRUTH_FILE
 from stages.simulation.render import calcium_trace
@@ -76,6 +79,12 @@ def run(ctx: Context) -> None:
     ious = classical_ious(ctx.outputs["truth"], ids)
     ctx.metric("simulate.classical_iou", float(np.mean(ious)))
     ctx.metric("simulate.classical_iou_min", float(np.min(ious)))
+    for name in LOOK_FIGURES:  # the renders' look, to hold against real frames' (real.look.*)
+        values = []
+        for video_id in ids:
+            with np.load(ctx.outputs["truth"] / video_id / TRUTH_FILE, allow_pickle=False) as z:
+                values.append(float(z[f"look_{name}"]))
+        ctx.metric(f"simulate.look.{name}", float(np.nanmean(values)))
 
 
 def classical_ious(truth_dir: Path, ids: list[str]) -> np.ndarray:

@@ -20,6 +20,7 @@ import numpy as np
 import tifffile
 
 from pipeline.errors import DlposeError
+from stages.common import appearance
 from stages.common.skeleton import body_mask, body_outline, contour_from_centerline
 from stages.formats.truth import TRUTH_FILE
 from stages.segmentation.classical import classical_mask, mask_iou
@@ -35,6 +36,9 @@ FIELD_MM = 4.0  # the paper's camera field: a 2000 px frame at ~500 px/mm (the r
 PAPER_PX_PER_MM = 500.0  # the scale the renderer's look (blur, edge, glow) is tuned at
 #: Every this many video frames the classical segmenter is scored on the rendered frame
 #: (simulate.classical_iou: how hard the frames are): once a second at 100 FPS.
+#: Frames of each video (spread over it) whose look is measured as real frames' are
+#: (stages/common/appearance.py; truth's look_*, simulate.look.*).
+LOOK_FRAMES = 20
 CLASSICAL_EVERY_S = 1.0
 
 
@@ -286,7 +290,8 @@ def simulate_video(
         videos_dir / video_file, params.codec, params.fps, params.size, params.jpeg_quality
     )
     score_every = max(1, round(CLASSICAL_EVERY_S * params.fps))
-    ious = []
+    look_every = max(1, n // LOOK_FRAMES)
+    ious, looked = [], []
     frames = range(n) if progress is None else progress(range(n), n, video_id)
     try:
         for t in frames:
@@ -297,8 +302,11 @@ def simulate_video(
             sink.write(image)
             if t % score_every == 0:
                 ious.append(mask_iou(classical_mask(image), body_mask(pose, height, width)))
+            if t % look_every == 0 and len(looked) < LOOK_FRAMES:
+                looked.append((image, pose))
     finally:
         sink.close()
+    measured = appearance.look([f for f, _ in looked], np.stack([p for _, p in looked]))
     poly = body_outline(keypoints)
     box = np.concatenate([poly.min(axis=1), poly.max(axis=1)], axis=1).astype(np.float32)
     visible = np.ones(n, np.float32)
@@ -336,6 +344,7 @@ def simulate_video(
         bubbles=np.zeros((0, 3), np.float32) if scene is None else scene.bubbles,
         rim=np.full(3, np.nan, np.float32) if scene is None else scene.rim,
         classical_iou=np.array(ious, np.float32),
+        **{f"look_{k}": np.float64(measured.get(k, np.nan)) for k in appearance.LOOK_FIGURES},
     )
     return video_id
 
