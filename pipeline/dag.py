@@ -20,6 +20,7 @@ class Graph:
     producers: dict[str, str]  # artifact -> stage that makes it
     bound: frozenset[str]  # artifacts bound to external folders
     unavailable: dict[str, str]  # stage -> why it cannot run with this config
+    absent: dict[str, frozenset[str]]  # stage -> its optional inputs this config cannot make
 
     @property
     def order(self) -> list[str]:
@@ -29,11 +30,16 @@ class Graph:
     def active(self) -> list[str]:
         return [name for name in self.stages if name not in self.unavailable]
 
+    def inputs_of(self, name: str) -> tuple[str, ...]:
+        """The inputs stage `name` runs with: its inputs but the optional ones absent here."""
+        absent = self.absent.get(name, frozenset())
+        return tuple(a for a in self.stages[name].inputs if a not in absent)
+
     def upstream(self, name: str) -> list[str]:
         """Stages whose outputs `name` reads directly (bound artifacts have none)."""
         return [
             self.producers[a]
-            for a in self.stages[name].inputs
+            for a in self.inputs_of(name)
             if a in self.producers and a not in self.bound
         ]
 
@@ -77,6 +83,13 @@ def build_graph(stages: Iterable[Stage], bound: Iterable[str] = ()) -> Graph:
         unknown = [s for s in stage.reads_settings if s not in {t.config_section for t in stages}]
         if unknown:
             raise GraphError(f"stage {stage.name!r} reads the settings of no stage: {unknown[0]!r}")
+        stray = [a for a in stage.optional if a not in stage.inputs]
+        if stray:
+            raise GraphError(f"stage {stage.name!r}: optional {stray[0]!r} is not an input of it")
+        if stage.scope == "per_video" and stage.inputs and stage.inputs[0] in stage.optional:
+            raise GraphError(
+                f"per-video stage {stage.name!r} takes its videos from an optional input"
+            )
         if stage.scope == "per_video" and not stage.inputs:
             raise GraphError(f"per-video stage {stage.name!r} needs an input to take videos from")
     unknown_bound = sorted(bound - producers.keys() - {a for s in stages for a in s.inputs})
@@ -85,6 +98,7 @@ def build_graph(stages: Iterable[Stage], bound: Iterable[str] = ()) -> Graph:
 
     order = _topological(by_name, producers, bound)
     unavailable: dict[str, str] = {}
+    absent: dict[str, frozenset[str]] = {}
     for name in order:
         stage = by_name[name]
         if any(a in bound for a in stage.outputs):
@@ -94,10 +108,14 @@ def build_graph(stages: Iterable[Stage], bound: Iterable[str] = ()) -> Graph:
                 + " is bound to an external folder (inputs:)"
             )
             continue
+        missing = set()
         for artifact in stage.inputs:
             if artifact in bound:
                 continue
             maker = producers.get(artifact)
+            if artifact in stage.optional and (maker is None or maker in unavailable):
+                missing.add(artifact)
+                continue
             if maker is None:
                 unavailable[name] = (
                     f"needs artifact {artifact!r}, which no stage makes; bind it to a folder "
@@ -107,7 +125,9 @@ def build_graph(stages: Iterable[Stage], bound: Iterable[str] = ()) -> Graph:
             if maker in unavailable:
                 unavailable[name] = f"needs {artifact!r} from {maker}, which cannot run"
                 break
-    return Graph({n: by_name[n] for n in order}, producers, bound, unavailable)
+        if missing:
+            absent[name] = frozenset(missing)
+    return Graph({n: by_name[n] for n in order}, producers, bound, unavailable, absent)
 
 
 def _topological(by_name: dict[str, Stage], producers: dict[str, str], bound) -> list[str]:
@@ -141,7 +161,12 @@ def to_text(graph: Graph) -> str:
     lines = []
     for name, stage in graph.stages.items():
         scope = " (per video)" if stage.scope == "per_video" else ""
-        ins = ", ".join(f"{a} [external]" if a in graph.bound else a for a in stage.inputs) or "-"
+        absent = graph.absent.get(name, frozenset())
+        ins = ", ".join(
+            f"{a} [external]" if a in graph.bound else f"{a} [absent]" if a in absent else a
+            for a in stage.inputs
+        )
+        ins = ins or "-"
         lines.append(f"{name}{scope}: {ins} -> {', '.join(stage.outputs)}")
         if name in graph.unavailable:
             lines.append(f"    unavailable: {graph.unavailable[name]}")
@@ -158,8 +183,8 @@ def to_dot(graph: Graph) -> str:
         lines.append(f'  "{name}" [label="{name}"{style}{shape}];')
     for artifact in sorted(graph.bound):
         lines.append(f'  "{artifact}" [shape=folder];')
-    for name, stage in graph.stages.items():
-        for artifact in stage.inputs:
+    for name in graph.stages:
+        for artifact in graph.inputs_of(name):
             source = artifact if artifact in graph.bound else graph.producers.get(artifact)
             if source:
                 lines.append(f'  "{source}" -> "{name}" [label="{artifact}"];')

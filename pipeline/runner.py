@@ -330,7 +330,7 @@ class Runner:
         """The current key, or None when an input is missing."""
         params = self.config.sections[stage.config_section]
         inputs = {}
-        for artifact in stage.inputs:
+        for artifact in self.graph.inputs_of(stage.name):
             path = self.view(artifact, item)
             if self.is_per_video(artifact) and item is not None and path == self.artifact(artifact):
                 return None  # the per-video input has not been made for this video
@@ -478,7 +478,7 @@ class Runner:
             item=item,
             params=self.config.sections[stage.config_section],
             settings=self.settings(stage),
-            inputs={a: self.view(a, item) for a in stage.inputs},
+            inputs={a: self.view(a, item) for a in self.graph.inputs_of(stage.name)},
             finals=self.finals(stage, item),
             key=key,
             device=self.device,

@@ -51,6 +51,9 @@ class Stage:
         counts), or one whose place a stage needs but not its content (an empty list).
     gpu: the stage computes on ctx.device (it trains or runs a network): on a Dask cluster with
         a CUDA device its task asks for a worker offering the resource GPU.
+    optional: inputs the stage runs without when they cannot be made in this config (no stage
+        makes them, or theirs cannot run: the real frames a lab has not bound, the truth only
+        the demo has); present, they count as any input, absent, ctx.inputs lacks them.
     reads_settings: config sections of other stages whose settings this one also runs with
         (ctx.settings[section]): a stage that puts other frames through the segmenter as
         `segment` does uses `segment`'s settings, not copies of them. They count in its key.
@@ -67,6 +70,7 @@ class Stage:
     key_files: dict[str, Callable[[Path], Iterable[Path]]] = field(default_factory=dict)
     doc: str = ""
     gpu: bool = False
+    optional: tuple[str, ...] = ()
     reads_settings: tuple[str, ...] = ()
 
     @property

@@ -10,7 +10,8 @@ Sections now: overview; the dataset card; Tables 1 and 2 beside the paper's valu
 model's figures; path and dynamics (after the paper's Fig. 4); morphology (Fig. 5); long
 sequences (Fig. 7); animations of real and synthesized sequences side by side; labelled
 videos (the keypoints over the kept source frames of a few clips, as DeepLabCut's
-create_labeled_video makes them).
+create_labeled_video makes them); real frames (score-real's figures beside the simulated test
+larva's, when real frames are bound).
 
 A small script at the end of the page checks that every image decoded and says so at the
 bottom ("All N figures and animations loaded"); a broken one is also a console error.
@@ -644,6 +645,92 @@ class Section:
     render: Callable[[Page], str]
 
 
+def _figure(value) -> str:
+    return "—" if value is None or not np.isfinite(value) else f"{value:.4g}"
+
+
+def section_real(page: Page) -> str:
+    """The real frames (score-real) beside the simulated test larva (score-poses,
+    score-segment, simulate's look), each figure's sim-to-real ratio, the views, a lab's first
+    frames and the picture of the frames with both sets of points."""
+    real = page.json("real_scores", "scores.json")
+    rounds = page.json("pose_scores", "rounds.json") if "pose_scores" in page.inputs else {}
+    segment = page.json("segment_scores", "scores.json") if "segment_scores" in page.inputs else {}
+
+    def row(name: str, simulated, measured) -> list[str]:
+        ratio = measured / simulated if simulated and measured is not None else None
+        return [esc(name), _figure(simulated), _figure(measured), _figure(ratio)]
+
+    rows = [
+        [esc("larva found"), "—", f"{real['real.found']:.0f} of {real['real.frames']:.0f}", "—"],
+        row("mask IoU", segment.get("mask_iou"), real.get("real.mask_iou")),
+        row(
+            "mask IoU, classical threshold",
+            segment.get("mask_iou_classical"),
+            real.get("real.mask_iou_classical"),
+        ),
+    ]
+    for r in sorted({k.rsplit("round", 1)[1] for k in real if ".round" in k}, key=int):
+        sim = rounds.get(r, {})
+        for name, label in (("nmpjpe", "NMPJPE"), ("pck05", "PCK@0.05"), ("swap_rate", "swaps")):
+            rows.append(
+                row(f"{label}, round {r}", sim.get(name), real.get(f"real.{name}.round{r}"))
+            )
+    html_parts = [
+        "<p>The real frames bound as <code>inputs.real_frames</code> (shared/reference: 40 "
+        "DLPose frames with the paper authors' keypoints) through the pipeline's segmenter, crop "
+        "and keypoint models, as a lab's video would go; beside them the simulated test larva, "
+        "and real / simulated (a ratio above 1 is a figure worse on real larvae for an error, "
+        "better for IoU and PCK).</p>",
+        table_html(["figure", "simulated test larva", "real frames", "real / simulated"], rows),
+    ]
+    views = sorted({k.split(".", 2)[2] for k in real if k.startswith("real.found.")})
+    if views:
+        view_rows = [
+            [esc(v), _figure(real.get(f"real.found.{v}")), _figure(real.get(f"real.mask_iou.{v}")),
+             _figure(real.get(f"real.nmpjpe.{v}"))]
+            for v in views
+        ]  # fmt: skip
+        html_parts += [
+            "<h3>Other headings, sizes and fields</h3>",
+            table_html(["view", "found", "mask IoU", "NMPJPE"], view_rows),
+        ]
+    first = sorted((int(k.rsplit("k", 1)[1]), v) for k, v in real.items() if ".nmpjpe.k" in k)
+    if first:
+        html_parts += [
+            "<h3>A lab's first frames</h3><p>The last round's keypoint model fine-tuned on k "
+            "of the first real frames, scored on the later ones.</p>",
+            table_html(["k annotated", "NMPJPE"], [[str(k), _figure(v)] for k, v in first]),
+        ]
+    looks = sorted(k.split(".", 2)[2] for k in real if k.startswith("real.look."))
+    if looks and "truth" in page.inputs:
+        simulated = {}
+        for npz in sorted(Path(page.inputs["truth"]).glob("*/truth.npz")):
+            with np.load(npz, allow_pickle=False) as z:
+                for name in looks:
+                    if f"look_{name}" in z:
+                        simulated.setdefault(name, []).append(float(z[f"look_{name}"]))
+        look_rows = [
+            [esc(n), _figure(np.mean(simulated[n]) if n in simulated else None),
+             _figure(real[f"real.look.{n}"])]
+            for n in looks
+        ]  # fmt: skip
+        html_parts += [
+            "<h3>How the larvae look</h3><p>Measured against the keypoints, the larva brought "
+            "to 96 px (stages/common/appearance.py): the midline's brightness over the sides' "
+            "(core), the glow past the edge, the segment bands' contrast, the background's "
+            "noise.</p>",
+            table_html(["figure", "simulated videos", "real frames"], look_rows),
+        ]
+    picture = Path(page.inputs["real_scores"]) / "real.png"
+    if picture.is_file():
+        html_parts.append(
+            image_html(picture.read_bytes(), "image/png", "real frames",
+                       "Real frames: the authors' keypoints (top) and the last round's (bottom).")
+        )  # fmt: skip
+    return "".join(html_parts)
+
+
 #: The page, in order. A section is shown when the stage has all the inputs it needs.
 SECTIONS = (
     Section("overview", "Overview", ("evaluation",), section_overview),
@@ -658,6 +745,7 @@ SECTIONS = (
         "animations", "Real and synthesized, side by side", ("evaluation",), section_animations
     ),
     Section("labelled", "Labelled videos", ("frames", "smoothed"), section_labelled),
+    Section("real", "Real frames", ("real_scores",), section_real),
 )
 
 STYLE = """
@@ -716,10 +804,15 @@ def run(ctx: Context) -> None:
     ctx.metric("report.mb", len(page.encode()) / 1e6)
 
 
+#: What the page shows where the work folder has it: the real frames' figures (score-real,
+#: when real frames are bound), and the simulated test larva's beside them (the demo's).
+OPTIONAL = ("real_scores", "pose_scores", "segment_scores", "truth")
+
 STAGE = Stage(
     name="report",
     run=run,
-    inputs=("dataset", "evaluation", "frames", "smoothed"),
+    inputs=("dataset", "evaluation", "frames", "smoothed", *OPTIONAL),
+    optional=OPTIONAL,
     outputs=("report",),
     params=Params,
     scope="once",

@@ -2,11 +2,10 @@
 
 A first-instar larva under the fluorescence microscope is a bright spindle on a dark background
 (shared/reference/dlpose_real_crop.gif): GCaMP sits in the body-wall muscles, so the body seen
-from above is brighter along its sides than along its dark gut core (cross_profile, measured
-on real frames), segment boundaries show as sharp darker bands, muscle fibres as faint
-longitudinal streaks, the edge is soft and the whole image a little blurred. Contracting
-segments get brighter through the calcium signal. The head carries the dark mouth hooks and
-the cephalopharyngeal skeleton.
+from above is brighter along its sides than along its midline (the projection of a hollow
+cylinder), segment boundaries show as darker bands, muscle fibres as faint longitudinal streaks,
+the edge is soft and the whole image a little blurred. Contracting segments get brighter through
+the calcium signal. The head carries the dark mouth hooks and the cephalopharyngeal skeleton.
 
 Every frame is drawn from the same 22 keypoints the ground truth holds: the filled area is
 skeleton.body_outline(keypoints), and the body coordinates of each pixel (which segment, how far
@@ -44,18 +43,12 @@ class Look:
     background: float = 2.0  # dish autofluorescence, a few percent of the signal
     blur_sigma: float = 2.0  # px; the spec's 1-3 px at 2 um/px
     edge_px: float = 2.5  # width of the soft edge
-    glow: float = 0.18  # out-of-focus halo around the body, fraction of the signal
+    glow: float = 0.06  # out-of-focus halo around the body, fraction of the signal
     glow_sigma: float = 10.0  # px
     gain: float = 0.5  # gray levels per photo-electron (Poisson part of the noise)
     read_noise: float = 1.0  # gray levels (Gaussian part)
     offset: float = 0.5  # camera black level
     rest_brightness: float = 1.0  # a resting segment's brightness; activity brings it to 1 + dff
-    # core, band_depth and glow bring the demo's renders to the look of real larvae, measured
-    # by stages/common/appearance.py (larva brought to 96 px) on frames 0-9 of the 40 real DLPose
-    # frames (shared/reference) against 20 demo frames: midline / sides 0.27 real, 0.70-0.96
-    # before, 0.32 with these; band contrast 0.16, 0.08-0.09, 0.14; glow 0.062, 0.01-0.02, 0.057.
-    core: float = 0.0  # the midline's brightness before the blur, a fraction of the sides'
-    band_depth: float = 0.6  # how much darker a segment boundary is than the segment's middle
 
     def scaled(self, factor: float) -> Look:
         """The same look for a picture `factor` times the paper's 500 px/mm."""
@@ -71,8 +64,6 @@ class Look:
             read_noise=self.read_noise,
             offset=self.offset,
             rest_brightness=self.rest_brightness,
-            core=self.core,
-            band_depth=self.band_depth,
         )
 
 
@@ -88,25 +79,17 @@ def body_texture(rng: np.random.Generator) -> np.ndarray:
     return np.clip(tex, 0.6, 1.4).astype(np.float32)
 
 
-#: Where across the body (|x|, half widths) the body wall is brightest.
-PROFILE_PEAK = 0.85
-#: How far from either tip (in segments) the dark gut core reaches its full darkness.
-TIP_SEGMENTS = 0.8
-
-
-def cross_profile(x: np.ndarray, core: float = 0.0) -> np.ndarray:
+def cross_profile(x: np.ndarray) -> np.ndarray:
     """Brightness across the body at |x| = distance from the midline / half width (0..1).
 
-    GCaMP sits in the body-wall muscles, so the gut core along the midline is dark (`core` of
-    the sides' brightness) and the brightness rises steadily to the wall at PROFILE_PEAK, then
-    holds to the edge (where the coverage's soft edge takes it down). The shape is the one
-    measured across real DLPose larvae (stages/common/appearance.py: 0.22 on the midline, 0.52
-    at 0.35, 0.71 at 0.65, 1.0 at 0.85 half widths; the demo's renders after blur: 0.29, 0.53,
-    0.74, 1.0); a projected hollow cylinder, the earlier model, left the midline at 0.7 of the
-    sides after blur.
+    The fluorescent muscles form a shell: projected, a hollow cylinder (inner radius 0.8) is
+    brightest near its sides; mixed with a solid part (gut, fat body autofluorescence) so the
+    midline is darker but not dark (about half the sides, as in the real crop).
     """
-    rise = np.clip(np.abs(x) / PROFILE_PEAK, 0.0, 1.0) ** 1.5
-    return core + (1.0 - core) * rise
+    x2 = np.minimum(x * x, 1.0)
+    solid = np.sqrt(1.0 - x2)
+    shell = (solid - np.sqrt(np.maximum(0.64 - x2, 0.0))) / 0.6
+    return 0.25 * solid + 0.75 * shell
 
 
 def clean_background(width: int, height: int, look: Look) -> np.ndarray:
@@ -241,7 +224,7 @@ class Renderer:
         # Segment bands: darker at the boundaries between segments.
         frac = s - np.floor(s)
         boundary = np.minimum(frac, 1.0 - frac)
-        bands = 1.0 - look.band_depth * np.exp(-((boundary / 0.12) ** 2))
+        bands = 1.0 - 0.16 * np.exp(-((boundary / 0.15) ** 2))
         # Muscle texture, fixed to the body.
         ti = np.minimum((s * _TEXTURE_PER_SEGMENT).astype(np.intp), self.texture.shape[0] - 1)
         tj = np.clip(
@@ -262,11 +245,7 @@ class Renderer:
             level = look.rest_brightness + (1.0 - look.rest_brightness + look.dff) * calcium
         brightness = np.interp(s, centers, level)
 
-        # The gut core ends short of the tips: within TIP_SEGMENTS of either end the body is
-        # solid (as in the real frames), so the wall closes around the core.
-        gut = np.clip(np.minimum(s, N_SEGMENTS - s) / TIP_SEGMENTS, 0.0, 1.0)
-        across = 1.0 - gut * (1.0 - cross_profile(lateral, look.core))
-        body = across * bands * texture * head_marks * brightness
+        body = cross_profile(np.abs(lateral)) * bands * texture * head_marks * brightness
         fluor = (look.signal * bleach) * alpha * body
         glow = cv2.GaussianBlur(alpha, (0, 0), look.glow_sigma) * (look.glow * look.signal * bleach)
         sigma = look.blur_sigma if blur_sigma is None else blur_sigma

@@ -556,3 +556,38 @@ def test_a_stage_runs_with_the_settings_it_reads_and_reruns_when_they_change(
     monkeypatch.setattr(toy, "STAGES", [*toy.STAGES, wrong])
     assert run(tmp_path) != 0
     assert "stage 'wrong' reads the settings of no stage: 'nope'" in capsys.readouterr().err
+
+
+def _report(ctx) -> None:
+    seen = "extra" in ctx.inputs
+    (ctx.out / "seen.txt").write_text(str(seen))
+    if seen:
+        (ctx.out / "extra.txt").write_text((ctx.inputs["extra"] / "note.txt").read_text())
+
+
+def test_an_optional_input_that_cannot_be_made_is_left_out_and_bound_later_counts(
+    tmp_path, toy_registry, monkeypatch, capsys
+):
+    """Stage.optional: `report` runs without `extra`, which no stage makes (the real frames a
+    lab has not bound); bound to a folder, it is read, and a change in it reruns the stage."""
+    import tests.pipeline.toy_stages as toy
+    from pipeline.stage import Stage
+
+    report = Stage(
+        "report", _report, inputs=("total", "extra"), outputs=("report",), optional=("extra",)
+    )
+    monkeypatch.setattr(toy, "STAGES", [*toy.STAGES, report])
+    work = tmp_path / "w"
+    assert run(work) == 0
+    assert (work / "report" / "seen.txt").read_text() == "False"
+    assert main(["dag", "--workdir", str(work)]) == 0
+    assert "report: total, extra [absent] -> report" in capsys.readouterr().out
+    extra = tmp_path / "extra"
+    extra.mkdir()
+    (extra / "note.txt").write_text("hello")
+    assert run(work, "--set", f"inputs.extra={extra}") == 0
+    assert ran(capsys) == ["report"]
+    assert (work / "report" / "extra.txt").read_text() == "hello"
+    (extra / "note.txt").write_text("changed")
+    assert run(work, "--set", f"inputs.extra={extra}") == 0
+    assert ran(capsys) == ["report"]

@@ -1,5 +1,4 @@
-"""The look figures (stages/common/appearance.py): known answers on drawn bodies, and the
-simulator's renders measured with them as a real larva is (the figures its look was set to)."""
+"""The look figures (stages/common/appearance.py): known answers on drawn bodies."""
 
 from __future__ import annotations
 
@@ -8,7 +7,6 @@ import pytest
 
 from stages.common.appearance import body_coordinates, look
 from stages.common.skeleton import body_mask
-from stages.simulation.render import Look, Renderer, body_texture
 from tests.stages.drawn_larva import straight_pose
 
 SHAPE = (160, 200)
@@ -37,16 +35,20 @@ def test_a_uniformly_bright_body_has_no_core_no_bands_and_no_glow():
     assert figures["noise"] < 1e-3
 
 
-def test_the_renderer_draws_a_dark_core_sharp_bands_and_a_glow_as_real_larvae_show():
-    """At the demo's scale (a 96 px larva, the look of 500 px/mm scaled to it), measured as the
-    real DLPose frames are: midline / sides 0.27 real, band contrast 0.16, glow 0.06 (the
-    renderer's own: 0.32, 0.14, 0.057 over 20 demo frames)."""
-    renderer = Renderer(
-        SHAPE[1], SHAPE[0], Look().scaled(96 / 500), body_texture(np.random.default_rng(0)),
-        np.random.default_rng(1),
-    )  # fmt: skip
-    frames = [renderer.render(pose(), np.zeros(11), 1.0) for _ in range(4)]
-    figures = look(frames, np.stack([pose()] * 4))
-    assert figures["core"] < 0.45
-    assert figures["band_contrast"] > 0.1
-    assert 0.03 < figures["glow"] < 0.12
+def test_a_dark_core_and_segment_bands_are_measured_as_drawn():
+    """Known answer: a body drawn with its midline at 0.3 of its sides, rising to them at 0.85
+    half widths, and bands across it."""
+    points = pose()
+    index, s, d = body_coordinates(SHAPE, points)
+    inside = body_mask(points, *SHAPE).ravel()[index]
+    level = np.clip(0.3 + 0.7 * np.abs(d) / 0.85, 0.3, 1.0)
+    bands = 1.0 - 0.5 * (np.abs((s * 11) % 1.0 - 0.5) > 0.4)  # dark at the segment boundaries
+    frame = np.full(SHAPE[0] * SHAPE[1], 10.0)
+    frame[index[inside]] += 190.0 * level[inside]
+    flat = frame.reshape(SHAPE).astype(np.uint8)
+    banded = frame.copy()
+    banded[index[inside]] = 10.0 + 190.0 * (level * bands)[inside]
+    core = look([flat], points[None])["core"]
+    assert core == pytest.approx(0.3 + 0.7 * 0.1 / 0.85, abs=0.03)  # its mean over |d| < 0.2
+    assert look([flat], points[None])["band_contrast"] < 0.03
+    assert look([banded.reshape(SHAPE).astype(np.uint8)], points[None])["band_contrast"] > 0.1

@@ -1,5 +1,6 @@
 """report: the page's sections on a tiny evaluation, and the page in headless Chromium."""
 
+import json
 import os
 import re
 import shutil
@@ -70,7 +71,8 @@ def page(tmp_path_factory) -> Path:
 def test_the_page_holds_every_section_and_embeds_every_figure(page):
     text = page.read_text()
     for section in report.SECTIONS:
-        assert f'id="{section.key}"' in text, section.key
+        shown = section.key != "real"  # no real frames bound: test_the_real_frames_section
+        assert (f'id="{section.key}"' in text) == shown, section.key
     # Self-contained: every image is a data URI; nothing is fetched from anywhere.
     sources = re.findall(r'<img [^>]*src="([^"]{0,30})', text)
     assert len(sources) == 8 and all(s.startswith("data:image/") for s in sources)
@@ -106,3 +108,30 @@ def test_the_page_opens_in_headless_chromium_with_every_image_loaded(page, tmp_p
     assert pixels.shape == (2400, 1280)
     assert pixels.std() > 20  # text, tables and figures, not a blank page
     assert (pixels < 128).mean() > 0.01  # dark ink (text, lines) on the page
+
+
+def test_the_real_frames_section_sets_each_figure_beside_the_simulated_larvas(page, tmp_path):
+    """The optional inputs (Stage.optional): real_scores shows the section, and the simulated
+    test larva's figures (pose_scores, segment_scores) give each figure its sim-to-real ratio."""
+    root = page.parent.parent
+    real = tmp_path / "real_scores"
+    real.mkdir()
+    figures = {"real.frames": 40, "real.found": 40, "real.mask_iou": 0.75,
+               "real.nmpjpe.round0": 0.03, "real.pck05.round0": 0.8, "real.swap_rate.round0": 0,
+               "real.found.turn090": 38, "real.mask_iou.turn090": 0.7,
+               "real.nmpjpe.turn090": 0.031, "real.nmpjpe.k5": 0.0146}  # fmt: skip
+    (real / "scores.json").write_text(json.dumps(figures))
+    Image.new("RGB", (8, 8)).save(real / "real.png")
+    (tmp_path / "pose_scores").mkdir()
+    rounds = {"0": {"nmpjpe": 0.0075, "pck05": 0.99, "swap_rate": 0.0}}
+    (tmp_path / "pose_scores" / "rounds.json").write_text(json.dumps(rounds))
+    inputs = {"dataset": root / "dataset", "evaluation": root / "evaluation",
+              "frames": root / "frames", "smoothed": root / "smoothed", "real_scores": real,
+              "pose_scores": tmp_path / "pose_scores"}  # fmt: skip
+    text = report.render(inputs, report.Params(n_labelled=0))
+    section = text[text.index('id="real"') :]
+    assert "40 of 40" in section
+    assert "<td>0.0075</td><td>0.03</td><td>4</td>" in section  # NMPJPE 4 times the simulated
+    assert "<td>turn090</td><td>38</td><td>0.7</td><td>0.031</td>" in section
+    assert "<td>5</td><td>0.0146</td>" in section
+    assert 'alt="real frames" src="data:image/png;base64,' in section

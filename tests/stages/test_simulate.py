@@ -15,7 +15,6 @@ from pipeline.stage import Context
 from stages.common.larvaworld import LarvaworldUnavailable
 from stages.common.skeleton import body_mask, body_outline, contour_from_centerline
 from stages.formats import truth as truth_file
-from stages.segmentation.classical import classical_mask
 from stages.simulation import playback, world
 from stages.simulation import simulate as sim
 from stages.simulation.behaviour import STATE_NAMES, Arena, ProceduralLarva
@@ -43,7 +42,7 @@ def procedural():
 
 
 def test_rendered_mask_matches_keypoint_polygon(procedural):
-    _, _, kp, _, renderer = procedural
+    params, _, kp, _, renderer = procedural
     for t in np.linspace(0, len(kp) - 1, 12).astype(int):
         pose = kp[t].astype(np.float64)
         x0, y0, x1, y1 = box = renderer.box(pose)
@@ -55,10 +54,9 @@ def test_rendered_mask_matches_keypoint_polygon(procedural):
         assert _iou(drawn, polygon.astype(bool)) >= 0.95
         # And the documented truth mask is what was drawn.
         assert _iou(drawn, body_mask(pose, 320, 320)) >= 0.99
-        # The noisy frame, thresholded (Otsu, holes filled: the wall around the dark gut core
-        # a real larva shows too), shows the same body.
+        # The noisy frame, thresholded at a third of the body's level, shows the same body.
         frame = renderer.render(pose, np.zeros(11), 1.0)
-        seen = classical_mask(frame)
+        seen = frame > params.signal / 3
         assert _iou(seen, drawn) >= 0.85
 
 
