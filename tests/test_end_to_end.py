@@ -13,11 +13,14 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pandas as pd
 import pytest
+import tifffile
 
 from pipeline.cli import main
+from stages.formats.truth import load_truth
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -195,11 +198,6 @@ def test_pretraining_on_a_finished_run_and_its_hand_over_to_train_keypoints(demo
 def real_folder(work: Path, out: Path, video: str = "larva_01", n: int = 12) -> np.ndarray:
     """A real-frames folder made of a simulated larva's stored frames and its true keypoints,
     as a lab hands its annotated frames over: a TIFF stack and a .npy."""
-    import cv2
-    import tifffile
-
-    from stages.formats.truth import load_truth
-
     table = pd.read_csv(work / "frames" / video / "frames.csv").iloc[:n]
     frames = [
         cv2.imread(str(work / "frames" / video / f), cv2.IMREAD_GRAYSCALE) for f in table["file"]
