@@ -153,7 +153,9 @@ def test_ctrl_c_cancels_the_submitted_tasks(tmp_path, dask_scheduler):
     assert driver.returncode == 130, out
     assert "dlpose: interrupted; rerun to resume" in out
     with Client(dask_scheduler, set_as_default=False) as client:
-        client.wait_for_workers(2, timeout=30)
+        # a loaded machine (make test under CPU load, issue 34) took over 30 s to bring the
+        # second worker back: wait as long as such a machine needs, not as long as a quiet one
+        client.wait_for_workers(2, timeout=180)
         assert all(not running for running in client.processing().values())
     time.sleep(1)
     # Nothing of the cancelled run was promoted, then or later.
