@@ -53,6 +53,7 @@ from stages.segmentation.classical import mask_iou
 from stages.segmentation.segmenters import (
     ClassicalSegmenter,
     MaskRCNNSegmenter,
+    border_pixels,
     load_segmenter,
     sample_frames,
 )
@@ -123,7 +124,7 @@ class Found:
 # --- views --------------------------------------------------------------------------------------
 def field_level(frames: list[np.ndarray]) -> tuple[float, float]:
     """Median and spread (1.4826 MAD) of the frames' outermost pixels: the field around them."""
-    edge = np.concatenate([np.r_[f[0], f[-1], f[:, 0], f[:, -1]] for f in frames]).astype(float)
+    edge = np.concatenate([border_pixels(f) for f in frames]).astype(float)
     median = float(np.median(edge))
     return median, 1.4826 * float(np.median(np.abs(edge - median)))
 
@@ -254,14 +255,13 @@ def run(ctx: Context) -> None:
     rounds = [int(r) for r, _ in model_info(kp_folder)["chain"]]
     figures: dict[str, float] = {"real.frames": len(real.frames)}
     rows: list[pd.DataFrame] = []
-    segmented: dict[str, Found] = {}
 
-    def score(view: View, seg, models: dict[str, tuple], suffix: str = "") -> dict:
+    def score(view: View, seg, models: dict[str, tuple], suffix: str = ""):
         """Segment `view`, run each model on its crops; figures real.found<suffix>,
         real.mask_iou<suffix> and each model's pose figures real.<figure><suffix or .label>
-        (all of them as the frames are, NMPJPE alone in a transformed view)."""
+        (all of them as the frames are, NMPJPE alone in a transformed view). Returns what the
+        segmenter found and each model's poses."""
         found = segment_frames(seg, view.frames, segment.batch_size)
-        segmented[view.name + suffix] = found
         figures[f"real.found{suffix}"] = found.count
         ious = mask_ious(found, view.keypoints, view.frames[0].shape)
         if ious is not None:
@@ -282,12 +282,12 @@ def run(ctx: Context) -> None:
                 table |= {"mask_iou": ious, "nmpjpe": errors["per_frame"]}
                 table["swap"] = swaps(poses, view.keypoints)
             rows.append(pd.DataFrame(table))
-        return results
+        return found, results
 
     models = {f"round{r}": load_model(kp_folder, ctx.device, r) for r in rounds}
     last = f"round{rounds[-1]}"
-    poses = score(as_is, segmenter, models)[last]
-    found_as_is = segmented[AS_IS]
+    found_as_is, results = score(as_is, segmenter, models)
+    poses = results[last]
     classical = segment_frames(ClassicalSegmenter(), real.frames, segment.batch_size)
     if reference is not None:
         ious = mask_ious(classical, reference, real.size)
@@ -297,9 +297,7 @@ def run(ctx: Context) -> None:
         measured = look(real.frames, reference)  # to hold the renders to (simulate.look.*)
         for name in LOOK_FIGURES:
             figures[f"real.look.{name}"] = measured[name]
-    if reference is not None:
-        first = first_frames(ctx, real, found_as_is, models[last], estimate, crop.margin)
-        figures.update(first)
+        figures.update(first_frames(ctx, real, found_as_is, models[last], estimate, crop.margin))
     pretrained = ctx.inputs["pretrained"]
     if json.loads((pretrained / INFO_FILE).read_text()).get("enabled"):
         seg = MaskRCNNSegmenter.load(

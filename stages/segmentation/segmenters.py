@@ -72,9 +72,14 @@ def sample_frames(n: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(SCALE_FRAMES, n)).round().astype(int))
 
 
+def border_pixels(image: np.ndarray) -> np.ndarray:
+    """A frame's outermost pixels (its four edges): the dish around the larva."""
+    return np.r_[image[0], image[-1], image[:, 0], image[:, -1]]
+
+
 def border_level(image: np.ndarray) -> float:
-    """The median gray level of a frame's outermost pixels: the dish around the larva."""
-    return float(np.median(np.r_[image[0], image[-1], image[:, 0], image[:, -1]]))
+    """The median gray level of a frame's outermost pixels."""
+    return float(np.median(border_pixels(image)))
 
 
 def scaled_input(image: np.ndarray, factor: float, input_size: int, fill: float):
