@@ -41,6 +41,72 @@ def contour_orientation(kp: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
 
+#: Three or more clicked points within this share of the outline's length lie on one spot: a
+#: point clicked several times, or points a tool dropped at one place. Two close points are not
+#: enough: on a tightly bent larva the inner edge's points come within 0.3 % of the outline in
+#: the simulator's truth. No frame of the 40 real DLPose frames, 6000 simulated truths or their
+#: simulated annotations has three within it (note of issue 33).
+CLUSTER_SHARE = 0.005
+#: A piece of the outline (two neighbouring keypoints) this many times longer than the same
+#: piece of the other files' larvae, at this file's scale: a point dropped far off the body.
+#: The real frames' pieces lie within 1.21x of the others', the simulator's truth within 1.76x,
+#: its simulated annotations (click noise and misplaced points) within 3.83x.
+PIECE_FACTOR = 4.0
+#: The files with all 22 points that the pieces' typical lengths are taken from, at the least.
+PIECE_REFERENCE_FILES = 5
+
+
+def outline_pieces(kp: np.ndarray) -> np.ndarray:
+    """(..., 22) lengths of the outline's pieces, keypoint i to i + 1 (21 to 0), NaN where a
+    point is hidden."""
+    return np.linalg.norm(np.roll(kp, -1, axis=-2) - kp, axis=-1)
+
+
+def clustered_points(kp: np.ndarray) -> list[int]:
+    """The clicked keypoints on one spot: the largest group of 3 or more within CLUSTER_SHARE
+    of the outline through the clicked points of one of them; [] when there is none."""
+    clicked = np.flatnonzero(np.isfinite(kp).all(axis=1))
+    if len(clicked) < 3:
+        return []
+    points = kp[clicked].astype(np.float64)
+    outline = float(np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1).sum())
+    near = np.linalg.norm(points[:, None] - points[None], axis=-1) <= CLUSTER_SHARE * outline
+    centre = int(np.argmax(near.sum(axis=1)))
+    group = clicked[near[centre]]
+    return [int(i) for i in group] if len(group) >= 3 else []
+
+
+def outline_crossing(kp: np.ndarray) -> tuple[tuple[int, int], tuple[int, int]] | None:
+    """Two pieces of the outline through the clicked points (in skeleton order) that cross
+    each other, as ((a, b), (c, d)) keypoint indices, or None: a larva's outline never crosses
+    itself, so a crossing is a point clicked on the wrong side or at the wrong place."""
+    clicked = np.flatnonzero(np.isfinite(kp).all(axis=1))
+    n = len(clicked)
+    if n < 4:
+        return None
+    start = kp[clicked].astype(np.float64)
+    end = np.roll(start, -1, axis=0)
+
+    def side(a, b, c):  # sign of the turn a -> b -> c, for every pair of pieces at once
+        return np.sign(
+            (b[:, None, 0] - a[:, None, 0]) * (c[None, :, 1] - a[:, None, 1])
+            - (b[:, None, 1] - a[:, None, 1]) * (c[None, :, 0] - a[:, None, 0])
+        )
+
+    separates = side(start, end, start) * side(start, end, end) < 0  # [i, j]: i splits j's ends
+    apart = np.abs(np.arange(n)[:, None] - np.arange(n)[None])
+    neighbours = (apart <= 1) | (apart == n - 1)  # they share a point: touching, not crossing
+    proper = separates & separates.T & ~neighbours
+    pairs = np.argwhere(np.triu(proper))
+    if not len(pairs):
+        return None
+    i, j = pairs[0]
+    return (
+        (int(clicked[i]), int(clicked[(i + 1) % n])),
+        (int(clicked[j]), int(clicked[(j + 1) % n])),
+    )
+
+
 def check_annotation(
     path: Path, frame: rounds.RoundFrame, folder: Path
 ) -> tuple[np.ndarray, np.ndarray | None, bool]:
@@ -75,6 +141,23 @@ def check_annotation(
             path,
             f"point {KEYPOINT_NAMES[i]!r} at ({kp[i, 0]:.1f}, {kp[i, 1]:.1f}) lies outside "
             f"the {frame.width} x {frame.height} image",
+        )
+    group = clustered_points(kp)
+    if group:
+        names = ", ".join(repr(KEYPOINT_NAMES[i]) for i in group)
+        x, y = kp[group[0]]
+        raise InputError(
+            path,
+            f"{len(group)} points lie on one spot near ({x:.1f}, {y:.1f}): {names}; each "
+            "keypoint is its own place on the body edge: move them, or delete those not seen",
+        )
+    crossing = outline_crossing(kp)
+    if crossing is not None:
+        (a, b), (c, d) = ((KEYPOINT_NAMES[i] for i in piece) for piece in crossing)
+        raise InputError(
+            path,
+            f"the outline crosses itself: {a}-{b} crosses {c}-{d}; a point is on the wrong "
+            "side or out of order (annotations/README.md)",
         )
     if contour_orientation(kp) < 0:
         raise InputError(
@@ -119,6 +202,9 @@ def import_rounds(
     now = time.strftime("%Y-%m-%dT%H:%M:%S")
     kept: dict[str, dict[int, int]] = {}
     rows, reports = [], []
+    exported: list[RoundReport] = []  # the rounds dlpose wrote (with a readable round.json)
+    # the files that passed their own checks, before the check against each other
+    candidates: list[tuple[RoundReport, Path, np.ndarray, dict]] = []
     for number, folder in rounds.round_folders(root):
         try:
             round_ = rounds.read_round(folder)
@@ -179,14 +265,55 @@ def import_rounds(
                 "imported_at": first_seen.get((relative, sha), now),
                 "superseded": 0,
             }
+            candidates.append((report, path, kp, row))
+        reports.append(report)
+        exported.append(report)
+    reference = piece_reference(np.array([kp for _, _, kp, _ in candidates]))
+    for report, path, kp, row in candidates:
+        problem = long_piece(kp, reference)
+        if problem:
+            report.reject(path, problem)
+        else:
             rows.append(row)
             report.imported += 1
+    for report in exported:
         report.state = (
             "not started" if report.saved == 0 else ("in progress" if report.pending else "done")
         )
-        reports.append(report)
     table = pd.DataFrame(rows) if rows else label_table.empty()
     return label_table.mark_superseded(table), reports
+
+
+def piece_reference(poses: np.ndarray) -> np.ndarray | None:
+    """(22,) each outline piece's typical share of the outline: the median over the files
+    with all 22 points; None when fewer than PIECE_REFERENCE_FILES have them all."""
+    if not len(poses):
+        return None
+    complete = poses[np.isfinite(poses).all(axis=(1, 2))]
+    if len(complete) < PIECE_REFERENCE_FILES:
+        return None
+    pieces = outline_pieces(complete.astype(np.float64))
+    return np.median(pieces / pieces.sum(axis=1, keepdims=True), axis=0)
+
+
+def long_piece(kp: np.ndarray, reference: np.ndarray | None) -> str:
+    """Why a pose has an outline piece no larva has (PIECE_FACTOR times the reference's at
+    the pose's own scale), or "" when it has none or there is no reference."""
+    if reference is None:
+        return ""
+    ratio = outline_pieces(kp.astype(np.float64)) / reference
+    if np.isfinite(ratio).sum() < 3:
+        return ""
+    ratio /= np.nanmedian(ratio)
+    worst = int(np.nanargmax(ratio))
+    if ratio[worst] <= PIECE_FACTOR:
+        return ""
+    a, b = KEYPOINT_NAMES[worst], KEYPOINT_NAMES[(worst + 1) % len(KEYPOINT_NAMES)]
+    return (
+        f"the outline from {a!r} to {b!r} is {ratio[worst]:.1f}x as long as the other files' "
+        f"larvae have it (at this larva's size; more than {PIECE_FACTOR:g}x is no larva): one "
+        "of the two points is far off the body edge"
+    )
 
 
 def _kept_frames(frames_root: Path, video: str) -> dict[int, int]:

@@ -33,10 +33,15 @@ ROOT = Path(__file__).resolve().parents[2]
 @pytest.fixture
 def round0(tmp_path):
     """A frames artifact of one video (4 kept frames) and round_00 exporting 3 of them."""
+    return make_round(tmp_path, kept=4)
+
+
+def make_round(tmp_path, kept: int):
+    """A frames artifact of one video (`kept` frames) and round_00 exporting all but the first."""
     frames = tmp_path / "frames" / "vid"
     frames.mkdir(parents=True)
     rows = []
-    for k in range(4):
+    for k in range(kept):
         image = np.full((H, W), 10 * k, np.uint8)
         cv2.imwrite(str(frames / f"{k:06d}.png"), image)
         rows.append((k, 100 * k, k, k, f"{k:06d}.png"))
@@ -44,7 +49,8 @@ def round0(tmp_path):
         frames / "frames.csv", index=False
     )
     exports = [
-        rounds.ExportFrame("vid", 100 * k, k, frames / f"{k:06d}.png", "test") for k in (1, 2, 3)
+        rounds.ExportFrame("vid", 100 * k, k, frames / f"{k:06d}.png", "test")
+        for k in range(1, kept)
     ]
     root = tmp_path / "annotations"
     round_ = rounds.export_round(root, 0, exports, "sample", None, lambda p: (W, H))
@@ -182,6 +188,53 @@ def test_a_bad_file_is_named_with_its_problem_and_the_rest_imported(round0, dama
     assert message in found[0]["problem"]
     assert len(table) == 1 and reports[0].imported == 1 and reports[0].rejected == 1
     assert np.isfinite(label_table.keypoints(table)).all()  # the good file, whole
+
+
+def _degenerate(kp: np.ndarray, damage: str) -> np.ndarray:
+    out = kp.copy()
+    if damage == "cluster":  # 12 of the 22 points dropped on one pixel
+        out[3:15] = [40.0, 30.0]
+    elif damage == "crossing":  # side_a_05 clicked on the other side, below side_b_05
+        out[5] = kp[17] + [0.0, 3.0]
+    elif damage == "far":  # the head dropped 28 px off the body
+        out[11] = kp[11] + [0.0, 28.0]
+    return out
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        ("cluster", "12 points lie on one spot near (40.0, 30.0): 'side_a_03', 'side_a_04'"),
+        ("crossing", "the outline crosses itself: side_a_04-side_a_05 crosses side_b_05-side_b_04"),
+        ("far", "the outline from 'side_a_10' to 'head' is 4.4x as long as the other files'"),
+    ],
+)
+def test_a_pose_no_larva_has_is_named_and_the_others_imported(tmp_path, damage, message):
+    # Seven files: the outline's pieces are judged against the others' (five at the least).
+    root, frames_root, round_ = make_round(tmp_path, kept=8)
+    kp = pose()
+    paths = [save(round_, i, kp + 0.3 * i) for i in range(7)]
+    save(round_, 3, _degenerate(kp, damage))
+    table, reports = import_rounds(root, frames_root, None)
+    assert [p["file"] for p in reports[0].problems] == [f"round_00/{paths[3].name}"]
+    assert message in reports[0].problems[0]["problem"]
+    assert len(table) == 6 and reports[0].rejected == 1 and reports[0].state == "done"
+
+
+def test_the_outline_check_needs_five_complete_files_and_skips_hidden_points(tmp_path):
+    root, frames_root, round_ = make_round(tmp_path, kept=7)
+    kp = pose()
+    for i in range(3):
+        save(round_, i, kp)
+    save(round_, 3, _degenerate(kp, "far"))
+    assert problems(root, frames_root) == []  # 4 complete files: too few to say what a larva is
+    save(round_, 3, kp)
+    save(round_, 4, kp)
+    hidden = kp.copy()
+    hidden[3:6] = np.nan  # the outline's long gap over hidden points is no long piece
+    save(round_, 5, hidden)
+    table, reports = import_rounds(root, frames_root, None)
+    assert reports[0].problems == [] and len(table) == 6
 
 
 def test_a_fixed_file_imports(round0):
