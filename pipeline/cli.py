@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import hashlib
 import json
 import logging
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 import yaml
@@ -18,7 +21,7 @@ from pipeline.config import Config, load_config
 from pipeline.dask_executor import GPU, SCHEDULER_ENV, DaskExecutor, local_cluster
 from pipeline.errors import ConfigError, DlposeError
 from pipeline.runner import DISK_FULL, LocalExecutor, Runner
-from pipeline.workdir import Workdir
+from pipeline.workdir import Workdir, holding
 
 log = logging.getLogger("dlpose")
 
@@ -345,9 +348,10 @@ def run_pipeline(
     workdir.open()
     if workdir.settings() is None or args.reconfigure:
         workdir.record_settings(_settings_of(*folder_settings(args)))
-    for name in reg.sources:  # a source folder nobody has filled yet is an empty one
-        config.inputs[name].mkdir(parents=True, exist_ok=True)
+    sources = contextlib.ExitStack()
     try:
+        for name in reg.sources:  # a source folder nobody has filled yet is an empty one
+            sources.enter_context(holding(config.inputs[name], f"the run of {workdir.root}"))
         for leftover in workdir.remove_leftovers():
             log.info("removed the partial output of an interrupted run: %s", leftover)
         executor.start(runner, plan)  # checks the cluster (if any) and sets the device
@@ -357,6 +361,7 @@ def run_pipeline(
     finally:
         executor.close()
         workdir.close()
+        sources.close()
     for name, why in runner.waiting.items():
         print(f"waiting for you: {name}: {why}")
     if skipped and not targets and not until:
@@ -375,6 +380,9 @@ def main(argv: list[str] | None = None) -> int:
     # makes two-thread training no faster than one thread (`make bench`:
     # threads.passive_slowdown). Where another busy process shares the cores, two threads lose
     # to one whatever the policy: DLPOSE_TORCH_THREADS=1 there (pipeline/device.py).
+    # SIGTERM ends a run as Ctrl-C does (signal handlers belong to the main thread only)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _stopped) if main_thread else None
     try:
         reg = registry.load()
         parser = build_parser(reg)
@@ -384,8 +392,11 @@ def main(argv: list[str] | None = None) -> int:
     except DlposeError as exc:
         print(f"dlpose: error: {exc}", file=sys.stderr)
         return 2
+    except Stopped:
+        print(f"dlpose: stopped by SIGTERM; {_KEPT}", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
-        print("dlpose: interrupted; rerun to resume", file=sys.stderr)
+        print(f"dlpose: interrupted; {_KEPT}", file=sys.stderr)
         return 130
     except OSError as exc:
         if exc.errno not in DISK_FULL:
@@ -397,6 +408,21 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
+_KEPT = "what was finished is kept: run the same command again to resume"
+
+
+class Stopped(KeyboardInterrupt):
+    """SIGTERM (a batch system's time limit, `kill`): ends a run the way Ctrl-C does, its
+    running jobs cancelled and nothing partial kept."""
+
+
+def _stopped(signum, frame):
+    raise Stopped
 
 
 if __name__ == "__main__":

@@ -362,14 +362,9 @@ def local_cluster(
     workers: int, threads: int, host: str, port: int, resources: dict[str, float]
 ) -> int:
     """Start a LocalCluster, print its address, and keep it until Ctrl-C (or SIGTERM, as a
-    batch system's time limit sends)."""
-    import signal
+    batch system's time limit sends: pipeline.cli raises it as a KeyboardInterrupt)."""
     import time
 
-    def stop(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, stop)
     cluster = new_local_cluster(
         workers, threads, host=host, scheduler_port=port, resources=resources or None
     )

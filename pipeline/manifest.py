@@ -1,8 +1,10 @@
 """The manifest each output folder carries: why it exists and how it was made.
 
 The `key` decides whether the folder is up to date: the stage's params, the content hash of
-every input it read, the hash of its code and the seed. The rest (timings, versions, metrics,
-warnings) is for people and for metrics.json.
+every input it read, the hash of its code and the seed. `files` records what the folder held
+(each file's sha256), so that an output changed after it was made (truncated, cut short,
+deleted) makes its stage stale. The rest (timings, versions, metrics, warnings) is for people
+and for metrics.json.
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ from typing import Any
 
 from pipeline.stage import Stage
 from pipeline.workdir import MANIFEST, write_json_atomic
+
+#: The manifest's record of the folder's files when it was made (relative path -> sha256).
+FILES = "files"
 
 
 def read(folder: Path) -> dict[str, Any] | None:

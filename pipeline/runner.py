@@ -21,6 +21,7 @@ import os
 import random
 import shutil
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -36,7 +37,7 @@ from pipeline.dag import Graph
 from pipeline.device import capped_threads, resolve_device
 from pipeline.errors import DlposeError, GraphError, Waiting
 from pipeline.stage import ITEMS_FILE, Context, Stage
-from pipeline.workdir import Workdir, promote, temp_for, write_json_atomic
+from pipeline.workdir import Workdir, file_digests, promote, temp_for, write_json_atomic
 
 log = logging.getLogger("dlpose")
 
@@ -61,6 +62,9 @@ class Job:
     #: (file, token): promote the outputs only while the file holds the token. A Dask run
     #: removes its file when it is cancelled, so tasks still running then discard their work.
     guard: tuple[str, str] | None = None
+    #: the driver's process id, for a job in one of its local worker processes: the outputs
+    #: are promoted only while the driver lives (a driver killed by SIGKILL promotes nothing)
+    driver: int | None = None
 
     @property
     def label(self) -> str:
@@ -129,9 +133,11 @@ def execute(job: Job) -> Result:
             "versions": manifest.versions(),
         }
         for tmp in temps.values():
-            manifest.write(tmp, record)
+            manifest.write(tmp, {**record, manifest.FILES: file_digests(tmp)})
         if job.guard is not None and not _guard_holds(*job.guard):
             raise DlposeError("cancelled: the run that submitted it has ended; output discarded")
+        if job.driver is not None and os.getppid() != job.driver:
+            raise DlposeError("cancelled: the run that started it has ended; output discarded")
         for name, tmp in temps.items():
             promote(tmp, job.finals[name])
         return Result(job.label, True, seconds, metrics=ctx.metrics, warnings=ctx.warnings)
@@ -210,10 +216,22 @@ class LocalExecutor:
             self._pool = ProcessPoolExecutor(
                 max_workers=self.jobs,
                 mp_context=multiprocessing.get_context("spawn"),
-                initializer=_worker_logging,
-                initargs=(level,),
+                initializer=_worker_start,
+                initargs=(level, os.getpid()),
             )
         return self._pool
+
+    def _stop_workers(self) -> None:
+        """End the workers now, their jobs unfinished (Ctrl-C, SIGTERM): shutdown() alone
+        would wait for every running job to finish and promote its outputs."""
+        if self._pool is None:
+            return
+        # concurrent.futures has no public way to end a running task; its processes are
+        # this map (CPython 3.8+), and a terminated worker only breaks this pool
+        for process in list(getattr(self._pool, "_processes", {}).values()):
+            process.terminate()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = None
 
     def run(self, jobs: list[Job], report: Callable[[Result], None]) -> list[Result]:
         if self.jobs == 1 or len(jobs) == 1:
@@ -224,21 +242,42 @@ class LocalExecutor:
             return results
         pool = self._workers()
         results = []
-        futures = {pool.submit(execute, job): job for job in jobs}
-        for future in as_completed(futures):
-            try:
-                results.append(future.result())
-            except Exception as exc:  # a worker that died (BrokenProcessPool) or pickling
-                results.append(Result(futures[future].label, False, error=repr(exc)))
-            report(results[-1])
+        here = os.getpid()
+        futures = {pool.submit(execute, dataclasses.replace(job, driver=here)): job for job in jobs}
+        try:
+            for future in as_completed(futures):
+                try:
+                    results.append(future.result())
+                except BrokenProcessPool:
+                    results.append(Result(futures[future].label, False, error=_DIED))
+                except Exception as exc:  # pickling, say
+                    results.append(Result(futures[future].label, False, error=repr(exc)))
+                report(results[-1])
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM (pipeline.cli): nothing more promotes
+            self._stop_workers()
+            raise
         if any(isinstance(f.exception(), BrokenProcessPool) for f in futures):
             self.close()  # a dead worker breaks the pool: the next stage starts a new one
         order = {job.label: i for i, job in enumerate(jobs)}
         return sorted(results, key=lambda r: order[r.label])
 
 
-def _worker_logging(level: int) -> None:
+_DIED = "its worker process died (killed, or out of memory); nothing of it was kept: run again"
+
+
+def _worker_start(level: int, driver: int) -> None:
+    """A local worker's setup: the driver's logging, and an end when the driver ends."""
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    threading.Thread(target=_end_with, args=(driver,), daemon=True).start()
+
+
+def _end_with(driver: int) -> None:
+    """Exit this worker once the driver is gone (killed with SIGKILL, say: nothing could tell
+    its workers). Its running job's temporary output stays, never taken as done, and the next
+    run removes it (Workdir.remove_leftovers)."""
+    while os.getppid() == driver:
+        time.sleep(0.2)
+    os._exit(1)
 
 
 @dataclass
@@ -358,12 +397,19 @@ class Runner:
         key = self.key(stage, item)
         if key is None:
             return State("waits", "inputs not made yet"), None
-        stored = [manifest.read(path) for path in self.finals(stage, item).values()]
-        if any(m is None for m in stored):
+        finals = self.finals(stage, item)
+        stored = {name: manifest.read(path) for name, path in finals.items()}
+        if any(m is None for m in stored.values()):
             return State("never run"), key
-        for m in stored:
+        for m in stored.values():
             if m.get("key") != key:
                 return State("stale", "; ".join(manifest.diff_keys(m.get("key", {}), key))), key
+        for name, m in stored.items():
+            # an output changed since it was made (a truncated frame, a checkpoint cut short,
+            # a file deleted): made again, as DVC does with a modified output
+            changed = self.workdir.changed_file(finals[name], m.get(manifest.FILES) or {})
+            if m.get(manifest.FILES) is not None and changed:
+                return State("stale", f"its output changed since it was made: {changed}"), key
         return State("up to date"), key
 
     def stage_states(self, stage: Stage) -> dict[str | None, tuple[State, dict | None]]:

@@ -14,6 +14,7 @@ Layout:
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import json
@@ -147,12 +148,23 @@ class Workdir:
         hit = cache.get(key)
         if hit and hit[0] == st.st_size and hit[1] == st.st_mtime_ns:
             return hit[2]
-        digest = hashlib.sha256()
-        with open(path, "rb") as fh:
-            while block := fh.read(_CHUNK):
-                digest.update(block)
-        cache[key] = [st.st_size, st.st_mtime_ns, digest.hexdigest()]
-        return digest.hexdigest()
+        digest = sha256_of(path)
+        cache[key] = [st.st_size, st.st_mtime_ns, digest]
+        return digest
+
+    def changed_file(self, folder: Path, recorded: dict[str, str]) -> str | None:
+        """The first file of `folder` that differs from `recorded` (relative path -> sha256,
+        as `file_digests` gave them when it was made), with how: "x.png changed", "x.png is
+        missing", "x.png was added"; None when none does."""
+        present = {f.relative_to(folder).as_posix(): f for f in iter_files(folder)}
+        for name in sorted(recorded.keys() | present.keys()):
+            if name not in present:
+                return f"{name} is missing"
+            if name not in recorded:
+                return f"{name} was added"
+            if self.file_hash(present[name]) != recorded[name]:
+                return f"{name} changed"
+        return None
 
     def content_hash(self, path: Path) -> str | None:
         """Hash of a file or of a folder's files (names starting with '.' are the engine's and
@@ -173,6 +185,67 @@ class Workdir:
             digest.update(file.relative_to(folder).as_posix().encode() + b"\0")
             digest.update(self.file_hash(file).encode())
         return digest.hexdigest()
+
+
+def sha256_of(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(_CHUNK):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def file_digests(folder: Path) -> dict[str, str]:
+    """relative path -> sha256 of every file below `folder` (the engine's '.' files left out):
+    what an output folder held when it was made, to tell later whether it still does."""
+    return {f.relative_to(folder).as_posix(): sha256_of(f) for f in sorted(iter_files(folder))}
+
+
+#: folder -> (open lock file, how many holders in this process): holding() is re-entrant
+_HELD: dict[Path, list] = {}
+SOURCE_LOCK = ".dlpose-lock"
+
+
+@contextlib.contextmanager
+def holding(folder: Path, holder: str):
+    """Hold a source folder that commands write into (a lab's annotations folder, which work
+    folders may share): a second command holding it stops with one line naming who has it,
+    instead of two exports racing for one round. Re-entrant within a process (`refine`
+    holds it across its passes, each of which runs the pipeline)."""
+    key = Path(folder).resolve()
+    if key in _HELD:
+        _HELD[key][1] += 1
+    else:
+        lock_path = key / SOURCE_LOCK
+        try:
+            key.mkdir(parents=True, exist_ok=True)
+            handle = open(lock_path, "a+")  # noqa: SIM115 (held until the last holder ends)
+        except OSError as exc:
+            raise DlposeError(f"cannot use {folder}: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            other = handle.read().strip() or "another dlpose command"
+            handle.close()
+            raise DlposeError(
+                f"{folder} is in use by {other}: one command at a time writes into it; run "
+                "again when that one has ended"
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"{holder} (process {os.getpid()})\n")
+        handle.flush()
+        _HELD[key] = [handle, 1]
+    try:
+        yield
+    finally:
+        _HELD[key][1] -= 1
+        if not _HELD[key][1]:
+            handle = _HELD.pop(key)[0]
+            with contextlib.suppress(OSError):
+                handle.truncate(0)
+            handle.close()
 
 
 def iter_files(folder: Path):

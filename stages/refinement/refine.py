@@ -22,6 +22,7 @@ from pathlib import Path
 from pipeline import cli, dag, registry
 from pipeline.command import Command
 from pipeline.errors import DlposeError
+from pipeline.workdir import holding
 from stages.formats import rounds
 from stages.formats.labels import rejected_lines
 from stages.formats.rounds import status_lines
@@ -62,9 +63,15 @@ def _refine(args: argparse.Namespace) -> int:
 
 def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
     """`dlpose refine`: its exit code, the jobs its passes ran, and those they found up to
-    date."""
+    date. It holds the annotations folder from its first pass to its last (the simulated
+    annotator writes there between passes): a second refine on the same folder stops."""
     reg = registry.load()
     config = cli.resolve_config(args, reg)
+    with holding(config.inputs["annotations"], f"dlpose refine of {args.workdir}"):
+        return _refine_passes(args, reg, config)
+
+
+def _refine_passes(args, reg, config) -> tuple[int, list[str], list[str]]:
     graph = dag.build_graph(reg.stages, bound=config.inputs)
     targets = [t for t in PASS_TARGETS if t in graph.stages and t not in graph.unavailable]
     root = config.inputs["annotations"]

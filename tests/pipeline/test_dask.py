@@ -70,19 +70,18 @@ def test_the_same_outputs_as_the_local_executor_with_one_line_per_item_and_its_w
 def test_a_failing_video_is_named_and_the_others_are_kept(
     tmp_path, toy_registry, dask_scheduler, capsys
 ):
-    assert main(["run", "--workdir", str(tmp_path), "make-items", "-q"]) == 0
+    word = ("--set", "make-items.word=v1")
+    assert main(["run", "--workdir", str(tmp_path), "make-items", "-q", *word]) == 0
     value = tmp_path / "numbers" / "v1" / "value.txt"
-    value.write_text("two")
-    assert dask_run(tmp_path, dask_scheduler) == 1
+    assert dask_run(tmp_path, dask_scheduler, *word) == 1
     out = capsys.readouterr().out
     assert f": {value}: expected a number, got 'two'" in out
     assert "x square[v1]: failed on tcp://127.0.0.1:" in out and "Traceback" not in out
     assert (tmp_path / "squares" / "v0" / "value.txt").read_text() == "1"
     assert (tmp_path / "squares" / "v2" / "value.txt").read_text() == "9"
     assert not (tmp_path / "squares" / "v1").exists()
-    value.write_text("2")
     assert dask_run(tmp_path, dask_scheduler) == 0
-    assert ran(capsys) == ["square[v1]", "total"]
+    assert ran(capsys) == ["make-items", "square[v1]", "total"]
 
 
 def test_a_worker_killed_mid_task_leaves_no_output_taken_as_done(
@@ -122,7 +121,14 @@ def test_a_worker_killed_mid_task_leaves_no_output_taken_as_done(
     assert not list(work.rglob(".tmp-*"))
 
 
-def test_ctrl_c_cancels_the_submitted_tasks(tmp_path, dask_scheduler):
+@pytest.mark.parametrize(
+    ("sig", "code", "line"),
+    [
+        (signal.SIGINT, 130, "dlpose: interrupted; what was finished is kept"),
+        (signal.SIGTERM, 128 + signal.SIGTERM, "dlpose: stopped by SIGTERM; what was finished"),
+    ],
+)
+def test_ctrl_c_and_sigterm_cancel_the_submitted_tasks(tmp_path, dask_scheduler, sig, code, line):
     from dask.distributed import Client
 
     marker, work = tmp_path / "marker", tmp_path / "work"
@@ -148,10 +154,10 @@ def test_ctrl_c_cancels_the_submitted_tasks(tmp_path, dask_scheduler):
     while not marker.exists():
         assert driver.poll() is None and time.time() < deadline, "no task started"
         time.sleep(0.05)
-    driver.send_signal(signal.SIGINT)
+    driver.send_signal(sig)
     out, _ = driver.communicate(timeout=60)
-    assert driver.returncode == 130, out
-    assert "dlpose: interrupted; rerun to resume" in out
+    assert driver.returncode == code, out
+    assert line in out and "Traceback" not in out
     with Client(dask_scheduler, set_as_default=False) as client:
         # a loaded machine (make test under CPU load, issue 34) took over 30 s to bring the
         # second worker back: wait as long as such a machine needs, not as long as a quiet one

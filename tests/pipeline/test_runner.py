@@ -65,12 +65,40 @@ def test_param_change_reruns_that_stage_and_downstream(tmp_path, toy_registry, c
 
 
 def test_input_byte_change_reruns_only_that_video(tmp_path, toy_registry, capsys):
-    run(tmp_path)
+    external = tmp_path / "lab_numbers"  # a source: its bytes are the user's to change
+    for item, value in (("v0", "1"), ("v1", "2"), ("v2", "3")):
+        (external / item).mkdir(parents=True)
+        (external / item / "value.txt").write_text(value)
+    work, bound = tmp_path / "work", f"inputs.numbers={external}"
+    run(work, "--set", bound)
     capsys.readouterr()
-    (tmp_path / "numbers" / "v1" / "value.txt").write_text("5")
-    assert run(tmp_path) == 0
+    (external / "v1" / "value.txt").write_text("5")
+    assert run(work, "--set", bound) == 0
     assert ran(capsys) == ["square[v1]", "total"]
-    assert (tmp_path / "total" / "total.txt").read_text() == "35"
+    assert (work / "total" / "total.txt").read_text() == "35"
+
+
+def test_an_output_changed_since_it_was_made_is_made_again(tmp_path, toy_registry, capsys):
+    """A truncated, edited or deleted output file (a frame cut short, a checkpoint cut in
+    half) makes its stage stale, saying which file, and the rerun restores it."""
+    assert run(tmp_path) == 0
+    clean = tree(tmp_path)
+    value = tmp_path / "squares" / "v1" / "value.txt"
+    for damage in ("cut", "delete", "add"):
+        capsys.readouterr()
+        if damage == "cut":
+            value.write_text(value.read_text()[:0])
+        elif damage == "delete":
+            value.unlink()
+        else:
+            (value.parent / "stray.txt").write_text("x")
+        main(["status", "--workdir", str(tmp_path)])
+        how = {"cut": "changed", "delete": "is missing", "add": "was added"}[damage]
+        name = "stray.txt" if damage == "add" else "value.txt"
+        assert f"v1 (its output changed since it was made: {name} {how})" in capsys.readouterr().out
+        assert run(tmp_path) == 0
+        assert ran(capsys) == ["square[v1]"]  # the same bytes again: total is up to date
+        assert tree(tmp_path) == clean
 
 
 def test_code_change_reruns_the_stage(tmp_path, monkeypatch, capsys):
@@ -109,10 +137,9 @@ def test_jobs_2_gives_the_same_outputs_as_jobs_1(tmp_path, toy_registry):
 
 
 def test_failing_video_keeps_the_others_and_names_the_failure(tmp_path, toy_registry, capsys):
-    assert run(tmp_path, "make-items") == 0
+    assert run(tmp_path, "make-items", "--set", "make-items.word=v1") == 0
     value = tmp_path / "numbers" / "v1" / "value.txt"
-    value.write_text("two")
-    assert run(tmp_path, "--jobs", "2") == 1
+    assert run(tmp_path, "--jobs", "2", "--set", "make-items.word=v1") == 1
     out = capsys.readouterr().out
     assert f"x square[v1]: failed: {value}: expected a number, got 'two'" in out
     assert "Traceback" not in out
@@ -121,9 +148,8 @@ def test_failing_video_keeps_the_others_and_names_the_failure(tmp_path, toy_regi
     assert (tmp_path / "squares" / "v2" / "value.txt").read_text() == "9"
     assert not (tmp_path / "squares" / "v1").exists()
     # Fixed, only the failed video and the downstream stage run.
-    value.write_text("2")
     assert run(tmp_path) == 0
-    assert ran(capsys) == ["square[v1]", "total"]
+    assert ran(capsys) == ["make-items", "square[v1]", "total"]
 
 
 def test_a_full_disk_mid_stage_fails_it_names_the_folder_and_leaves_nothing_done(
@@ -506,14 +532,17 @@ def small_disk(tmp_path):
         subprocess.run(["umount", str(folder)], check=True)
 
 
-@pytest.mark.parametrize("kib", range(12, 68, 4))
+@pytest.mark.parametrize(
+    ("kib", "jobs"), [*((kib, 1) for kib in range(12, 68, 4)), *((kib, 2) for kib in (16, 24, 32))]
+)
 def test_a_full_disk_is_one_sentence_and_a_rerun_finishes_the_work(
-    kib, small_disk, toy_registry, capsys, tmp_path
+    kib, jobs, small_disk, toy_registry, capsys, tmp_path
 ):
     # at each size the disk fills at another place: a stage's output, a manifest, metrics.json,
-    # the engine's hash cache (which gave a traceback in the main process before)
+    # the engine's hash cache (which gave a traceback in the main process before); with two
+    # jobs, in the worker processes writing the videos' outputs
     work = small_disk(kib) / "work"
-    code = main(["run", "--workdir", str(work), "-q"])
+    code = main(["run", "--workdir", str(work), "-q", "--jobs", str(jobs)])
     out, err = capsys.readouterr()
     assert code in (1, 2) and "Traceback" not in out + err
     if code == 1:  # a job's write: the job fails, named, and its partial output goes

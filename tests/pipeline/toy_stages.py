@@ -1,7 +1,8 @@
 """Test-only stages for the engine's tests: a tiny DAG with once and per-video stages.
 
 make-items (once) -> numbers/<item>/value.txt ; square (per video) -> squares/<item>/value.txt ;
-total (once) -> total/total.txt. A value file that holds no number makes its video fail;
+total (once) -> total/total.txt. A value file that holds no number (`make-items.word`) makes
+its video fail;
 `sleep_s` makes square slow (`marker` names a file it writes "<item> <pid>" to as it starts);
 `total.wait` makes total wait for a person;
 `total.show_previous` makes it say what it saw of its own earlier output (ctx.previous).
@@ -22,6 +23,7 @@ from pipeline.stage import Context, Stage
 class MakeParams:
     count: int = 3
     start: int = 1
+    word: str = ""  # the item whose value is written as a word: its square fails
 
     def __post_init__(self):
         if self.count < 1:
@@ -45,7 +47,8 @@ def make_items(ctx: Context) -> None:
     items = [f"v{i}" for i in range(ctx.params.count)]
     for offset, item in enumerate(items):
         (ctx.out / item).mkdir()
-        (ctx.out / item / "value.txt").write_text(str(ctx.params.start + offset))
+        value = ctx.params.start + offset
+        (ctx.out / item / "value.txt").write_text("two" if item == ctx.params.word else str(value))
     ctx.set_items(items)
 
 

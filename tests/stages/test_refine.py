@@ -5,6 +5,9 @@ writes the next round pre-filled, or says why it did not."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -162,3 +165,36 @@ def test_export_queue_says_why_no_round_is_written(tmp_path):
     record = json.loads((ctx.out / "next_round.json").read_text())
     assert record["exported"] is False and record["round"] == 2 and "max_rounds" in record["why"]
     assert rounds.read_rounds(tmp_path / "b" / "annotations") == []
+
+
+@pytest.mark.parametrize("command", ["refine", "run"])
+def test_a_second_command_on_one_annotations_folder_stops_naming_the_first(
+    tmp_path, capsys, command
+):
+    """Two work folders sharing a lab's annotations folder: while one refine holds it, a
+    refine or a run of the other stops before any work, one line naming the holder."""
+    folder = tmp_path / "lab_annotations"
+    holder = (
+        "import sys, time; from pathlib import Path; from pipeline.workdir import holding\n"
+        "with holding(Path(sys.argv[1]), 'dlpose refine of work/a'):\n"
+        "    print('held', flush=True); time.sleep(60)"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", holder, str(folder)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        started = time.time()
+        argv = [command, "--workdir", str(tmp_path / "b"), "--preset", "demo"]
+        code = cli.main([*argv, "--set", f"inputs.annotations={folder}"])
+        err = capsys.readouterr().err.strip()
+        assert code == 2 and time.time() - started < 30
+        assert err == (
+            f"dlpose: error: {folder} is in use by dlpose refine of work/a (process {proc.pid}): "
+            "one command at a time writes into it; run again when that one has ended"
+        )
+        assert not (tmp_path / "b" / "videos").exists()  # nothing ran
+    finally:
+        proc.kill()
+        proc.wait()
+    assert [p.name for p in folder.iterdir()] == [".dlpose-lock"]  # nothing else written
