@@ -29,6 +29,7 @@ SIMULATED_FLAG = "simulated"
 #: The label of the optional body outline polygon.
 BODY_LABEL = "body"
 _INDEX = {name: i for i, name in enumerate(KEYPOINT_NAMES)}
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,11 @@ def read_annotation(json_path: str | Path) -> Annotation:
     for key in ("imagePath", "imageWidth", "imageHeight"):
         if key not in raw:
             raise InputError(json_path, f"not a labelme file: no {key!r}")
+    if not isinstance(raw["imagePath"], str):
+        raise InputError(json_path, f"imagePath must be a file name, got {raw['imagePath']!r}")
+    flags = raw.get("flags") or {}
+    if not isinstance(flags, dict):
+        raise InputError(json_path, f"flags must be an object of check boxes, got {flags!r}")
     for key in ("imageWidth", "imageHeight"):
         value = raw[key]
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -122,17 +128,19 @@ def read_annotation(json_path: str | Path) -> Annotation:
         if not isinstance(shape, dict):
             raise InputError(json_path, "not a labelme file: a shape is not an object")
         label = shape.get("label")
+        if not isinstance(label, str):
+            raise InputError(json_path, f"a shape's label must be a name, got {label!r}")
         points = shape.get("points")
         if not isinstance(points, list) or not all(_is_point(p) for p in points):
             raise InputError(json_path, f"label {label!r}: points must be [x, y] numbers")
         for point in points:
             # JSON's NaN, Infinity and 1e999 parse as floats; a point not seen is deleted,
             # never written as a number that is not one
-            if not all(math.isfinite(v) for v in point):
+            if not all(_storable(v) for v in point):
                 raise InputError(
                     json_path,
-                    f"label {label!r}: point {point} is not a finite position (NaN or "
-                    "infinity); delete a point that cannot be seen",
+                    f"label {label!r}: point {point} is not a finite position (NaN, "
+                    "infinity or too large a number); delete a point that cannot be seen",
                 )
         if label == BODY_LABEL:
             if shape.get("shape_type") != "polygon" or len(points) < 3:
@@ -157,7 +165,7 @@ def read_annotation(json_path: str | Path) -> Annotation:
         if np.isfinite(keypoints[index]).all():
             raise InputError(json_path, f"label {label!r} appears twice")
         keypoints[index] = points[0]
-    flags = {str(k): bool(v) for k, v in (raw.get("flags") or {}).items()}
+    flags = {str(k): bool(v) for k, v in flags.items()}
     return Annotation(
         path=json_path,
         image_path=str(raw["imagePath"]),
@@ -169,6 +177,15 @@ def read_annotation(json_path: str | Path) -> Annotation:
         flags=flags,
         polygon=polygon,
     )
+
+
+def _storable(value: float | int) -> bool:
+    """A coordinate that is a finite float32: JSON's NaN and Infinity are not, nor a number
+    past float32's range (1e308 is infinity once stored, 10**400 no float at all)."""
+    try:
+        return math.isfinite(value) and abs(value) <= _FLOAT32_MAX
+    except OverflowError:
+        return False
 
 
 def _is_point(point) -> bool:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import cv2
 import numpy as np
@@ -67,10 +68,12 @@ def _labelme_text(shapes: str, width: object = 9) -> str:
     return '{"shapes": [' + shapes + "], " + size[1:]
 
 
-@pytest.mark.parametrize("x", ["NaN", "Infinity", "-Infinity", "1e999"])
+@pytest.mark.parametrize("x", ["NaN", "Infinity", "-Infinity", "1e999", "1e308", "1" + "0" * 400])
 def test_a_coordinate_that_is_not_a_finite_number_is_refused_by_name(tmp_path, x):
     # JSON's NaN and Infinity (and 1e999, which parses as infinity) are floats to Python: a
-    # hidden point is a deleted point, never a number that is not one
+    # hidden point is a deleted point, never a number that is not one; 1e308 is infinity once
+    # stored as float32, and a 401-digit integer no float at all (found by the importer's fuzz
+    # test: it was imported as x = inf beside a finite y)
     path = tmp_path / "bad.json"
     path.write_text(_labelme_text(f'{{"label": "head", "points": [[{x}, 10.0]]}}'))
     with pytest.raises(InputError, match=r"label 'head': point \[.*\] is not a finite position"):
@@ -133,3 +136,20 @@ def test_annotator_reports_its_slips(tmp_path, image):
             expected[PAIRS[:, 0]], expected[PAIRS[:, 1]] = true[PAIRS[:, 1]], true[PAIRS[:, 0]]
         wrong = np.linalg.norm(got - expected, axis=1) > 1.0
         assert {k for k in np.nonzero(wrong)[0]} == {k for p, k in misplaced if p == path}
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (_labelme_text('{"label": ["head"], "points": [[1, 2]]}'), "label must be a name"),
+        (_labelme_text('{"label": null, "points": [[1, 2]]}'), "a shape's label must be a name"),
+        (_labelme_text("").replace('"x.png"', "null"), "imagePath must be a file name, got None"),
+        (_labelme_text("")[:-1] + ', "flags": [1]}', "flags must be an object of check boxes"),
+    ],
+)
+def test_a_field_of_the_wrong_type_is_refused_by_name(tmp_path, text, message):
+    # found by the importer's fuzz test: each was a TypeError or AttributeError before
+    path = tmp_path / "bad.json"
+    path.write_text(text)
+    with pytest.raises(InputError, match=re.escape(message)):
+        read_annotation(path)
