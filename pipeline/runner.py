@@ -62,6 +62,9 @@ class Job:
     #: (file, token): promote the outputs only while the file holds the token. A Dask run
     #: removes its file when it is cancelled, so tasks still running then discard their work.
     guard: tuple[str, str] | None = None
+    #: whether the stage may see its previous outputs (ctx.previous): not when one of them
+    #: changed since it was made, or a trainer would take a damaged checkpoint up again
+    reuse: bool = True
     #: the driver's process id, for a job in one of its local worker processes: the outputs
     #: are promoted only while the driver lives (a driver killed by SIGKILL promotes nothing)
     driver: int | None = None
@@ -112,7 +115,7 @@ def execute(job: Job) -> Result:
             seed=job.seed,
             item=job.item,
             previous={
-                name: final if manifest.read(final) is not None else None
+                name: final if job.reuse and manifest.read(final) is not None else None
                 for name, final in job.finals.items()
             },
             jobs=job.jobs,
@@ -284,6 +287,7 @@ def _end_with(driver: int) -> None:
 class State:
     status: str  # "up to date", "stale", "never run", "waits", "unavailable"
     reason: str = ""
+    damaged: bool = False  # an output changed since it was made: not to be reused
 
 
 class Runner:
@@ -409,7 +413,8 @@ class Runner:
             # a file deleted): made again, as DVC does with a modified output
             changed = self.workdir.changed_file(finals[name], m.get(manifest.FILES) or {})
             if m.get(manifest.FILES) is not None and changed:
-                return State("stale", f"its output changed since it was made: {changed}"), key
+                why = f"its output changed since it was made: {changed}"
+                return State("stale", why, damaged=True), key
         return State("up to date"), key
 
     def stage_states(self, stage: Stage) -> dict[str | None, tuple[State, dict | None]]:
@@ -491,7 +496,7 @@ class Runner:
                 self.echo(f"x {stage.name}: input missing for {item or 'the stage'}")
                 return "failed"
             if state.status != "up to date" or force:
-                todo.append(self._job(stage, item, key))
+                todo.append(self._job(stage, item, key, reuse=not state.damaged))
             else:
                 self.reused.append(f"{stage.name}[{item}]" if item else stage.name)
         if not todo:
@@ -515,7 +520,7 @@ class Runner:
             self._finish_per_video(stage, list(states))
         return "done"
 
-    def _job(self, stage: Stage, item: str | None, key: dict) -> Job:
+    def _job(self, stage: Stage, item: str | None, key: dict, reuse: bool = True) -> Job:
         # Parallel videos share the cores; a once-scoped stage gets them all.
         parallel = self.jobs if item is not None else 1
         threads = capped_threads((os.cpu_count() or 1) // parallel)
@@ -532,6 +537,7 @@ class Runner:
             threads=threads,
             jobs=self.jobs if item is None else 1,
             show_progress=self.show_progress,
+            reuse=reuse,
         )
 
     def _execute_all(self, jobs: list[Job]) -> list[Result]:

@@ -310,14 +310,15 @@ def test_the_figure_check_holds_the_run_to_every_bar(demo_run, capsys):
     assert lines[-1].startswith("figure check: ") and "FAILED" in lines[-1]
 
 
-def comparable(work) -> dict[str, object]:
+def comparable(work, copied_from: Path | None = None) -> dict[str, object]:
     """Every result file of a run, with what must differ between two runs taken out: the work
     folder's own path (sources.csv names the videos' paths), the wall-clock timings the
     stages and the demo record (simulate.fps, the training history's seconds, demo.wall_s,
     demo.jobs_run: a resumed run's counts what it ran) and the times of day they
     write into text files (a round's `created`, say). A SLEAP file is compared by what it holds:
     sleap-io keeps a left/right symmetry as a set of two nodes, so the order it writes a pair in
-    varies run to run."""
+    varies run to run. `copied_from`: the folder `work` was copied from, whose path the
+    copied files hold."""
     import csv
     import io
     import re
@@ -339,6 +340,8 @@ def comparable(work) -> dict[str, object]:
             out[rel.as_posix()] = slp_content(path)
             continue
         data = path.read_bytes().replace(str(work).encode(), b"<work>")
+        if copied_from is not None:
+            data = data.replace(str(copied_from).encode(), b"<work>")
         if path.suffix in (".json", ".csv", ".md", ".txt", ".yaml"):
             data = re.sub(rb"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d", b"<time>", data)
         if rel.as_posix() == "metrics.json":
@@ -435,6 +438,37 @@ def test_killed_three_times_mid_stage_the_demo_completes_with_the_same_results(d
     assert 0 < figures["demo.jobs_run"] < full["demo.jobs_run"]
     # and it is no full run: the simulation it was given, and the killed runs' jobs, reused
     assert "demo.wall_s" not in figures and figures["demo.jobs_reused"] > 0
+
+
+def test_a_frame_and_a_checkpoint_cut_short_are_named_and_made_again(demo_run, tmp_path, capsys):
+    """Files damaged on disk after they were made: their stages say which file changed and
+    run again, and the outputs are the uninterrupted run's."""
+    code, config, reference = demo_run
+    assert code == 0
+    work = tmp_path / "work"
+    shutil.copytree(reference, work, symlinks=True)
+    frame = sorted((work / "frames" / "larva_00").glob("*.png"))[3]
+    checkpoint = work / "keypoint_model" / "checkpoint.pt"
+    for damaged in (frame, checkpoint):
+        damaged.write_bytes(damaged.read_bytes()[: damaged.stat().st_size // 2])
+    capsys.readouterr()
+    assert main(["status", "--config", str(config), "--workdir", str(work)]) == 0
+    out = capsys.readouterr().out
+    assert f"larva_00 (its output changed since it was made: {frame.name} changed)" in out
+    assert demo(config, work) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert (
+        "> train-keypoints: running (its output changed since it was made: checkpoint.pt "
+        "changed)" in lines
+    )
+    ran = {line[2:].split(":")[0] for line in lines if line.startswith("> ")}
+    assert {"downsample[larva_00]", "train-keypoints"} <= ran
+    # the frame made again has its bytes: nothing downstream of it runs again; a checkpoint
+    # saved again differs in bytes (torch.save's serialization id), so the stages reading it
+    # run again, and give what they gave
+    assert not ran & {"clips[larva_00]", "segment[larva_00]", "crop[larva_00]"}
+    done, uninterrupted = comparable(work, copied_from=reference), comparable(reference)
+    assert [name for name in done if done[name] != uninterrupted[name]] == []
 
 
 def test_one_param_changed_reruns_exactly_the_stages_downstream_of_it(demo_run, tmp_path, capsys):

@@ -276,7 +276,7 @@ def train_rounds(
     rounds_info = {k: v for k, v in info.get("rounds", {}).items() if int(k) <= kept}
     history: list[dict] = []
     if done and (previous / HISTORY).is_file():
-        old = pd.read_csv(previous / HISTORY)
+        old = pd.read_csv(previous / HISTORY, float_precision="round_trip")
         history = plain_records(old[old["round"] <= kept])
 
     rng = np.random.default_rng([ctx.seed, 17])
@@ -301,6 +301,13 @@ def train_rounds(
     for index in range(done, len(chain)):
         round_, key = chain[index]
         steps = params.steps if index == 0 else params.refine_steps
+        if index > done:
+            # a later round starts from the round before's weights alone, with a new optimizer,
+            # as it does when the round before is reused from an earlier output: rounds
+            # trained in one run give the bytes of rounds trained one run each
+            weights = trainer.state()["model"]
+            trainer = new_trainer()
+            trainer.load_state({"model": weights}, model_only=True)
         if not (params.resume and index == done):
             trainer.reset_schedule(steps)
             first_step = 0
@@ -311,7 +318,7 @@ def train_rounds(
                 int(np.random.SeedSequence([ctx.seed, 17, round_]).generate_state(1)[0])
             )
 
-        def save(step, round_=round_, upto=chain[: index + 1], rng=rng):
+        def save(step, round_=round_, upto=chain[: index + 1], rng=rng, trainer=trainer):
             ckpt = {
                 "format": fmt,
                 "round": round_,
@@ -385,8 +392,9 @@ def train_annotated(
 
 def plain_records(table: pd.DataFrame) -> list[dict]:
     """A table's rows as dicts of plain Python values (a checkpoint holds no numpy scalars:
-    torch.load(weights_only=True) refuses them)."""
-    return json.loads(table.to_json(orient="records"))
+    torch.load(weights_only=True) refuses them), every float as it is (to_json would round
+    it to 10 decimals, and a reused round's history would differ from a retrained one's)."""
+    return table.to_dict(orient="records")  # pandas boxes them as Python's int and float
 
 
 def check_config(ckpt: dict, wanted: dict, path) -> None:
