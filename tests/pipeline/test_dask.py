@@ -16,7 +16,7 @@ import pytest
 
 import pipeline.dask_executor
 from pipeline.cli import main
-from pipeline.dask_executor import SCHEDULER_ENV
+from pipeline.dask_executor import SCHEDULER_ENV, new_local_cluster
 from tests.pipeline.test_runner import ROOT, ran, tree
 
 
@@ -121,6 +121,16 @@ def test_a_worker_killed_mid_task_leaves_no_output_taken_as_done(
     assert not list(work.rglob(".tmp-*"))
 
 
+@pytest.fixture
+def own_scheduler():
+    """A cluster of its own (2 workers) for a test that restarts workers: on a loaded machine
+    a nanny took minutes to bring a restarted worker back, and the session's cluster, one
+    worker short, then failed the tests after it."""
+    cluster = new_local_cluster(2)
+    yield cluster.scheduler_address
+    cluster.close()
+
+
 @pytest.mark.parametrize(
     ("sig", "code", "line"),
     [
@@ -128,7 +138,7 @@ def test_a_worker_killed_mid_task_leaves_no_output_taken_as_done(
         (signal.SIGTERM, 128 + signal.SIGTERM, "dlpose: stopped by SIGTERM; what was finished"),
     ],
 )
-def test_ctrl_c_and_sigterm_cancel_the_submitted_tasks(tmp_path, dask_scheduler, sig, code, line):
+def test_ctrl_c_and_sigterm_cancel_the_submitted_tasks(tmp_path, own_scheduler, sig, code, line):
     from dask.distributed import Client
 
     marker, work = tmp_path / "marker", tmp_path / "work"
@@ -141,7 +151,7 @@ def test_ctrl_c_and_sigterm_cancel_the_submitted_tasks(tmp_path, dask_scheduler,
         "from pipeline.cli import main; sys.exit(main(sys.argv[1:]))"
     )
     cmd = [sys.executable, "-c", foreground, "run", "--workdir", str(work)]
-    cmd += ["--executor", "dask", "--scheduler", dask_scheduler]
+    cmd += ["--executor", "dask", "--scheduler", own_scheduler]
     driver = subprocess.Popen(
         [*cmd, "--set", "square.sleep_s=8", "--set", f"square.marker={marker}"],
         env=env,
@@ -158,10 +168,9 @@ def test_ctrl_c_and_sigterm_cancel_the_submitted_tasks(tmp_path, dask_scheduler,
     out, _ = driver.communicate(timeout=60)
     assert driver.returncode == code, out
     assert line in out and "Traceback" not in out
-    with Client(dask_scheduler, set_as_default=False) as client:
-        # a loaded machine (make test under CPU load, issue 34) took over 30 s to bring the
-        # second worker back: wait as long as such a machine needs, not as long as a quiet one
-        client.wait_for_workers(2, timeout=180)
+    with Client(own_scheduler, set_as_default=False) as client:
+        # nothing of the run computes any more (restarted workers may still be on their way
+        # back: this cluster is the test's own)
         assert all(not running for running in client.processing().values())
     time.sleep(1)
     # Nothing of the cancelled run was promoted, then or later.
@@ -283,8 +292,6 @@ def start_worker(scheduler: str, *args: str, prefix: tuple[str, ...] = ()) -> su
 def bare_scheduler():
     """A scheduler with no worker yet, for workers the test starts itself."""
     from dask.distributed import Client
-
-    from pipeline.dask_executor import new_local_cluster
 
     cluster = new_local_cluster(0)
     workers: list[subprocess.Popen] = []

@@ -130,3 +130,15 @@ def test_a_worker_killed_mid_task_is_named_and_the_rerun_finishes(tmp_path, unin
     assert not (work / "squares" / item).exists()
     finish(work)
     assert results(work) == uninterrupted
+
+
+def test_a_second_run_on_one_work_folder_stops_with_one_line(tmp_path, uninterrupted):
+    work, marker = tmp_path / "work", tmp_path / "marker"
+    first = start(work, "--set", "square.sleep_s=2", "--set", f"square.marker={marker}")
+    wait_for(marker, first)
+    second = subprocess.run(command(work), env=ENV, cwd=ROOT, capture_output=True, text=True)
+    assert second.returncode == 2 and second.stdout == ""
+    assert second.stderr == f"dlpose: error: another dlpose run is using the work folder {work}\n"
+    out, _ = first.communicate(timeout=120)
+    assert first.returncode == 0, out  # the first run was not disturbed
+    assert results(work) == uninterrupted
