@@ -55,11 +55,16 @@ def uninterrupted(tmp_path_factory) -> dict[str, bytes]:
     return tree(work)
 
 
-def wait_for(path: Path, proc: subprocess.Popen, timeout: float = 60) -> None:
-    deadline = time.time() + timeout
-    while not path.exists():
+def started(work: Path, sleep_s: float) -> tuple[subprocess.Popen, Path]:
+    """A run whose videos each take `sleep_s`, once its first video has started; and the marker
+    file that video wrote ("<item> <worker pid>")."""
+    marker = work.parent / "marker"
+    proc = start(work, "--set", f"square.sleep_s={sleep_s}", "--set", f"square.marker={marker}")
+    deadline = time.time() + 60
+    while not marker.exists():
         assert proc.poll() is None and time.time() < deadline, "the stage never started"
         time.sleep(0.02)
+    return proc, marker
 
 
 def results(work: Path) -> dict[str, bytes]:
@@ -102,26 +107,24 @@ def test_sigkill_of_the_driver_at_ten_points_leaves_nothing_partial_and_resumes(
 def test_sigint_and_sigterm_of_a_local_run_end_its_workers_at_once(
     tmp_path, uninterrupted, sig, code, line
 ):
-    work, marker = tmp_path / "work", tmp_path / "marker"
-    proc = start(work, "--set", "square.sleep_s=30", "--set", f"square.marker={marker}")
-    wait_for(marker, proc)
+    work = tmp_path / "work"
+    proc, _ = started(work, sleep_s=30)
     workers = psutil.Process(proc.pid).children(recursive=True)
-    started = time.time()
+    sent = time.time()
     proc.send_signal(sig)  # to the driver alone, as `kill` and a batch system send it
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == code, out
     assert out.rstrip().splitlines()[-1].startswith(line) and "Traceback" not in out
     _, alive = psutil.wait_procs(workers, timeout=10)
-    assert not alive and time.time() - started < 15  # not after their 30-s jobs
+    assert not alive and time.time() - sent < 15  # not after their 30-s jobs
     assert not (work / "squares" / "v0").exists() and not (work / "squares" / "v1").exists()
     finish(work)
     assert results(work) == uninterrupted
 
 
 def test_a_worker_killed_mid_task_is_named_and_the_rerun_finishes(tmp_path, uninterrupted):
-    work, marker = tmp_path / "work", tmp_path / "marker"
-    proc = start(work, "--set", "square.sleep_s=5", "--set", f"square.marker={marker}")
-    wait_for(marker, proc)
+    work = tmp_path / "work"
+    proc, marker = started(work, sleep_s=5)
     item, pid = marker.read_text().split()
     os.kill(int(pid), signal.SIGKILL)  # as the kernel's out-of-memory killer does
     out, _ = proc.communicate(timeout=120)
@@ -133,9 +136,8 @@ def test_a_worker_killed_mid_task_is_named_and_the_rerun_finishes(tmp_path, unin
 
 
 def test_a_second_run_on_one_work_folder_stops_with_one_line(tmp_path, uninterrupted):
-    work, marker = tmp_path / "work", tmp_path / "marker"
-    first = start(work, "--set", "square.sleep_s=2", "--set", f"square.marker={marker}")
-    wait_for(marker, first)
+    work = tmp_path / "work"
+    first, _ = started(work, sleep_s=2)
     second = subprocess.run(command(work), env=ENV, cwd=ROOT, capture_output=True, text=True)
     assert second.returncode == 2 and second.stdout == ""
     assert second.stderr == f"dlpose: error: another dlpose run is using the work folder {work}\n"
