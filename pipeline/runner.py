@@ -410,9 +410,11 @@ class Runner:
                 return State("stale", "; ".join(manifest.diff_keys(m.get("key", {}), key))), key
         for name, m in stored.items():
             # an output changed since it was made (a truncated frame, a checkpoint cut short,
-            # a file deleted): made again, as DVC does with a modified output
-            changed = self.workdir.changed_file(finals[name], m.get(manifest.FILES) or {})
-            if m.get(manifest.FILES) is not None and changed:
+            # a file deleted): made again, as DVC does with a modified output. A folder made
+            # before manifests recorded their files is not checked.
+            recorded = m.get(manifest.FILES)
+            changed = recorded is not None and self.workdir.changed_file(finals[name], recorded)
+            if changed:
                 why = f"its output changed since it was made: {changed}"
                 return State("stale", why, damaged=True), key
         return State("up to date"), key
