@@ -182,6 +182,10 @@ def _executor(args, config: Config, jobs: int) -> LocalExecutor | DaskExecutor:
     if kind == "local":
         if scheduler:
             raise ConfigError("--scheduler ADDRESS needs --executor dask")
+        cores = os.cpu_count() or 1
+        if jobs > cores:  # more processes than cores only share them, each slower
+            log.warning("--jobs %d is more than this machine's %d cores: %d", jobs, cores, cores)
+            jobs = cores
         return LocalExecutor(jobs)
     address = scheduler or os.environ.get(SCHEDULER_ENV) or config.run.scheduler
     if not address:
@@ -340,6 +344,8 @@ def run_pipeline(
         inputs = {name: path.absolute() for name, path in config.inputs.items()}
         config = dataclasses.replace(config, inputs=inputs)
     graph = dag.build_graph(reg.stages, bound=config.inputs)
+    if isinstance(executor, LocalExecutor):
+        jobs = executor.jobs  # clamped to the cores
     runner = Runner(
         graph, config, workdir, jobs=jobs, show_progress=not args.quiet, executor=executor
     )

@@ -16,10 +16,14 @@ and --config it runs the demo preset.
 from __future__ import annotations
 
 import argparse
+import shutil
 import time
+from pathlib import Path
 
 from pipeline import cli, registry
 from pipeline.command import Command
+from pipeline.errors import DlposeError
+from pipeline.workdir import iter_files
 from stages.refinement.refine import refine_rounds
 
 
@@ -30,10 +34,32 @@ def _configure(parser: argparse.ArgumentParser) -> None:
     cli.add_common_arguments(parser)
 
 
+#: What the demo's work folder holds when it is done: 1.2 GB measured on 2026-12-22 (the
+#: simulated videos 0.68 GB, frames, crops, models), with a margin for the temporary outputs a
+#: stage writes beside the ones it replaces.
+DEMO_DISK_BYTES = 1.5e9
+
+
+def check_free_disk(workdir: Path) -> None:
+    """Refuse, before any work, a demo whose work folder's disk lacks the room it will need
+    (less what the folder already holds: a resumed demo needs only the rest)."""
+    holds = sum(f.stat().st_size for f in iter_files(workdir)) if workdir.is_dir() else 0
+    need = max(0.0, DEMO_DISK_BYTES - holds)
+    existing = next(p for p in (workdir, *workdir.absolute().parents) if p.exists())
+    free = shutil.disk_usage(existing).free
+    if free < need:
+        raise DlposeError(
+            f"the demo needs about {need / 1e9:.1f} GB free for {workdir} (a finished demo "
+            f"holds 1.2 GB), and its disk has {free / 1e9:.2f} GB: free some space or give "
+            "another --workdir"
+        )
+
+
 def _demo(args: argparse.Namespace) -> int:
     started = time.monotonic()
     if not args.preset and not args.config:
         args.preset = "demo"
+    check_free_disk(Path(args.workdir))
     args.annotator = "simulated"
     code, ran, reused = refine_rounds(args)
     if code:
