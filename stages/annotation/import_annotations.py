@@ -69,7 +69,7 @@ def clustered_points(kp: np.ndarray) -> list[int]:
     if len(clicked) < 3:
         return []
     points = kp[clicked].astype(np.float64)
-    outline = float(np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1).sum())
+    outline = float(outline_pieces(points).sum())  # through the clicked points only
     near = np.linalg.norm(points[:, None] - points[None], axis=-1) <= CLUSTER_SHARE * outline
     centre = int(np.argmax(near.sum(axis=1)))
     group = clicked[near[centre]]
