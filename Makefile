@@ -11,7 +11,7 @@ JOBS ?= 2
 # each one on every lookup. The filter keeps those lines out of the log and nothing else.
 PIP_NOISE := is ignored: it is neither a file nor a directory
 
-.PHONY: install test demo check-demo quality refine reproduce bench lint format clean gpu-check
+.PHONY: install test demo check-demo quality refine reproduce bench lint format clean gpu-check app
 
 install: $(STAMP)
 
@@ -21,8 +21,12 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # pytest exits 5 when it collects no test: make treats that as a failure, as CI must.
+# Two pytest workers (pytest-xdist), a file's tests on one worker (its module fixtures made
+# once): the stage tests run one torch thread each, so two cores take two of them at a time;
+# TEST_WORKERS=0 runs them in this process.
+TEST_WORKERS ?= 2
 test: install
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
 
 # The demo (stages/scoring/demo.py): the refinement rounds first (the simulated annotator annotates
 # each round through the same files and import a person's go through), then the rest of the
@@ -65,6 +69,12 @@ refine reproduce: install
 
 bench: install
 	$(DLPOSE) bench --workdir work
+
+# The page to draw paths on and watch the demo's larva crawl them (`make demo` first);
+# http://127.0.0.1:8000/, Ctrl-C stops it. CHECKPOINT=DIR/checkpoint.pt serves another model.
+CHECKPOINT ?= work/demo/path2pose/checkpoint.pt
+app: install
+	$(DLPOSE) app --checkpoint $(CHECKPOINT)
 
 # On a machine with a CUDA GPU: one epoch of Path2Pose at the paper's settings with AMP,
 # checked (autocast, finite losses, AMP ~ float32, resume) and timed; exit code 0 = passed.

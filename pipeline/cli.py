@@ -349,6 +349,7 @@ def run_pipeline(
     runner = Runner(
         graph, config, workdir, jobs=jobs, show_progress=not args.quiet, executor=executor
     )
+    runner.expected_s = getattr(args, "expected_s", None) or {}  # a command's estimates
     plan = runner.plan(targets, until)
     skipped = [n for n in graph.unavailable if n not in plan]
     workdir.open()

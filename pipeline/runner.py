@@ -290,6 +290,14 @@ class State:
     damaged: bool = False  # an output changed since it was made: not to be reused
 
 
+def duration(seconds: float) -> str:
+    """A duration for people: '40 s', '3 min', '1 h 10 min'."""
+    if seconds < 90:
+        return f"{max(1, round(seconds))} s"
+    minutes = round(seconds / 60)
+    return f"{minutes} min" if minutes < 60 else f"{minutes // 60} h {minutes % 60} min"
+
+
 class Runner:
     def __init__(
         self,
@@ -319,6 +327,12 @@ class Runner:
         #: and those found up to date (their outputs reused)
         self.ran: list[str] = []
         self.reused: list[str] = []
+        #: after run(): stage -> the seconds its finished jobs ran, summed over its items (two
+        #: at once with --jobs 2: a per-video stage's sum can exceed its wall time)
+        self.stage_seconds: dict[str, float] = {}
+        #: stage -> the seconds one of its jobs is expected to take, shown on the job's
+        #: running line (`dlpose demo` sets it from its reference run; empty: nothing shown)
+        self.expected_s: dict[str, float] = {}
 
     # -- where artifacts are -----------------------------------------------------------
     def artifact(self, name: str) -> Path:
@@ -507,9 +521,13 @@ class Runner:
         why = {item: s.reason or s.status for item, (s, _) in states.items()}
         for job in todo:
             reason = "forced" if force else why[job.item]
+            expected = self.expected_s.get(stage.name)
+            reason += f"; expected about {duration(expected)}" if expected else ""
             self.echo(f"> {job.label}: running ({reason})")
         results = self._execute_all(todo)
         self.ran.extend(r.label for r in results if r.ok)
+        done_s = sum(r.seconds for r in results if r.ok)
+        self.stage_seconds[stage.name] = self.stage_seconds.get(stage.name, 0.0) + done_s
         bad = [r.label for r in results if not r.ok and not r.waiting]
         if bad:
             self.echo(f"x {stage.name}: {len(bad)} of {len(states)} failed: {', '.join(bad)}")

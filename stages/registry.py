@@ -11,6 +11,8 @@ from pathlib import Path
 
 from stages.annotation import commands as annotation_commands
 from stages.annotation import export, import_annotations, sample
+from stages.bench import app as app_bench
+from stages.bench import demo_stages as demo_stages_bench
 from stages.bench import path2pose as path2pose_bench
 from stages.bench import poses as pose_bench
 from stages.bench import scale as scale_bench
@@ -20,7 +22,7 @@ from stages.keypoints import estimate
 from stages.keypoints import evaluate as evaluate_poses
 from stages.keypoints import export as export_poses
 from stages.keypoints import train as train_keypoints
-from stages.path2pose import evaluate, gpu_check, report, synthesize, train_baselines
+from stages.path2pose import app, evaluate, gpu_check, report, synthesize, train_baselines
 from stages.path2pose import train as train_path2pose
 from stages.refinement import ledger, outliers, pretrain, refine
 from stages.scoring import (
@@ -91,6 +93,7 @@ COMMANDS = [
     windows.COMMAND,
     train_path2pose.COMMAND,
     synthesize.COMMAND,
+    app.COMMAND,
     evaluate.COMMAND,
     gpu_check.COMMAND,
 ]
@@ -99,6 +102,8 @@ BENCHMARKS = [
     downsample.benchmark,
     score_smooth.benchmark,
     path2pose_bench.benchmark,
+    app_bench.benchmark,
+    demo_stages_bench.benchmark,
     pose_bench.benchmark,
     scale_bench.benchmark,
     threads_bench.benchmark,

@@ -10,6 +10,13 @@ import pytest
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
+def pytest_collection_modifyitems(items):
+    """The end-to-end tests first: they are half the suite's time in one file (one module
+    fixture, the tiny demo run), so under `make test`'s two workers the other worker runs the
+    rest beside them, not after them."""
+    items.sort(key=lambda item: item.path.name != "test_end_to_end.py")  # a stable sort
+
+
 @pytest.fixture
 def toy_registry(monkeypatch):
     """Point the engine at the test-only stages of tests/pipeline/toy_stages.py."""

@@ -108,6 +108,13 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
     }
     # every job it made, some several times (a round's retraining, re-estimation)
     assert metrics["demo.jobs_run"] > len(made) > 30
+    # where its time went: every stage that made something, its jobs' seconds summed over the
+    # passes (train-keypoints ran once per round: more than its last manifest says)
+    stage_s = {k.removeprefix("demo.stage_s."): v for k, v in metrics.items() if "stage_s" in k}
+    assert set(stage_s) == {stage for stage, _ in made}
+    last = json.loads((work / "keypoint_model" / ".manifest.json").read_text())["seconds"]
+    assert stage_s["train-keypoints"] > last > 0
+    assert sum(stage_s.values()) > 0.5 * metrics["demo.wall_s"]
     for key in (
         "clips.boundary_error_frames",
         "annotation.frames_round0",
@@ -317,8 +324,8 @@ def comparable(work, copied_from: Path | None = None) -> dict[str, object]:
     demo.jobs_run: a resumed run's counts what it ran) and the times of day they
     write into text files (a round's `created`, say). A SLEAP file is compared by what it holds:
     sleap-io keeps a left/right symmetry as a set of two nodes, so the order it writes a pair in
-    varies run to run. `copied_from`: the folder `work` was copied from, whose path the
-    copied files hold."""
+    varies run to run; so is an NWB file, which holds the time it was made. `copied_from`: the
+    folder `work` was copied from, whose path the copied files hold."""
     import csv
     import io
     import re
@@ -338,6 +345,9 @@ def comparable(work, copied_from: Path | None = None) -> dict[str, object]:
             continue
         if path.suffix == ".slp":
             out[rel.as_posix()] = slp_content(path)
+            continue
+        if path.suffix == ".nwb":
+            out[rel.as_posix()] = nwb_content(path)
             continue
         data = path.read_bytes().replace(str(work).encode(), b"<work>")
         if copied_from is not None:
@@ -367,6 +377,27 @@ def slp_content(path) -> tuple:
         [(lf.video.filename.split("/")[-1], lf.frame_idx) for lf in labels.labeled_frames],
         labels.numpy(return_confidence=True).tobytes(),
     )
+
+
+def nwb_content(path) -> list:
+    """Each pose series of an NWB file: its name, points, confidences and times (or rate)."""
+    from pynwb import NWBHDF5IO
+
+    with NWBHDF5IO(str(path), "r") as io:
+        nwb = io.read()
+        out = []
+        for module in nwb.processing.values():
+            for interface in module.data_interfaces.values():
+                for name, series in getattr(interface, "pose_estimation_series", {}).items():
+                    times = series.timestamps
+                    rate = repr((series.starting_time, series.rate))
+                    out.append((
+                        f"{module.name}/{interface.name}/{name}",
+                        series.data[:].tobytes(),
+                        series.confidence[:].tobytes(),
+                        rate if times is None else times[:].tobytes(),
+                    ))  # fmt: skip
+        return sorted(out)
 
 
 def test_the_dask_executor_gives_the_same_outputs(demo_run, dask_scheduler, tmp_path):

@@ -1,5 +1,6 @@
-"""`dlpose annotate` (status, export, import, the simulated annotator, the guide's picture) and
-`dlpose clean`, which keeps every annotation round a person saved files in."""
+"""`dlpose annotate` (status, export, import, the simulated annotator, the guide's picture, other
+tools' labels in and out) and `dlpose clean`, which keeps every annotation round a person saved
+files in."""
 
 from __future__ import annotations
 
@@ -8,11 +9,17 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from pipeline import cli, registry
 from pipeline.command import Command
 from pipeline.errors import DlposeError, InputError
+from pipeline.workdir import Workdir, holding
+from stages.annotation.import_labels import check_labels, import_labels
 from stages.annotation.picture import write_picture
-from stages.formats import rounds
+from stages.formats import label_files, rounds
+from stages.formats import labels as label_table
+from stages.formats.labelme import read_annotation
 from stages.formats.labels import REPORT_FILE
 from stages.formats.rounds import status_lines
 from stages.formats.samples import FILE_NAME as SAMPLES_FILE
@@ -42,12 +49,45 @@ def _import_report(args) -> list[str]:
 def _configure_annotate(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "action",
-        choices=["sample", "export", "import", "status", "simulate", "picture"],
+        choices=[
+            "sample",
+            "export",
+            "import",
+            "status",
+            "simulate",
+            "picture",
+            "import-labels",
+            "export-labels",
+        ],
         help="sample: choose round 0's frames; export: write round 0; import: read every "
         "round; status: what each round holds; simulate: the demo's simulated annotator fills "
-        "the latest round; picture: draw the keypoint picture of annotations/README.md",
+        "the latest round; picture: draw the keypoint picture of annotations/README.md; "
+        "import-labels FILE: another tool's labels (SLEAP, DeepLabCut, COCO) as the next round; "
+        "export-labels --format F --out FILE: the annotations in another tool's format",
     )
-    parser.add_argument("--out", type=Path, help="picture: the PNG to write")
+    parser.add_argument("file", nargs="?", type=Path, help="import-labels: the label file")
+    parser.add_argument(
+        "--format",
+        choices=list(label_files.FORMATS),
+        help="import-labels: the file's format (default: by its suffix); export-labels: the "
+        "format to write",
+    )
+    parser.add_argument(
+        "--skeleton-map",
+        type=Path,
+        metavar="MAP.yaml",
+        help="import-labels: which node of the file's skeleton is which keypoint (lines "
+        "'keypoint: node'); not needed when the nodes carry dlpose's names",
+    )
+    parser.add_argument(
+        "--round",
+        type=int,
+        dest="round_number",
+        help="export-labels: only this round's annotations (default: the latest of each frame)",
+    )
+    parser.add_argument(
+        "--out", type=Path, help="picture: the PNG to write; export-labels: the file to write"
+    )
     cli.add_common_arguments(parser)
 
 
@@ -62,6 +102,10 @@ def _annotate(args: argparse.Namespace) -> int:
         return 0
     if args.action == "simulate":
         return _simulate_latest(args, root)
+    if args.action == "import-labels":
+        return _import_labels(args, root)
+    if args.action == "export-labels":
+        return _export_labels(args)
     target = {"sample": "sample", "export": "export-round", "import": "import-annotations"}
     ok, _ = cli.run_pipeline(args, registry.load(), [target[args.action]])
     if args.action == "sample" and ok:
@@ -86,6 +130,75 @@ def _simulate_latest(args, root: Path) -> int:
     return 0
 
 
+def _import_labels(args, root: Path) -> int:
+    if args.file is None:
+        raise DlposeError("import-labels needs the label file: dlpose annotate import-labels FILE")
+    check_labels(args.file, args.format, args.skeleton_map)  # before any work
+    reg = registry.load()
+    ok, _ = cli.run_pipeline(args, reg, ["downsample"])  # the kept frames the labels must be
+    if not ok:
+        return 1
+    frames_root = Workdir(args.workdir).artifact("frames", cli.resolve_config(args, reg).inputs)
+    with holding(root, f"dlpose annotate import-labels of {args.workdir}"):
+        round_, refused = import_labels(
+            args.file, args.format, args.skeleton_map, root, frames_root
+        )
+    print(
+        f"{round_.folder}: {len(round_.frames)} labelled frame(s) of {args.file} "
+        f"({round_.source['format']}), as labelme files"
+    )
+    for line in refused:
+        print(f"  refused {line}")
+    partial = [f for f in round_.frames if not _complete(round_.folder / f.json)]
+    if partial:
+        print(
+            f"{len(partial)} of the {len(round_.frames)} frames lack some of the 22 keypoints: "
+            "the models train on complete outlines only; add the missing points in labelme: "
+            + rounds.labelme_command(round_.folder, rounds.write_labels_file(root))
+        )
+    ok, _ = cli.run_pipeline(args, reg, ["import-annotations"])  # checks them as any round
+    print("\n".join(_import_report(args)))
+    return 0 if ok else 1
+
+
+def _complete(path: Path) -> bool:
+    return bool(np.isfinite(read_annotation(path).keypoints).all())
+
+
+def _export_labels(args) -> int:
+    if args.format is None or args.out is None:
+        raise DlposeError("export-labels needs --format and --out FILE")
+    reg = registry.load()
+    ok, _ = cli.run_pipeline(args, reg, ["import-annotations"])
+    if not ok:
+        return 1
+    config = cli.resolve_config(args, reg)
+    workdir = Workdir(args.workdir)
+    table = label_table.read(workdir.artifact("labels", config.inputs))
+    if args.round_number is None:
+        rows = label_table.current(table)
+    else:
+        rows = table[table["round"] == args.round_number].reset_index(drop=True)
+    if rows.empty:
+        which = "" if args.round_number is None else f" of round {args.round_number}"
+        raise DlposeError(f"{workdir.root}: no imported annotation{which} to export")
+    frames_root = workdir.artifact("frames", config.inputs)
+    images = label_table.frame_files(rows, frames_root)
+    poses = [
+        label_files.FramePose(
+            row.video, int(row.source_frame), label_table.row_keypoints(row), image=image
+        )
+        for (_, row), image in zip(rows.iterrows(), images, strict=True)
+    ]
+    videos = label_files.source_videos(
+        workdir.artifact("sources", config.inputs), frames_root, sorted(set(rows["video"]))
+    )
+    for path in label_files.write(poses, videos, args.out, args.format):
+        print(f"wrote {path}")
+    print(f"{len(poses)} annotated frame(s) as {label_files.FORMATS[args.format]}")
+    return 0
+
+
 def _configure_clean(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("folders", nargs="*", type=Path, default=[Path("work")])
 
@@ -101,7 +214,8 @@ def _clean(args: argparse.Namespace) -> int:
 
 ANNOTATE_COMMAND = Command(
     name="annotate",
-    help="annotation rounds: sample | export | import | status | simulate | picture",
+    help="annotation rounds: sample | export | import | status | simulate | picture | "
+    "import-labels | export-labels",
     configure=_configure_annotate,
     run=_annotate,
 )

@@ -22,26 +22,15 @@ import pandas as pd
 
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
-from stages.common.skeleton import KEYPOINT_NAMES, N_KEYPOINTS
+from stages.common.skeleton import N_KEYPOINTS
 from stages.formats import labels as label_table
 from stages.formats import rounds
-from stages.formats.labelme import BODY_LABEL
 from stages.formats.posetable import COORD_COLUMNS
 from stages.formats.queue import QUEUE_FILE
-from stages.formats.rounds import LABELS_FILE
 from stages.formats.samples import FILE_NAME as SAMPLES_FILE
 
 
 # --- export -------------------------------------------------------------------------------
-def write_labels_file(root: Path) -> Path:
-    """The 22 keypoint labels in skeleton order (and `body`), for `labelme --labels`."""
-    path = Path(root) / LABELS_FILE
-    text = "\n".join([*KEYPOINT_NAMES, BODY_LABEL]) + "\n"
-    if not path.is_file() or path.read_text() != text:
-        path.write_text(text)
-    return path
-
-
 def image_size(path: Path) -> tuple[int, int]:
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
@@ -68,7 +57,7 @@ def run_export_round(ctx: Context) -> None:
     root = ctx.inputs["annotations"]
     samples = pd.read_csv(ctx.inputs["samples"] / SAMPLES_FILE, dtype={"video": str})
     existing = rounds.read_rounds(root)
-    labels_path = write_labels_file(root)
+    labels_path = rounds.write_labels_file(root)
     if existing and existing[0].number != 0:
         ctx.warn(f"{root}: the rounds start at {existing[0].folder.name}; no round_00 exported")
         exported = existing[0]
@@ -115,7 +104,7 @@ def run_export_queue(ctx: Context) -> None:
         frames = export_frames(queue.assign(reason=queue["signals"]), ctx.inputs["frames"])
         coords = queue[list(COORD_COLUMNS)].to_numpy(np.float64).reshape(-1, N_KEYPOINTS, 2)
         frames = [replace(f, prefill=kp) for f, kp in zip(frames, coords, strict=True)]
-        labels_path = write_labels_file(root)
+        labels_path = rounds.write_labels_file(root)
         exported = rounds.export_round(root, number, frames, "outliers", model["model"], image_size)
         record.update(
             exported=True,

@@ -264,6 +264,7 @@ def import_rounds(
                 "file_sha256": sha,
                 "imported_at": first_seen.get((relative, sha), now),
                 "superseded": 0,
+                "provenance": json.dumps(round_.source, sort_keys=True) if round_.source else "",
             }
             candidates.append((report, path, kp, row))
         reports.append(report)

@@ -7,7 +7,9 @@ One row per imported file, with the columns
     when the person drew the body outline, else empty), annotator ("person" or "simulated"),
     file (the labelme file, relative to the annotations folder), file_sha256, imported_at (when
     that file content was first imported), superseded (1 when a later round annotated the same
-    frame again: that later row is the one used for training; both stay in the table).
+    frame again: that later row is the one used for training; both stay in the table),
+    provenance (for labels imported from another tool's file, the round's `source` as JSON:
+    file, format, sha256, skeleton map; empty for labelme's).
 """
 
 from __future__ import annotations
@@ -25,7 +27,17 @@ from stages.formats.posetable import COORD_COLUMNS
 
 FILE_NAME = "labels.csv"
 ID_COLUMNS = ("video", "source_frame", "frame", "round")
-INFO_COLUMNS = ("polygon", "annotator", "file", "file_sha256", "imported_at", "superseded")
+INFO_COLUMNS = (
+    "polygon",
+    "annotator",
+    "file",
+    "file_sha256",
+    "imported_at",
+    "superseded",
+    "provenance",
+)
+#: Columns a table written before them lacks, and what they read as there.
+_ADDED_LATER = {"provenance": ""}
 COLUMNS = (*ID_COLUMNS, *COORD_COLUMNS, *INFO_COLUMNS)
 
 
@@ -34,7 +46,15 @@ def empty() -> pd.DataFrame:
 
 
 def _dtype(column: str):
-    if column in ("video", "polygon", "annotator", "file", "file_sha256", "imported_at"):
+    if column in (
+        "video",
+        "polygon",
+        "annotator",
+        "file",
+        "file_sha256",
+        "imported_at",
+        "provenance",
+    ):
         return object
     if column in ("source_frame", "frame", "round", "superseded"):
         return np.int64
@@ -124,12 +144,13 @@ def read(path: str | Path) -> pd.DataFrame:
     try:
         table = pd.read_csv(
             path,
-            dtype={"video": str, "polygon": str, "annotator": str, "file": str},
+            dtype={"video": str, "polygon": str, "annotator": str, "file": str, "provenance": str},
             keep_default_na=False,
             na_values={c: [""] for c in COORD_COLUMNS},
         )
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise InputError(path, f"not a readable annotation table: {exc}") from None
+    table = table.assign(**{c: v for c, v in _ADDED_LATER.items() if c not in table.columns})
     missing = [c for c in COLUMNS if c not in table.columns]
     if missing:
         raise InputError(path, f"annotation table lacks column {missing[0]!r}")

@@ -13,7 +13,10 @@ Frames are named by (video, source frame), never by the kept-frame index, so a r
 valid when the kept frames are renumbered. `round.json` lists every exported frame with the
 sha256 of the labelme file as exported: a file whose content differs from that has been
 *saved* (by a person in labelme, or by the demo's simulated annotator); an unchanged one is
-*pending*. A whole round is written into a hidden folder beside it and renamed into place, so
+*pending*. A round imported from another tool's labels (`dlpose annotate import-labels`)
+records where they came from (`source`: file, format, its sha256, the skeleton map) and the hash
+of the empty file each frame would have had, so its files count as saved from the start. A
+whole round is written into a hidden folder beside it and renamed into place, so
 an interrupted export never leaves a half round, and a round that holds a saved file is never
 written again by any program.
 """
@@ -32,7 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from stages.formats.labelme import SIMULATED_FLAG, write_annotation
+from stages.common.skeleton import KEYPOINT_NAMES
+from stages.formats.labelme import BODY_LABEL, SIMULATED_FLAG, write_annotation
 
 ROUND_FILE = "round.json"
 #: Image-level flag of exported files: a person who finds a pre-filled pose right as it is
@@ -72,6 +76,7 @@ class Round:
     model: str | None  # the model whose predictions pre-filled the files (None: empty files)
     created: str
     frames: tuple[RoundFrame, ...]
+    source: dict | None = None  # imported labels: where they came from (None: labelme's)
 
     def state(self, frame: RoundFrame) -> str:
         """'saved', 'pending' (as exported) or 'missing' (the file was deleted)."""
@@ -127,6 +132,7 @@ def read_round(folder: Path) -> Round | None:
             model=raw.get("model"),
             created=str(raw["created"]),
             frames=frames,
+            source=raw.get("source"),
         )
     except (ValueError, KeyError, TypeError) as exc:
         raise InputError(path, f"not a round file written by dlpose: {exc}") from None
@@ -186,12 +192,14 @@ def export_round(
     strategy: str,
     model: str | None,
     image_size,
+    source: dict | None = None,
 ) -> Round:
     """Write round `number` into the annotations folder `root` and return it.
 
     A round folder that already holds a saved file is left as it is (and returned as it is);
     one that holds none (an earlier export nobody worked on yet) is replaced. `image_size`
-    maps a frame's image path to its (width, height).
+    maps a frame's image path to its (width, height). `source`: the frames' poses are labels
+    imported from the file it describes (saved files, not pre-fills).
     """
     root = Path(root)
     final = root / round_name(number)
@@ -210,16 +218,21 @@ def export_round(
         image, label = f"{stem}.png", f"{stem}.json"
         shutil.copyfile(item.image_path, tmp / image)
         width, height = image_size(item.image_path)
-        prefill = np.full((22, 2), np.nan) if item.prefill is None else np.asarray(item.prefill)
+        empty = np.full((22, 2), np.nan)
+        prefill = empty if item.prefill is None else np.asarray(item.prefill)
         write_annotation(
             tmp / label,
             image,
-            prefill,
+            empty if source else prefill,
             width,
             height,
             description=description,
             flags={REVIEWED_FLAG: False},
         )
+        exported_sha256 = sha256(tmp / label)
+        if source:  # the labels over the empty file: saved, as a person's would be
+            imported = f"labels imported by dlpose from {source['file']} ({source['format']})"
+            write_annotation(tmp / label, image, prefill, width, height, description=imported)
         entries.append(
             RoundFrame(
                 video=item.video,
@@ -230,7 +243,7 @@ def export_round(
                 width=int(width),
                 height=int(height),
                 reason=item.reason,
-                prefill_sha256=sha256(tmp / label),
+                prefill_sha256=exported_sha256,
             )
         )
     record = {
@@ -239,6 +252,7 @@ def export_round(
         "model": model,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "frames": [asdict(e) for e in entries],
+        **({"source": source} if source else {}),
     }
     if (
         existing is not None
@@ -259,6 +273,15 @@ def export_round(
 
 
 LABELS_FILE = "labels.txt"  # the 22 labels, written beside the rounds for labelme --labels
+
+
+def write_labels_file(root: Path) -> Path:
+    """The 22 keypoint labels in skeleton order (and `body`), for `labelme --labels`."""
+    path = Path(root) / LABELS_FILE
+    text = "\n".join([*KEYPOINT_NAMES, BODY_LABEL]) + "\n"
+    if not path.is_file() or path.read_text() != text:
+        path.write_text(text)
+    return path
 
 
 # --- for people -------------------------------------------------------------------------

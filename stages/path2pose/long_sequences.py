@@ -44,7 +44,9 @@ def keep_length(init: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
 
 
 @torch.inference_mode()
-def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> torch.Tensor:
+def synthesize_long(
+    G: nn.Module, init: torch.Tensor, path: torch.Tensor, on_piece=None
+) -> torch.Tensor:
     """Poses (B, 5 + N, 22, 2) for initial poses (B, 5, 22, 2) and a path (B, N, 2), N >= 1.
 
     G is a Generator or an InferenceGenerator (the same function, faster). The path is walked
@@ -53,7 +55,7 @@ def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> tor
     path ends, so every path frame is synthesized. Each piece is synthesized in the frame of
     its first initial head; the initial frames of piece k + 1 are the last 5 output frames of
     piece k, for a model in body units scaled to the first initial poses' length
-    (keep_length).
+    (keep_length). `on_piece(done, of)` is called after each piece (a progress display).
     """
     cfg = G.cfg
     check_shape("init", init, (cfg.n_init, cfg.n_keypoints, 2))
@@ -78,6 +80,8 @@ def synthesize_long(G: nn.Module, init: torch.Tensor, path: torch.Tensor) -> tor
         init = frames[-1][:, -cfg.n_init :]
         if cfg.body_units:
             init = keep_length(init, length)
+        if on_piece is not None:
+            on_piece(k + 1, n_pieces)
     return torch.cat(frames, dim=1)[:, : cfg.n_init + n_frames]
 
 

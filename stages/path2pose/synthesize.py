@@ -30,6 +30,7 @@ sequence exists), in the dataset's units.
 from __future__ import annotations
 
 import argparse
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -138,41 +139,57 @@ def read_polyline(path: str | Path) -> Polyline:
     if not path.is_file():
         raise InputError(path, "path file not found")
     try:
-        if path.suffix.lower() == ".json":
-            doc = json.loads(path.read_text())
-            rows = np.asarray(doc["points"] if isinstance(doc, dict) else doc, dtype=np.float64)
-        else:
-            table = pd.read_csv(path)
-            if not {"x", "y"} <= set(table.columns):
-                table = pd.read_csv(path, header=None)
-                table.columns = ["x", "y", "t", *table.columns[3:]][: len(table.columns)]
-            columns = ["x", "y", "t"] if "t" in table.columns else ["x", "y"]
-            rows = table[columns].to_numpy(dtype=np.float64)
+        text = path.read_text()
+        rows = rows_of_json(text) if path.suffix.lower() == ".json" else rows_of_csv(text)
+        return polyline_of(rows, path.stem)
+    except ValueError as exc:
+        raise InputError(path, str(exc)) from None
+
+
+def rows_of_csv(text: str) -> np.ndarray:
+    """The rows (P, 2 or 3) of a polyline CSV: columns x, y[, t], or two or three unnamed."""
+    try:
+        table = pd.read_csv(io.StringIO(text))
+        if not {"x", "y"} <= set(table.columns):
+            table = pd.read_csv(io.StringIO(text), header=None)
+            table.columns = ["x", "y", "t", *table.columns[3:]][: len(table.columns)]
+        columns = ["x", "y", "t"] if "t" in table.columns else ["x", "y"]
+        return table[columns].to_numpy(dtype=np.float64)
+    except (ValueError, KeyError, TypeError, pd.errors.ParserError) as exc:
+        raise ValueError(f"not a polyline (CSV x,y[,t] or JSON list of [x, y]): {exc}") from None
+
+
+def rows_of_json(text: str) -> np.ndarray:
+    """The rows of a polyline JSON: a list of [x, y] or [x, y, t], or {"points": [...]}."""
+    try:
+        doc = json.loads(text)
+        return np.asarray(doc["points"] if isinstance(doc, dict) else doc, dtype=np.float64)
     except (ValueError, KeyError, TypeError) as exc:
-        raise InputError(
-            path, f"not a polyline (CSV x,y[,t] or JSON list of [x, y]): {exc}"
-        ) from None
+        raise ValueError(f"not a polyline (CSV x,y[,t] or JSON list of [x, y]): {exc}") from None
+
+
+def polyline_of(rows: np.ndarray, name: str) -> Polyline:
+    """A checked Polyline of rows (P, 2) x, y or (P, 3) x, y, t; ValueError saying what is
+    wrong. Without times a repeated point is dropped; with times it is a pause."""
+    rows = np.asarray(rows, dtype=np.float64)
     if rows.ndim != 2 or rows.shape[1] not in (2, 3) or len(rows) < 2:
-        raise InputError(path, f"a polyline needs at least 2 points (x, y), got {rows.shape}")
+        raise ValueError(f"a polyline needs at least 2 points (x, y), got {rows.shape}")
     if not np.isfinite(rows).all():
-        raise InputError(path, "polyline holds NaN or infinite coordinates")
+        raise ValueError("polyline holds NaN or infinite coordinates")
     points, times = rows[:, :2], rows[:, 2] if rows.shape[1] == 3 else None
     steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
     if steps.sum() == 0:
-        raise InputError(path, f"polyline has zero length (all {len(points)} points are equal)")
+        raise ValueError(f"polyline has zero length (all {len(points)} points are equal)")
     if times is None:
-        # Repeated points carry nothing without times: dropped.
         keep = np.r_[True, steps > 0]
-        return Polyline(points[keep], None, path.stem)
+        return Polyline(points[keep], None, name)
     if np.any(np.diff(times) <= 0):
         bad = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
-        raise InputError(
-            path,
+        raise ValueError(
             f"times (column t) must increase; point {bad} has t = "
-            f"{times[bad]:g} after {times[bad - 1]:g}",
+            f"{times[bad]:g} after {times[bad - 1]:g}"
         )
-    # With times, a repeated point is a pause: kept.
-    return Polyline(points, times - times[0], path.stem)
+    return Polyline(points, times - times[0], name)
 
 
 def walk_polyline(
@@ -259,8 +276,10 @@ def drawn_path_inputs(
     smoothing: float,
     fps: float,
     warn=lambda message: None,
+    init_index: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(init (5, 22, 2), guide (N, 2)) in model units for a polyline in body lengths or px."""
+    """(init (5, 22, 2), guide (N, 2)) in model units for a polyline in body lengths or px;
+    the initial poses are the checkpoint's `init_index`-th, or drawn at random (None)."""
     unit = data["body_length"] if units == "body_lengths" else 1 / data["scale"]
     points = line.points * unit
     speeds = speeds_of(data, warn)
@@ -277,9 +296,20 @@ def drawn_path_inputs(
                 f"the walk lasts {len(guide) / fps:.1f} s, not {line.times[-1]:.1f} s"
             )
     init_poses = data["init_poses"].numpy()
-    init = init_poses[rng.integers(len(init_poses))]
+    drawn = int(rng.integers(len(init_poses)))  # drawn even when chosen: the same rng after
+    check_init_index(data, init_index)
+    init = init_poses[drawn if init_index is None else init_index]
     direction = points[1] - points[0]
     return face_path(init, points[0], direction), guide.astype(np.float32)
+
+
+def check_init_index(data: dict, index: int | None) -> None:
+    """ValueError unless `index` is None or one of the checkpoint's initial poses."""
+    count = len(data["init_poses"])
+    if index is not None and not 0 <= index < count:
+        raise ValueError(
+            f"initial pose {index} does not exist: the checkpoint holds {count} (0 to {count - 1})"
+        )
 
 
 def test_polyline(pieces: int, data: dict, n_synth: int) -> Polyline:
@@ -345,12 +375,18 @@ def synthesize_drawn(
     smoothing: float,
     fps: float,
     warn=lambda message: None,
+    init_index: int | None = None,
+    on_piece=None,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """[(poses (5 + N, 22, 2), guide (N, 2))] in model units for hand-drawn polylines, all in
     one batched recursion: every frame of each walked path is synthesized (see
     synthesize_long for a partial last piece; paths shorter than the longest are extended
-    and cut the same way)."""
-    inputs = [drawn_path_inputs(line, units, data, rng, smoothing, fps, warn) for line in lines]
+    and cut the same way). `init_index`: every path starts from that initial pose of the
+    checkpoint (None: each from one drawn at random); `on_piece(done, of)` after each piece."""
+    inputs = [
+        drawn_path_inputs(line, units, data, rng, smoothing, fps, warn, init_index)
+        for line in lines
+    ]
     n_synth = G.cfg.n_synth
     for line, (_, guide) in zip(lines, inputs, strict=True):
         whole, rest = divmod(len(guide), n_synth)
@@ -363,11 +399,8 @@ def synthesize_drawn(
     device = next(G.parameters()).device
     init = np.stack([i for i, _ in inputs])
     guides = pad_guides([g for _, g in inputs], init[:, -1, HEAD])
-    poses = (
-        synthesize_long(G, torch.from_numpy(init).to(device), torch.from_numpy(guides).to(device))
-        .cpu()
-        .numpy()
-    )
+    init_t, guides_t = torch.from_numpy(init).to(device), torch.from_numpy(guides).to(device)
+    poses = synthesize_long(G, init_t, guides_t, on_piece).cpu().numpy()
     return [(poses[i, : G.cfg.n_init + len(g)], g) for i, (_, g) in enumerate(inputs)]
 
 
@@ -478,13 +511,22 @@ def _configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--smoothing", type=float, default=Params.path_smoothing)
     parser.add_argument("--fps", type=float, default=None, help="frame rate (default: the data's)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--init",
+        type=int,
+        default=None,
+        metavar="N",
+        help="start every path from the checkpoint's N-th real initial pose (default: at random)",
+    )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--precision", choices=sorted(DTYPES), default=Params.precision)
 
 
 def _run_command(args: argparse.Namespace) -> int:
-    torch.manual_seed(args.seed)
     G, data = load_generator(args.checkpoint, args.device, args.precision, warn=print)
+    # Seeded after the model is built (which draws random numbers): the seed alone decides the
+    # synthesis' noise, as in `dlpose app`'s, which loads its model once.
+    torch.manual_seed(args.seed)
     lines = [read_polyline(path) for path in args.path]
     names = [line.name for line in lines]
     if len(set(names)) < len(names):
@@ -494,8 +536,20 @@ def _run_command(args: argparse.Namespace) -> int:
         )
     fps = args.fps or data.get("fps") or Params.fps
     try:
+        check_init_index(data, args.init)
+    except ValueError as exc:
+        raise InputError(args.checkpoint, str(exc)) from None
+    try:
         results = synthesize_drawn(
-            G, data, lines, args.units, np.random.default_rng(args.seed), args.smoothing, fps, print
+            G,
+            data,
+            lines,
+            args.units,
+            np.random.default_rng(args.seed),
+            args.smoothing,
+            fps,
+            print,
+            init_index=args.init,
         )
     except ValueError as exc:
         raise InputError(args.path[0], str(exc)) from None

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from pipeline import cli, dag, registry
@@ -58,26 +59,47 @@ def _pending(root: Path) -> rounds.Round | None:
 
 
 def _refine(args: argparse.Namespace) -> int:
-    return refine_rounds(args)[0]
+    return refine_rounds(args).code
 
 
-def refine_rounds(args: argparse.Namespace) -> tuple[int, list[str], list[str]]:
-    """`dlpose refine`: its exit code, the jobs its passes ran, and those they found up to
-    date. It holds the annotations folder from its first pass to its last (the simulated
-    annotator writes there between passes): a second refine on the same folder stops."""
+@dataclass
+class Passes:
+    """What `dlpose refine`'s passes did: the exit code, the jobs they ran, those they found up
+    to date, and per stage the seconds its jobs ran (summed over the passes)."""
+
+    code: int = 0
+    ran: list[str] = field(default_factory=list)
+    reused: list[str] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def add(self, runner) -> None:
+        """Count a pass's runner in."""
+        self.ran += runner.ran
+        self.reused += runner.reused
+        for stage, seconds in runner.stage_seconds.items():
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + seconds
+
+    def ended(self, code: int) -> Passes:
+        self.code = code
+        return self
+
+
+def refine_rounds(args: argparse.Namespace) -> Passes:
+    """`dlpose refine`: what its passes did (Passes). It holds the annotations folder from its
+    first pass to its last (the simulated annotator writes there between passes): a second
+    refine on the same folder stops."""
     reg = registry.load()
     config = cli.resolve_config(args, reg)
     with holding(config.inputs["annotations"], f"dlpose refine of {args.workdir}"):
         return _refine_passes(args, reg, config)
 
 
-def _refine_passes(args, reg, config) -> tuple[int, list[str], list[str]]:
+def _refine_passes(args, reg, config) -> Passes:
     graph = dag.build_graph(reg.stages, bound=config.inputs)
     targets = [t for t in PASS_TARGETS if t in graph.stages and t not in graph.unavailable]
     root = config.inputs["annotations"]
     truth = Path(args.workdir) / "truth"
-    ran: list[str] = []
-    reused: list[str] = []
+    passes = Passes()
     for _ in range(1000):  # each pass either annotates a round or ends the loop
         waiting = _pending(root)
         if waiting is not None:
@@ -90,32 +112,30 @@ def _refine_passes(args, reg, config) -> tuple[int, list[str], list[str]]:
                     # from a model of fewer frames. A round without saved files is exported
                     # anew where its inputs changed.
                     ok, runner = cli.run_pipeline(args, reg, targets, jobs=args.jobs)
-                    ran += runner.ran
-                    reused += runner.reused
+                    passes.add(runner)
                     if not ok:
-                        return 1, ran, reused
+                        return passes.ended(1)
                 print("\n".join(status_lines(root) + rejected_lines(args.workdir)))
                 print(f"annotate {waiting.folder.name} in labelme, then run `dlpose refine` again")
-                return 0, ran, reused
+                return passes
             if "truth" in config.inputs or not truth.is_dir():
                 raise DlposeError(f"{truth}: the simulated annotator needs the simulator's truth")
             written = simulate_round(waiting, truth, config.run.seed)
             print(f"{waiting.folder}: the simulated annotator annotated {written} frames")
         ok, runner = cli.run_pipeline(args, reg, targets, jobs=args.jobs)
-        ran += runner.ran
-        reused += runner.reused
+        passes.add(runner)
         if not ok:
-            return 1, ran, reused
+            return passes.ended(1)
         if _pending(root) is not None:
             continue
         if runner.waiting:
-            return 0, ran, reused  # a stage waits for something a pass cannot make (it said what)
+            return passes  # a stage waits for something a pass cannot make (it said what)
         record = Path(args.workdir) / "next_round" / "next_round.json"
         finished = record.is_file() and not json.loads(record.read_text()).get("exported")
         if finished:
             print("refinement finished: " + json.loads(record.read_text()).get("why", ""))
             print("\n".join(status_lines(root) + rejected_lines(args.workdir)))
-            return 0, ran, reused
+            return passes
     raise DlposeError("dlpose refine: no end after 1000 passes (a round keeps coming back)")
 
 

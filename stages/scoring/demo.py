@@ -9,20 +9,26 @@ it started: a fresh work folder), with `demo.jobs_run`, the jobs (a stage, or on
 per-video stage) it ran. A run that reused some outputs (a rerun after an interruption or after
 a change) does not take the demo's time: it records `demo.partial_wall_s`, its own
 `demo.jobs_run` and `demo.jobs_reused`, and `demo.wall_s` stays that of the last full run (it
-says so). An invocation that finds every stage up to date records nothing. Without --preset
-and --config it runs the demo preset.
+says so). An invocation that finds every stage up to date records nothing. A full run also records
+`demo.stage_s.<stage>` (STAGE_S) and prints the stages by their time: where the demo's time
+goes, for `make bench` and the README's table. Without --preset and --config it runs the
+demo preset.
 """
 
 from __future__ import annotations
 
 import argparse
 import shutil
+import statistics
 import time
 from pathlib import Path
+
+import torch
 
 from pipeline import cli, registry
 from pipeline.command import Command
 from pipeline.errors import DlposeError
+from pipeline.runner import duration
 from pipeline.workdir import iter_files
 from stages.refinement.refine import refine_rounds
 
@@ -55,21 +61,116 @@ def check_free_disk(workdir: Path) -> None:
         )
 
 
+#: The figures of a full run's time per stage: the seconds its jobs ran, summed over the
+#: refinement passes (train-keypoints once per round) and, for a per-video stage, over its
+#: videos (two at once with --jobs 2, so their sum can exceed the stage's wall time).
+STAGE_S = "demo.stage_s."
+
+
+def stage_table(seconds: dict[str, float]) -> str:
+    """The stages by the time their jobs took, longest first, with their shares."""
+    total = sum(seconds.values()) or 1.0
+    rows = sorted(seconds.items(), key=lambda kv: -kv[1])
+    lines = [f"{'stage':<26} {'seconds':>8} {'share':>6}"]
+    lines += [f"{name:<26} {s:>8.0f} {s / total:>6.0%}" for name, s in rows if s >= 0.5]
+    return "\n".join(lines)
+
+
+#: The reference run the demo's estimate scales: `dlpose demo` of a fresh work folder (make demo,
+#: the real frames bound) on a quiet machine, and its calibration there (the median of three
+#: calibration_seconds(), 0.55-0.76 s). Per stage: (its jobs' seconds summed, demo.stage_s, and
+#: how many jobs it ran, the refinement passes and the videos counted); stages under 5 s left
+#: out. Its times vary by about a fifth from run to run on one machine.
+REFERENCE = {
+    "machine": "the 2-core AMD EPYC (AVX2) of 2026-12-22",
+    "wall_s": 2115.0,
+    "calibration_s": 0.61,
+    "stages": {
+        "train-keypoints": (690.8, 3),
+        "train-segmenter": (300.1, 3),
+        "segment": (272.1, 4),
+        "train-path2pose": (263.1, 1),
+        "score-real": (180.1, 1),
+        "refine-baseline": (132.8, 1),
+        "estimate": (124.3, 12),
+        "simulate": (118.5, 1),
+        "evaluate": (86.4, 1),
+        "train-baselines": (47.7, 1),
+        "clips": (16.6, 4),
+        "downsample": (10.4, 4),
+        "synthesize": (8.8, 1),
+        "report": (8.7, 1),
+        "export-poses": (7.6, 1),
+        "score-segment": (6.4, 3),
+    },
+}
+
+
+def calibration_seconds(repeats: int = 3) -> float:
+    """Seconds of a fixed piece of the demo's main work on this machine (training steps of a
+    small convolutional network on crops, float32, 2 threads, as train-keypoints runs): the
+    median of `repeats` after a warm-up, about a second in all. Its ratio to
+    REFERENCE["calibration_s"] scales the reference run's times to this machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(0)
+            net = torch.nn.Sequential(
+                torch.nn.Conv2d(1, 32, 3, padding=1),
+                torch.nn.ReLU(),
+                torch.nn.Conv2d(32, 32, 3, padding=1),
+                torch.nn.ReLU(),
+                torch.nn.Conv2d(32, 22, 1),
+            )
+            crops = torch.randn(16, 1, 128, 64)
+            optimizer = torch.optim.SGD(net.parameters(), lr=1e-3)
+
+            def steps() -> float:
+                started = time.perf_counter()
+                for _ in range(5):
+                    optimizer.zero_grad()
+                    net(crops).square().mean().backward()
+                    optimizer.step()
+                return time.perf_counter() - started
+
+            steps()
+            return statistics.median(steps() for _ in range(repeats))
+    finally:
+        torch.set_num_threads(threads)
+
+
+def estimate(args) -> None:
+    """Say how long the demo will take here, and set each stage's expected time per job
+    (shown on its running line): the reference run's, scaled by this machine's speed."""
+    factor = calibration_seconds() / REFERENCE["calibration_s"]
+    args.expected_s = {
+        stage: seconds / jobs * factor for stage, (seconds, jobs) in REFERENCE["stages"].items()
+    }
+    print(
+        f"demo: a full run takes about {duration(REFERENCE['wall_s'] * factor)} on this machine "
+        f"({REFERENCE['wall_s']:.0f} s on {REFERENCE['machine']}; this one does the demo's kind "
+        f"of work in {factor:.2f}x its time); a resumed run takes less"
+    )
+
+
 def _demo(args: argparse.Namespace) -> int:
     started = time.monotonic()
     if not args.preset and not args.config:
         args.preset = "demo"
     check_free_disk(Path(args.workdir))
+    if args.preset == "demo" and not args.config:  # the reference is the demo preset's run
+        estimate(args)
     args.annotator = "simulated"
-    code, ran, reused = refine_rounds(args)
-    if code:
-        return code
+    passes = refine_rounds(args)
+    if passes.code:
+        return passes.code
     reg = registry.load()
     ok, runner = cli.run_pipeline(args, reg, [], jobs=args.jobs)
     if not ok:
         return 1
-    ran += runner.ran
-    reused += runner.reused
+    passes.add(runner)
+    ran, reused = passes.ran, passes.reused
     if runner.waiting:
         print("demo: stopped before the end: a stage waits (above)")
         return 1
@@ -79,11 +180,13 @@ def _demo(args: argparse.Namespace) -> int:
     if not ran:
         print(f"demo: every stage was up to date ({wall_s:.1f} s); the figures are as they were")
     elif not made_before:
+        stages = {f"{STAGE_S}{name}": round(s, 1) for name, s in passes.seconds.items()}
         runner.workdir.record_figures(
-            {"demo.wall_s": wall_s, "demo.jobs_run": len(ran)},
+            {"demo.wall_s": wall_s, "demo.jobs_run": len(ran), **stages},
             drop=("demo.partial_wall_s", "demo.jobs_reused"),  # of a partial run before it
         )
         print(f"demo: {len(ran)} jobs in {wall_s:.0f} s (demo.wall_s)")
+        print(stage_table(passes.seconds))
     else:
         runner.workdir.record_figures(
             {

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import json
+import shutil
 from pathlib import Path
 
 import cv2
@@ -414,3 +415,35 @@ def test_a_head_up_larva_has_side_a_on_its_left():
     mirrored = pose.copy()
     mirrored[:, 0] = 900 - mirrored[:, 0]  # side A on the right: refused as swapped
     assert contour_orientation(mirrored) < 0
+
+
+@pytest.mark.parametrize("fmt,name", [("dlc", "CollectedData_lab.csv"), ("coco", "round0.json")])
+def test_round_0_out_as_another_tools_labels_and_back_is_the_same_table(
+    demo_round, tmp_path, capsys, fmt, name
+):
+    """`annotate export-labels` then `annotate import-labels`: a new round, imported, whose
+    keypoints are round 0's exactly; only its provenance differs."""
+    original, _, _ = demo_round
+    work = tmp_path / "work"
+    shutil.copytree(original, work)
+    out = tmp_path / fmt / name
+    common = ["--workdir", str(work), "-q", *TINY]
+    assert main(["annotate", "export-labels", "--format", fmt, "--out", str(out), *common]) == 0
+    assert main(["annotate", "import-labels", str(out), *common]) == 0
+    printed = capsys.readouterr().out
+    table = label_table.read(work / "labels")
+    exported = int((table["round"] == 0).sum())  # round 0's files that imported
+    assert f"round_01: {exported} labelled frame(s) of {out} ({fmt})" in printed
+    first, back = (
+        table[table["round"] == r].sort_values(["video", "source_frame"]).reset_index(drop=True)
+        for r in (0, 1)
+    )
+    assert len(back) == len(first) > 0
+    assert (
+        (back[["video", "source_frame", "frame"]] == first[["video", "source_frame", "frame"]])
+        .all()
+        .all()
+    )
+    np.testing.assert_array_equal(label_table.keypoints(back), label_table.keypoints(first))
+    assert set(first["provenance"]) == {""}
+    assert {json.loads(p)["format"] for p in back["provenance"]} == {fmt}

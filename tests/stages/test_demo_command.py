@@ -35,3 +35,49 @@ def test_jobs_beyond_the_cores_are_clamped_with_a_warning(tmp_path, toy_registry
     err = capsys.readouterr().err
     assert f"--jobs {cores + 6} is more than this machine's {cores} cores: {cores}" in err
     assert (tmp_path / "total" / "total.txt").read_text() == "14"
+
+
+def test_the_demo_says_its_time_from_this_machines_speed(monkeypatch, capsys):
+    from types import SimpleNamespace
+
+    from stages.scoring import demo
+
+    reference = demo.REFERENCE
+    monkeypatch.setattr(demo, "calibration_seconds", lambda: 2 * reference["calibration_s"])
+    args = SimpleNamespace()
+    demo.estimate(args)
+    out = capsys.readouterr().out
+    assert out.startswith(
+        f"demo: a full run takes about {demo.duration(2 * reference['wall_s'])} on this machine "
+    )
+    assert "in 2.00x its time" in out
+    seconds, jobs = reference["stages"]["train-keypoints"]
+    assert args.expected_s["train-keypoints"] == 2 * seconds / jobs
+    assert set(args.expected_s) == set(reference["stages"])
+
+
+def test_the_calibration_is_a_second_of_real_work():
+    from stages.scoring.demo import calibration_seconds
+
+    assert 0.001 < calibration_seconds(repeats=1) < 30
+
+
+def test_a_stages_running_line_says_its_expected_time(tmp_path, toy_registry, capsys):
+    from pipeline import cli, registry
+
+    reg = registry.load()
+    args = cli.build_parser(reg).parse_args(["run", "--workdir", str(tmp_path)])
+    args.expected_s = {"total": 150.0}  # as `dlpose demo` sets it
+    ok, _ = cli.run_pipeline(args, reg, [])
+    assert ok
+    out = capsys.readouterr().out
+    assert "> total: running (never run; expected about 2 min)" in out
+    assert "> make-items: running (never run)\n" in out  # no estimate, nothing said
+
+
+def test_durations_read_as_people_say_them():
+    from pipeline.runner import duration
+
+    assert [duration(s) for s in (0.2, 40, 89, 210, 3000, 3600, 4235)] == [
+        "1 s", "40 s", "89 s", "4 min", "50 min", "1 h 0 min", "1 h 11 min"
+    ]  # fmt: skip

@@ -54,7 +54,7 @@ def test_a_round_waiting_for_a_person_stops_refine_after_bringing_it_up_to_date(
 
     def export_only(args, reg, targets, jobs=1):
         passes.append(targets)
-        return True, SimpleNamespace(waiting=[], ran=[], reused=[])
+        return True, SimpleNamespace(waiting=[], ran=[], reused=[], stage_seconds={})
 
     # Not started: one pass (a video added, a frame rate given, frames saved since, show now),
     # then it stops and says what to open.
@@ -89,7 +89,7 @@ def test_a_finished_round_runs_one_pass_and_ends_where_export_queue_says(work, m
         problem = {"file": "round_00/vid_0000010.json", "problem": "the two sides are swapped"}
         report = [{"round": "round_00", "problems": [problem]}]
         (work / "labels" / label_table.REPORT_FILE).write_text(json.dumps(report))
-        return True, SimpleNamespace(waiting=[], ran=[], reused=[])
+        return True, SimpleNamespace(waiting=[], ran=[], reused=[], stage_seconds={})
 
     assert refine_with(monkeypatch, work, one_pass) == 0
     assert len(passes) == 1 and "export-queue" in passes[0] and "ledger" in passes[0]
