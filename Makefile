@@ -67,6 +67,7 @@ refine reproduce: install
 	$(DLPOSE) $(if $(filter refine,$@),refine,run) --preset $(PRESET) --workdir $(WORK) --jobs $(JOBS) $(LAB_INPUTS)
 	$(if $(filter reproduce,$@),$(DLPOSE) metrics --preset $(PRESET) --workdir $(WORK) $(LAB_CONFIG))
 
+# P2P_PUBLIC=DIR (a clone of github.com/chenjj0702/Path2Pose) adds the ratios to the public code.
 bench: install
 	$(DLPOSE) bench --workdir work
 

@@ -15,6 +15,7 @@ from stages.bench import app as app_bench
 from stages.bench import demo_stages as demo_stages_bench
 from stages.bench import path2pose as path2pose_bench
 from stages.bench import poses as pose_bench
+from stages.bench import public_path2pose as public_path2pose_bench
 from stages.bench import scale as scale_bench
 from stages.bench import threads as threads_bench
 from stages.dataset import smooth, windows
@@ -102,6 +103,7 @@ BENCHMARKS = [
     downsample.benchmark,
     score_smooth.benchmark,
     path2pose_bench.benchmark,
+    public_path2pose_bench.benchmark,
     app_bench.benchmark,
     demo_stages_bench.benchmark,
     pose_bench.benchmark,

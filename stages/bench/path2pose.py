@@ -1,8 +1,8 @@
 """`make bench` figures of Path2Pose at the paper's sizes on this machine's CPU (2 threads).
 
 path2pose.train_step_b256_s: one G + D training step (a D update, then a G update) at
-batch 256; the public implementation takes 17.5 s here. path2pose.piece_latency_ms: one
-35-frame piece at batch 1 in eval mode under inference_mode (public: 12.8 ms).
+batch 256. path2pose.piece_latency_ms: one 35-frame piece at batch 1 in eval mode under
+inference_mode. (public_path2pose.py sets both beside the authors' code, as ratios.)
 path2pose.long145_latency_ms: a 145-frame sequence (4 pieces, recursive).
 path2pose.paths_per_s_b64: 35-frame pieces per second with 64 paths in one call (the
 throughput of `dlpose synthesize` with many --path files, and of evaluate).
