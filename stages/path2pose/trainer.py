@@ -26,7 +26,7 @@ from stages.path2pose import baselines
 from stages.path2pose.baselines import BaselineConfig
 from stages.path2pose.inference import inference_model
 from stages.path2pose.metrics import path_cc, path_nmpjpe
-from stages.path2pose.model import Discriminator, Generator, Path2PoseConfig
+from stages.path2pose.model import Discriminator, Generator, Path2PoseConfig, body_lengths
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -64,7 +64,18 @@ class Params(Path2PoseConfig):
     adam_betas: tuple[float, float] = (0.5, 0.999)  # public code; the paper writes (0.5, 0.99)
     lr_decay: float = 0.0005  # per-epoch factor exp(-lr_decay * epoch) * (1 - lr_floor) + lr_floor
     lr_floor: float = 0.5
-    path_weight: float = 0.1  # alpha, the weight of the path reconstruction loss
+    # alpha, the weight of the path reconstruction loss: the synthesized head's mean distance
+    # from its guide in body lengths (path_loss), so a weight means the same in any dataset's
+    # units. The paper's alpha 0.1 weighs an MSE in its [-1, 1] units: 0.1 x L^2 / 2 x the
+    # mean squared distance in body lengths, L a body's length in those units (0.25 in the
+    # demo's data, built the same way). Its pull on a head d body lengths off its guide is
+    # that of a weight of 0.1 d L^2 here: 2e-5 at the paper's own path error (d = 0.0037),
+    # next to nothing beside the adversarial loss; the paper's heads kept to their paths by
+    # 20,000 epochs of training. 1 is the weight a sweep chose on validation clips of the
+    # demo's data (0, 0.03, 0.3, 1, 3; two seeds; `dlpose path2pose-train --validation`):
+    # path NMPJPE 0.052 / 0.024 / 0.0037 / 0.0024 / 0.0025, the drawn meander's body over
+    # 10 pieces within 0.96-1.09 of the real one at 1, up to 1.12-1.13 at 0, 0.03 and 3.
+    path_weight: float = 1.0
     real_target: float = 0.9  # LSGAN targets of the public code (paper: 1 and 0)
     fake_target: float = 0.1
     checkpoint_every: int = 100  # epochs between checkpoint writes (and always the last)
@@ -86,8 +97,8 @@ class Params(Path2PoseConfig):
             raise ValueError(f"adam_betas must be two values in [0, 1), got {self.adam_betas}")
         if not 0 <= self.lr_floor <= 1:
             raise ValueError(f"lr_floor must be in [0, 1], got {self.lr_floor}")
-        if self.path_weight < 0:
-            raise ValueError(f"path_weight must be >= 0, got {self.path_weight}")
+        if not (math.isfinite(self.path_weight) and self.path_weight >= 0):
+            raise ValueError(f"path_weight must be a number >= 0, got {self.path_weight}")
         if self.cpu_precision not in ("fp32", "bf16"):
             raise ValueError(f"cpu_precision must be 'fp32' or 'bf16', got {self.cpu_precision!r}")
         if self.val_windows < 0:
@@ -171,6 +182,23 @@ def data_summary(train: np.ndarray, facts: dict, rng: np.random.Generator) -> di
     }
 
 
+#: Keeps the path loss differentiable where a head sits exactly on its guide: sqrt(d^2 + e^2)
+#: with e = 1e-4 body lengths, well below the paper's path error (0.0037).
+PATH_LOSS_EPS = 1e-4
+
+
+def path_loss(head: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
+    """The path NMPJPE (stages/path2pose/metrics.py's path_nmpjpe) as a loss: the mean distance
+    of the synthesized heads (B, T, 2) from the real ones of poses (B, T, 22, 2), the guide, in
+    the real body length of each frame. In body lengths its weight is the same for every
+    dataset (an MSE in the dataset's units shrinks with the square of its scale); and not
+    squared, its pull on a head stays the same as the head closes in on its guide, where an
+    MSE's fades to nothing beside the adversarial loss."""
+    lengths = body_lengths(real).clamp_min(1e-6)
+    offset = (head - real[..., HEAD, :]) / lengths[..., None]
+    return torch.sqrt((offset**2).sum(-1) + PATH_LOSS_EPS**2).mean()
+
+
 def lr_factor(epoch: int, decay: float, floor: float) -> float:
     """The public code's per-epoch learning-rate factor (epoch counted from 0)."""
     return math.exp(-decay * epoch) * (1 - floor) + floor
@@ -225,7 +253,7 @@ class Trainer:
 
     def step(self, real: torch.Tensor) -> tuple[float, float, float]:
         """One D update then one G update on a batch of real windows (B, 40, 22, 2); without a
-        discriminator, one MSE pose-loss update. Returns (D loss, G adversarial loss, path MSE);
+        discriminator, one MSE pose-loss update. Returns (D loss, G adversarial loss, path loss);
         the MSE step returns its pose loss in place of the adversarial one, D loss NaN."""
         if self.D is None:
             return self.mse_step(real)
@@ -251,7 +279,7 @@ class Trainer:
         with self.autocast():
             score = self.D(fake_full, path).float()
             loss_adv = F.mse_loss(score, torch.full_like(score, p.real_target))
-            loss_path = F.mse_loss(fake[:, :, HEAD].float(), path[:, k:])
+            loss_path = path_loss(fake[:, :, HEAD].float(), real[:, k:])
             loss_g = loss_adv + p.path_weight * loss_path
         self.opt_g.zero_grad(set_to_none=True)
         self.scaler_g.scale(loss_g).backward()
@@ -272,7 +300,7 @@ class Trainer:
         self.scaler_g.step(self.opt_g)
         self.scaler_g.update()
         with torch.no_grad():
-            loss_path = F.mse_loss(fake[:, :, HEAD], path[:, k:])
+            loss_path = path_loss(fake[:, :, HEAD], real[:, k:])
         return math.nan, loss.item(), loss_path.item()
 
     @torch.inference_mode()
@@ -312,13 +340,15 @@ class Trainer:
 
 
 def evaluate_windows(trainer: Trainer, windows: np.ndarray, batch_size: int) -> dict[str, float]:
-    """Path MSE, path NMPJPE and path CC of the synthesized 35 frames of each window."""
+    """Path MSE, path NMPJPE and path CC of the synthesized 35 frames of each window, and their
+    bodies' mean length over the real ones' (a path held by stretching the body shows there)."""
     k = trainer.cfg.n_init
-    synth = trainer.synthesize(windows, batch_size)[..., HEAD, :]
-    guide = windows[:, k:, HEAD]
+    poses = trainer.synthesize(windows, batch_size)
+    synth, guide = poses[..., HEAD, :], windows[:, k:, HEAD]
     nmpjpe = path_nmpjpe(synth, windows[:, k:])
     cc = path_cc(guide, synth)
     return {
+        "body_length_ratio": float(body_length(poses).mean() / body_length(windows[:, k:]).mean()),
         "path_mse": float(((synth - guide) ** 2).mean()),
         "path_nmpjpe": float(nmpjpe.mean()),
         "path_nmpjpe_std": float(nmpjpe.std()),
@@ -514,6 +544,7 @@ def train(
                     "val_path_mse": scores["path_mse"],
                     "val_path_nmpjpe": scores["path_nmpjpe"],
                     "val_path_cc": scores["path_cc"],
+                    "val_body_length_ratio": scores["body_length_ratio"],
                     "lr_g": lr_g,
                     "lr_d": lr_d,
                     "seconds": time.perf_counter() - started,

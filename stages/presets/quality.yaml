@@ -16,17 +16,9 @@ train-path2pose:
   # Annealed over the 200 epochs as the demo's over its 60 (x 0.1 + 0.9 e^-0.015 epoch: 0.15
   # of the start at the end); the demo's own decay (0.05) would reach its floor by epoch 60.
   lr_decay: 0.015
-  # alpha, the path loss's weight (the paper: 0.1). The loss is an MSE in the dataset's units,
-  # where a body is 0.25 long: the demo at alpha 0.1 ends with its heads 4 % of a body off
-  # their guides, a path MSE of 7e-5, which alpha makes 7e-6 beside an adversarial loss of
-  # 0.18: the head's path is left to thousands of epochs of adversarial training (the paper
-  # trains 20,000). On the demo's dataset (AVX2 machine, issue 15): alpha 1 reached path
-  # NMPJPE / CC 0.028 / 0.989, alpha 10 0.019 / 0.995 with the classifier's accuracy / FDD
-  # 0.68 / 5.1 (alpha 1: 0.61 / 3.5, within the folds' spread); the discriminator still
-  # shapes the body. (The demo at alpha 10: path 0.012 / 0.997, FDD 11.9 against 14.8, but
-  # its drawn meander's body grew to 1.12 of its length, against 1.08 at 0.1; at 100:
-  # 0.007 / 0.999 and FDD 16.2.)
-  path_weight: 10.0
+  # path_weight: the default, 1, chosen on the demo's validation clips at the demo's size
+  # (trainer.Params). Before the path loss was in body lengths this preset weighed its MSE 10,
+  # and reached path NMPJPE / CC 0.019 / 0.995; at this size in body lengths it is unmeasured.
   body_units: true
   pose_hidden: 64
   pose_out: 64

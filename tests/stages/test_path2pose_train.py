@@ -134,6 +134,29 @@ def test_params_validation_names_the_field():
         Params(dec_t_kernel=2)
     with pytest.raises(ValueError, match="cpu_precision must be 'fp32' or 'bf16', got 'fp16'"):
         Params(cpu_precision="fp16")
+    for weight in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="path_weight must be a number >= 0"):
+            Params(path_weight=weight)
+
+
+def test_the_path_loss_is_the_path_nmpjpe_in_body_lengths(dataset):
+    """Known answers: the loss equals the metric, and the same windows in other units (x 7)
+    give the same loss; a head on its guide costs only PATH_LOSS_EPS."""
+    from stages.common.skeleton import HEAD
+    from stages.path2pose.metrics import path_nmpjpe
+
+    _, test, _ = load_windows(dataset)
+    real = torch.from_numpy(test[:6])
+    rng = np.random.default_rng(0)
+    head = real[..., HEAD, :] + torch.from_numpy(rng.normal(0, 0.01, (6, 40, 2)).astype("f4"))
+    loss = p2p_trainer.path_loss(head, real)
+    assert loss.item() == pytest.approx(path_nmpjpe(head.numpy(), test[:6]).mean(), rel=1e-4)
+    assert p2p_trainer.path_loss(7 * head, 7 * real).item() == pytest.approx(loss.item(), rel=1e-4)
+    on_guide = real[..., HEAD, :].clone().requires_grad_(True)
+    exact = p2p_trainer.path_loss(on_guide, real)
+    exact.backward()
+    assert exact.item() == pytest.approx(p2p_trainer.PATH_LOSS_EPS)
+    assert torch.isfinite(on_guide.grad).all()
 
 
 def test_a_checkpoint_from_before_cpu_precision_resumes(dataset, tmp_path):
@@ -202,6 +225,49 @@ def test_command_trains_and_resumes(dataset, tmp_path):
     assert tr.COMMAND.run(args) == 0
     assert load_checkpoint(tmp_path / "b" / CHECKPOINT)["epoch"] == 2
     assert json.loads((dataset / "scale.json").read_text())["units"] == "px"
+
+
+def test_validation_holds_out_whole_clips_and_scores_them(dataset, tmp_path):
+    """--validation: the held-out clips' windows (unturned) are scored, none of them trains;
+    --config takes a preset file's section, --set still wins over it."""
+    config = tmp_path / "preset.yaml"
+    config.write_text("train-path2pose:\n  lr_g: 0.002\n  path_weight: 3.0\n")
+    parser = __import__("argparse").ArgumentParser()
+    tr.COMMAND.configure(parser)
+    sets = [f"--set={k}={list(v) if isinstance(v, tuple) else v}" for k, v in TINY.items()]
+    out = tmp_path / "run"
+    args = parser.parse_args(["--dataset", str(dataset), "--out", str(out), "--epochs", "1",
+                              "--batch-size", "8", "--config", str(config), "--set=lr_g=0.001",
+                              "--validation", "0.5", *sets])  # fmt: skip
+    assert tr.COMMAND.run(args) == 0
+    scores = json.loads((out / tr.VALIDATION).read_text())
+    index = pd.read_csv(dataset / tr.TRAIN_INDEX)
+    assert len(scores["clips"]) == 1 and scores["clips"][0] in set(index["clip"])
+    held = index["clip"].isin(scores["clips"])
+    assert scores["windows"] == int((held & (index["rotation_deg"] == 0)).sum())
+    assert scores["path_nmpjpe"] > 0 and scores["body_length_ratio"] > 0
+    params = load_checkpoint(out / CHECKPOINT)["params"]
+    assert (params["lr_g"], params["path_weight"]) == (0.001, 3.0)
+    train_windows, _, _ = load_windows(dataset)
+    keep, val, _ = tr.validation_split(dataset, len(train_windows), 0.5, np.random.default_rng(0))
+    assert not (keep & val).any() and keep.sum() == 3 * val.sum() + val.sum()
+
+
+def test_validation_refuses_what_it_cannot_split(dataset, tmp_path):
+    train_windows, _, _ = load_windows(dataset)
+    with pytest.raises(InputError, match="leaves none to train on"):
+        tr.validation_split(dataset, len(train_windows), 0.9, np.random.default_rng(0))
+    with pytest.raises(InputError, match=r"train_windows\.csv: expected a clip"):
+        tr.validation_split(dataset, len(train_windows) - 1, 0.5, np.random.default_rng(0))
+    with pytest.raises(InputError, match=r"train_windows\.csv: missing"):
+        tr.validation_split(tmp_path, 10, 0.5, np.random.default_rng(0))
+    parser = __import__("argparse").ArgumentParser()
+    tr.COMMAND.configure(parser)
+    args = parser.parse_args(["--dataset", str(dataset), "--out", str(tmp_path / "o"),
+                              "--validation", "1.5"])  # fmt: skip
+    with pytest.raises(DlposeError, match=r"--validation 1\.5: expected a share in"):
+        tr.COMMAND.run(args)
+    assert not (tmp_path / "o").exists()
 
 
 def test_gpu_check_runs_its_checks_and_refuses_a_machine_without_cuda(dataset, tmp_path):
