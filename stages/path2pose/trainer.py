@@ -182,6 +182,11 @@ def data_summary(train: np.ndarray, facts: dict, rng: np.random.Generator) -> di
     }
 
 
+#: The path loss a checkpoint was trained with (checkpoints before it: an MSE in the dataset's
+#: units, which a resumed run replaces, with a warning).
+PATH_LOSS = "head distance in body lengths"
+
+
 #: Keeps the path loss differentiable where a head sits exactly on its guide: sqrt(d^2 + e^2)
 #: with e = 1e-4 body lengths, well below the paper's path error (0.0037).
 PATH_LOSS_EPS = 1e-4
@@ -490,6 +495,12 @@ def train(
     if params.resume:
         ckpt = load_checkpoint(params.resume)
         check_config(ckpt, cfg, params.resume)
+        if ckpt.get("path_loss") != PATH_LOSS:
+            warn(
+                f"{params.resume}: trained with the path loss as an MSE in the dataset's units "
+                "(an older dlpose); it goes on with the path loss in body lengths, weighed "
+                f"path_weight = {params.path_weight}"
+            )
     forked = [dev] if dev.type == "cuda" else []
     with torch.random.fork_rng(devices=forked):
         torch.manual_seed(seed)
@@ -555,6 +566,7 @@ def train(
                 ckpt = {
                     "format": CHECKPOINT_FORMAT,
                     "model": model,
+                    "path_loss": PATH_LOSS,
                     "epoch": epoch,
                     "config": asdict(cfg),
                     "params": asdict(params),

@@ -176,6 +176,25 @@ def test_a_checkpoint_from_before_cpu_precision_resumes(dataset, tmp_path):
     assert load_checkpoint(tmp_path / "new" / CHECKPOINT)["params"]["cpu_precision"] == "fp32"
 
 
+def test_resuming_a_checkpoint_trained_with_the_mse_path_loss_says_so(dataset, tmp_path):
+    train, test, _ = load_windows(dataset)
+    old = tmp_path / "old" / CHECKPOINT
+    old.parent.mkdir()
+    p2p_trainer.train(train[:8], test, tiny(epochs=1), old.parent, seed=0)
+    ckpt = load_checkpoint(old)
+    assert ckpt["path_loss"] == p2p_trainer.PATH_LOSS
+    del ckpt["path_loss"]
+    torch.save(ckpt, old)
+    warnings = []
+    params = tiny(epochs=2, resume=str(old))
+    p2p_trainer.train(train[:8], test, params, tmp_path, seed=0, warn=warnings.append)
+    assert warnings == [
+        f"{old}: trained with the path loss as an MSE in the dataset's units (an older dlpose); "
+        "it goes on with the path loss in body lengths, weighed path_weight = 1.0"
+    ]
+    assert load_checkpoint(tmp_path / CHECKPOINT)["path_loss"] == p2p_trainer.PATH_LOSS
+
+
 def test_a_checkpoint_from_before_decoder_and_body_units_loads_with_them_named(dataset, tmp_path):
     train, test, _ = load_windows(dataset)
     p2p_trainer.train(train[:8], test, tiny(epochs=1), tmp_path, seed=0)
