@@ -165,6 +165,10 @@ CHECKS = (
     "dataset.windows_test > 0",
     "synthesize.piece4_body_length_ratio >= 0.9",  # issue 15: the body holds over 4 pieces
     "synthesize.piece4_body_length_ratio <= 1.1",
+    # issue 35: the head keeps to its guide (paper 0.0037 / 0.9956; the demo's validation
+    # clips, two seeds: 0.0011-0.0037 / 0.9998)
+    "path2pose.path_nmpjpe <= 0.010",
+    "path2pose.path_cc >= 0.99",
 )
 #: Bars the issues set that the demo does not meet yet: --check prints them, they fail nothing.
 GOALS = (
@@ -175,7 +179,6 @@ GOALS = (
     # issue 12: the detector's frames against as many random ones (one draw each: a goal)
     "pose.nmpjpe.round1 < refine.random_nmpjpe.round1",
     # issue 15
-    "path2pose.path_cc >= 0.97",
     "synthesize.drawn10_body_length_ratio_min >= 0.9",  # issue 15: 10 pieces of a drawn path
     "synthesize.drawn10_body_length_ratio_max <= 1.1",
     # issue 31, on the real DLPose frames (`make demo` binds shared/reference when it is
