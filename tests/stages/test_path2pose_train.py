@@ -159,12 +159,17 @@ def test_the_path_loss_is_the_path_nmpjpe_in_body_lengths(dataset):
     assert torch.isfinite(on_guide.grad).all()
 
 
+def one_epoch_checkpoint(dataset: Path, folder: Path) -> Path:
+    """A tiny model's checkpoint after one epoch on 8 windows, in folder (made here)."""
+    train, test, _ = load_windows(dataset)
+    folder.mkdir()
+    p2p_trainer.train(train[:8], test, tiny(epochs=1), folder, seed=0)
+    return folder / CHECKPOINT
+
+
 def test_a_checkpoint_from_before_cpu_precision_resumes(dataset, tmp_path):
     """Checkpoints written before the cpu_precision field resume with its default."""
-    train, test, _ = load_windows(dataset)
-    old = tmp_path / "old" / CHECKPOINT
-    old.parent.mkdir()
-    p2p_trainer.train(train[:8], test, tiny(epochs=1), old.parent, seed=0)
+    old = one_epoch_checkpoint(dataset, tmp_path / "old")
     ckpt = load_checkpoint(old)
     del ckpt["params"]["cpu_precision"]
     torch.save(ckpt, old)
@@ -178,9 +183,7 @@ def test_a_checkpoint_from_before_cpu_precision_resumes(dataset, tmp_path):
 
 def test_resuming_a_checkpoint_trained_with_the_mse_path_loss_says_so(dataset, tmp_path):
     train, test, _ = load_windows(dataset)
-    old = tmp_path / "old" / CHECKPOINT
-    old.parent.mkdir()
-    p2p_trainer.train(train[:8], test, tiny(epochs=1), old.parent, seed=0)
+    old = one_epoch_checkpoint(dataset, tmp_path / "old")
     ckpt = load_checkpoint(old)
     assert ckpt["path_loss"] == p2p_trainer.PATH_LOSS
     del ckpt["path_loss"]
