@@ -110,3 +110,16 @@ pretrain-curve: install
 	DLPOSE_TORCH_THREADS=1 nice -n 19 $(DLPOSE) run pretrain-curve pretrain-segmenter-curve $(PRETRAIN)
 	$(DLPOSE) metrics $(PRETRAIN)
 	@echo "curves: work/pretrain/pretrain_curve/curve.md, curve.png, pretrain_segmenter_curve/curve.md"
+
+# Issue 32, measured: the refinement queue's frames against as many chosen at random, evenly in
+# time and by DeepLabCut's k-means, over 5 seeds, each retraining round 1 from round 0's model,
+# on a finished demo's folders (DEMO=work/demo, read, not changed), in work/frame-choice
+# (stages/presets/frame_choice.yaml; about 50 minutes; niced, as the machine may be shared).
+FRAME_CHOICE = --preset demo --config stages/presets/frame_choice.yaml --workdir work/frame-choice \
+	$(foreach a,labels keypoint_model frames clips crops truth,--set inputs.$(a)=$(abspath $(DEMO))/$(a))
+.PHONY: frame-choice
+frame-choice: install
+	@if [ ! -d "$(DEMO)/crops" ]; then echo "DEMO=$(DEMO): no finished demo there (make demo first)" >&2; exit 2; fi
+	nice -n 19 $(DLPOSE) run refine-baseline $(FRAME_CHOICE)
+	$(DLPOSE) metrics $(FRAME_CHOICE)
+	@cat work/frame-choice/refine_baseline/frame_choice.md

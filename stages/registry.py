@@ -119,8 +119,11 @@ HEADLINE = (
     "segment.mask_iou_classical",
     "segment.box_recall50",
     "pose.nmpjpe.round*",
+    "pose.gross_rate.round*",
     "pose.swap_rate.round0",
-    "refine.random_nmpjpe.round1",
+    "refine.nmpjpe.round1.*",
+    "refine.gross_rate.round1.*",
+    "refine.queue_wins",
     "pretrain.nmpjpe.annotated_*",
     "pretrain.nmpjpe_baseline.annotated_*",
     "pretrain.mask_iou.annotated_*",
@@ -177,7 +180,11 @@ GOALS = (
     "pose.nmpjpe.round0 > pose.nmpjpe.round1",
     "pose.nmpjpe.round1 > pose.nmpjpe.round2",
     # issue 12: the detector's frames against as many random ones (one draw each: a goal)
-    "pose.nmpjpe.round1 < refine.random_nmpjpe.round1",
+    "pose.nmpjpe.round1 < refine.nmpjpe.round1.random",
+    # issue 32: a world that needs refining (a share of gross errors at round 0), and rounds
+    # that halve it
+    "pose.gross_rate.round0 >= 0.05",
+    "pose.gross_rate.round2 <= 0.5*pose.gross_rate.round0",
     # issue 15
     "synthesize.drawn10_body_length_ratio_min >= 0.9",  # issue 15: 10 pieces of a drawn path
     "synthesize.drawn10_body_length_ratio_max <= 1.1",

@@ -15,11 +15,18 @@ from stages.formats.crops import AFFINE, read_crops, to_frame
 from stages.formats.truth import load_truth
 from stages.keypoints.model import predict
 
+#: A frame's pose is a gross error when its NMPJPE is above this (a twentieth of the body
+#: length: about twice the paper's DLPose error, where a point sits on the wrong segment) or its
+#: head and tail or its two sides are swapped; a frame with no pose at all counts as one too.
+GROSS_NMPJPE = 0.05
+
 
 def pose_errors(estimate: np.ndarray, reference: np.ndarray) -> dict:
     """Per-frame and per-keypoint errors of estimates (n, 22, 2) against references (n, 22, 2);
     frames with a missing estimate count as failures (NMPJPE NaN, left out of the means, and
-    reported as `missing`)."""
+    reported as `missing`; in `gross_rate` they are gross errors). `gross_rate`: the share of
+    the frames whose pose is a gross error (GROSS_NMPJPE); `nmpjpe_p95` the 95th percentile of
+    the found frames' NMPJPE: what a mean over mostly good frames hides."""
     found = np.isfinite(estimate).all(axis=(1, 2))
     est, ref = estimate[found], reference[found]
     length = body_length(ref)
@@ -34,14 +41,19 @@ def pose_errors(estimate: np.ndarray, reference: np.ndarray) -> dict:
     crossed = np.nanmean(np.linalg.norm(est[:, a] - ref[:, b], axis=-1), axis=1)
     per_frame = np.full(len(estimate), np.nan)
     per_frame[found] = nmpjpe_of(est, ref)
+    side_swapped = crossed < right
+    gross = ~found
+    gross[found] = (per_frame[found] > GROSS_NMPJPE) | head_tail | side_swapped
     return {
         "per_frame": per_frame,
         "nmpjpe": float(np.nanmean(per_frame)) if found.any() else float("nan"),
         "nmpjpe_sd": float(np.nanstd(per_frame)) if found.any() else float("nan"),
         "nmpjpe_median": float(np.nanmedian(per_frame)) if found.any() else float("nan"),
+        "nmpjpe_p95": float(np.nanpercentile(per_frame, 95)) if found.any() else float("nan"),
+        "gross_rate": float(gross.mean()) if len(gross) else float("nan"),
         "pck05": float(np.nanmean(dist < 0.05)) if found.any() else float("nan"),
         "swap_rate": float(head_tail.mean()) if found.any() else float("nan"),
-        "side_swap_rate": float((crossed < right).mean()) if found.any() else float("nan"),
+        "side_swap_rate": float(side_swapped.mean()) if found.any() else float("nan"),
         "frames": len(estimate),
         "missing": int((~found).sum()),
         "per_keypoint": pd.DataFrame(

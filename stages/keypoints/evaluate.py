@@ -5,7 +5,9 @@ NMPJPE is the paper's: per frame, the mean distance of the 22 estimated keypoint
 reference ones divided by the reference's body length (the sum of its 11 centerline segments).
 PCK@0.05: the share of keypoints within 5 % of the body length. The head/tail swap rate: frames
 whose estimated head is nearer the reference tail than the reference head. The side swap rate:
-frames whose side-A points are nearer the reference's side B than its side A. Each stage writes
+frames whose side-A points are nearer the reference's side B than its side A. The gross-error
+rate: frames whose NMPJPE is above 0.05, or with either swap, or with no pose (accuracy.
+GROSS_NMPJPE), beside the 95th percentile of the NMPJPE. Each stage writes
 scores.json, a per-keypoint table (keypoints.csv), the per-frame errors (frames.csv) and a plot of
 the error over time (error_over_time.png); the figures carry the keypoint model's round.
 

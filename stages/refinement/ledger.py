@@ -1,5 +1,7 @@
 """Stage `ledger`: one row per refinement round: the frames annotated and flagged, the models of
-the round and their validation figures (ledger.csv, ledger.png)."""
+the round and their validation figures (ledger.csv, ledger.png): the held-out annotations'
+NMPJPE, its 95th percentile and the share of gross errors (evaluate-poses), the figures a lab
+can follow without a truth."""
 
 from __future__ import annotations
 
@@ -55,6 +57,8 @@ def run(ctx: Context) -> None:
         "segmenter_val_mask_iou": seg_round.get("val_mask_iou", np.nan),
         "keypoints_val_nmpjpe": kp_round.get("val_nmpjpe", np.nan),
         "held_out_pose_nmpjpe": evaluation.get("nmpjpe", np.nan),
+        "held_out_pose_nmpjpe_p95": evaluation.get("nmpjpe_p95", np.nan),
+        "held_out_pose_gross_rate": evaluation.get("gross_rate", np.nan),
     }
     ledger = pd.DataFrame([rows[r] for r in sorted(rows)])
     ledger.to_csv(ctx.out / "ledger.csv", index=False)

@@ -1,5 +1,7 @@
 """Stage `score-poses` (demo): the poses of every kept frame against the simulator's truth, round
-after round (pose.nmpjpe.round<r> and the other figures; rounds.csv, rounds.png)."""
+after round (pose.nmpjpe.round<r> and the other figures: pose.gross_rate.round<r>, the share of
+frames with a gross error, and pose.nmpjpe_p95.round<r>, the error of the worst twentieth, are
+what a refinement round should move; rounds.csv, rounds.png)."""
 
 from __future__ import annotations
 
@@ -17,6 +19,9 @@ from stages.formats.videos import videos_of
 from stages.keypoints.accuracy import model_info, pose_errors, read_poses, write_results
 
 HISTORY_FILE = "rounds.json"
+
+#: A round's figures (pose_errors'), each recorded as pose.<name>.round<r>.
+ROUND_FIGURES = ("nmpjpe", "nmpjpe_p95", "gross_rate", "pck05", "swap_rate", "side_swap_rate")
 
 
 def run(ctx: Context) -> None:
@@ -59,14 +64,15 @@ def run(ctx: Context) -> None:
     history = {r: h for r, h in history.items() if chain.get(r) == h["model"]}
     history[str(round_)] = {
         "model": info["model"],
-        **{k: scores[k] for k in ("nmpjpe", "pck05", "swap_rate", "side_swap_rate")},
+        **{k: scores[k] for k in ROUND_FIGURES},
         "nmpjpe_all": scores["all_videos"]["nmpjpe"],
     }
     (ctx.out / HISTORY_FILE).write_text(json.dumps(history, indent=1))
     write_rounds(ctx.out, history, held_out)
     for r, h in sorted(history.items(), key=lambda item: int(item[0])):
-        for name in ("nmpjpe", "pck05", "swap_rate", "side_swap_rate", "nmpjpe_all"):
-            ctx.metric(f"pose.{name}.round{r}", h[name])
+        for name in (*ROUND_FIGURES, "nmpjpe_all"):
+            if name in h:  # a round scored before a figure existed lacks it until rescored
+                ctx.metric(f"pose.{name}.round{r}", h[name])
 
 
 def write_rounds(out: Path, history: dict, held_out: list[str]) -> None:
