@@ -92,9 +92,12 @@ def check_cpu_precision(value: str, section: str) -> None:
 
 def cpu_bf16_native() -> bool:
     """Whether this CPU computes bfloat16 itself (AVX512-BF16 or AMX): elsewhere oneDNN emulates
-    it, slower than float32. torch has no public query; this private one is what its own
-    mkldnn tests use."""
-    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    it, slower than float32. torch has no public query; these private ones are torch.cpu's
+    own. Not `torch.ops.mkldnn._is_mkldnn_bf16_supported()`: it is true on any AVX-512 CPU,
+    where oneDNN emulates bfloat16. On the 2-core Xeon of 2026-12-22 (AVX-512 with VNNI, no
+    BF16, no AMX) it was true, and the demo's HRNet training step under bfloat16 took 1.10 s
+    against 0.56 s in float32 (batch 32 at 128 x 64)."""
+    return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
 
 
 def cpu_autocast(device: torch.device | str, cpu_precision: str):

@@ -731,6 +731,47 @@ def section_real(page: Page) -> str:
     return "".join(html_parts)
 
 
+CHOICE_HEADER = ["frames chosen by", "frames", "gross errors", "NMPJPE", "NMPJPE p95",
+                 "head/tail swaps"]  # fmt: skip
+
+
+def section_rounds(page: Page) -> str:
+    """The refinement rounds against the truth (score-poses): the mean error beside what a mean
+    hides (the worst twentieth, the share of gross errors, the swaps); and, where refine-baseline
+    ran, round 1 with its frames chosen otherwise, at the same budget."""
+    rounds = page.json("pose_scores", "rounds.json")
+    names = (("nmpjpe", "NMPJPE"), ("nmpjpe_p95", "NMPJPE p95"), ("gross_rate", "gross errors"),
+             ("swap_rate", "head/tail swaps"), ("side_swap_rate", "side swaps"),
+             ("nmpjpe_all", "NMPJPE, every larva"))  # fmt: skip
+    rows = [
+        [str(r), *(_figure(rounds[r].get(k)) for k, _ in names)] for r in sorted(rounds, key=int)
+    ]
+    parts = [
+        "<p>Each round's keypoint model on every kept frame of the larvae no annotation came "
+        "from, against the simulator's truth. A gross error: NMPJPE above 0.05, head and tail or "
+        "the two sides swapped, or no pose; the figure a round should move when the mean is "
+        "already below the annotator's own label error.</p>",
+        table_html(["round", *(label for _, label in names)], rows, "numbers"),
+    ]
+    folder = page.inputs.get("refine_baseline")
+    if folder is not None and (Path(folder) / "frame_choice.csv").is_file():
+        table = pd.read_csv(Path(folder) / "frame_choice.csv")
+        seeds = table[table["seed"] >= 0]
+        figures = ("gross_rate", "nmpjpe", "nmpjpe_p95", "swap_rate")
+        choice_rows = [["round 0 (start)", "0", *(_figure(table.iloc[0][k]) for k in figures)]]
+        for strategy, group in seeds.groupby("strategy", sort=False):
+            choice_rows.append([esc(strategy), str(int(group["frames"].iloc[0])),
+                                *(_figure(group[k].mean()) for k in figures)])  # fmt: skip
+        parts += [
+            "<h3>Round 1 by frame choice</h3><p>Round 1 trained again from round 0's model with "
+            "its frames chosen by the queue, at random, evenly in time or by DeepLabCut's "
+            f"k-means (refine-baseline; means over {seeds['seed'].nunique()} seed(s); "
+            "<code>make frame-choice</code> compares all four over 5).</p>",
+            table_html(CHOICE_HEADER, choice_rows, "numbers"),
+        ]
+    return "".join(parts)
+
+
 #: The page, in order. A section is shown when the stage has all the inputs it needs.
 SECTIONS = (
     Section("overview", "Overview", ("evaluation",), section_overview),
@@ -745,6 +786,7 @@ SECTIONS = (
         "animations", "Real and synthesized, side by side", ("evaluation",), section_animations
     ),
     Section("labelled", "Labelled videos", ("frames", "smoothed"), section_labelled),
+    Section("rounds", "Refinement rounds", ("pose_scores",), section_rounds),
     Section("real", "Real frames", ("real_scores",), section_real),
 )
 
@@ -805,8 +847,9 @@ def run(ctx: Context) -> None:
 
 
 #: What the page shows where the work folder has it: the real frames' figures (score-real,
-#: when real frames are bound), and the simulated test larva's beside them (the demo's).
-OPTIONAL = ("real_scores", "pose_scores", "segment_scores", "truth")
+#: when real frames are bound), the simulated test larva's beside them and the rounds' and the
+#: frame choices' figures (the demo's).
+OPTIONAL = ("real_scores", "pose_scores", "segment_scores", "truth", "refine_baseline")
 
 STAGE = Stage(
     name="report",

@@ -71,7 +71,7 @@ def page(tmp_path_factory) -> Path:
 def test_the_page_holds_every_section_and_embeds_every_figure(page):
     text = page.read_text()
     for section in report.SECTIONS:
-        shown = section.key != "real"  # no real frames bound: test_the_real_frames_section
+        shown = section.key not in ("real", "rounds")  # their inputs: the tests below
         assert (f'id="{section.key}"' in text) == shown, section.key
     # Self-contained: every image is a data URI; nothing is fetched from anywhere.
     sources = re.findall(r'<img [^>]*src="([^"]{0,30})', text)
@@ -135,3 +135,33 @@ def test_the_real_frames_section_sets_each_figure_beside_the_simulated_larvas(pa
     assert "<td>turn090</td><td>38</td><td>0.7</td><td>0.031</td>" in section
     assert "<td>5</td><td>0.0146</td>" in section
     assert 'alt="real frames" src="data:image/png;base64,' in section
+
+
+def test_the_rounds_section_shows_gross_errors_and_the_frame_choices(page, tmp_path):
+    root = page.parent.parent
+    (tmp_path / "pose_scores").mkdir()
+    rounds = {str(r): {"nmpjpe": 0.01 - r / 1000, "nmpjpe_p95": 0.08 - r / 100,
+                       "gross_rate": 0.12 / (r + 1), "swap_rate": 0.02, "side_swap_rate": 0.0,
+                       "nmpjpe_all": 0.009} for r in range(3)}  # fmt: skip
+    (tmp_path / "pose_scores" / "rounds.json").write_text(json.dumps(rounds))
+    choice = tmp_path / "refine_baseline"
+    choice.mkdir()
+    (choice / "frame_choice.csv").write_text(
+        "strategy,seed,frames,nmpjpe,nmpjpe_p95,gross_rate,pck05,swap_rate,side_swap_rate\n"
+        "round 0,-1,0,0.01,0.08,0.12,0.9,0.02,0\n"
+        "queue,0,15,0.009,0.05,0.05,0.95,0.01,0\nqueue,1,15,0.009,0.05,0.07,0.95,0.01,0\n"
+        "random,0,15,0.0095,0.07,0.10,0.93,0.02,0\nrandom,1,15,0.0095,0.07,0.08,0.93,0.02,0\n"
+    )
+    inputs = {"dataset": root / "dataset", "evaluation": root / "evaluation",
+              "frames": root / "frames", "smoothed": root / "smoothed",
+              "pose_scores": tmp_path / "pose_scores", "refine_baseline": choice}  # fmt: skip
+    text = report.render(inputs, report.Params(n_labelled=0))
+    section = text[text.index('id="rounds"') : text.index("</section>", text.index('id="rounds"'))]
+    assert "<td>2</td><td>0.008</td><td>0.06</td><td>0.04</td>" in section
+    assert "means over 2 seed(s)" in section
+    assert "<td>queue</td><td>15</td><td>0.06</td>" in section  # the mean of 0.05 and 0.07
+    assert "<td>random</td><td>15</td><td>0.09</td>" in section
+    # without refine_baseline the rounds are shown alone
+    del inputs["refine_baseline"]
+    text = report.render(inputs, report.Params(n_labelled=0))
+    assert 'id="rounds"' in text and "by frame choice" not in text
