@@ -182,9 +182,9 @@ GOALS = (
     # issue 12: the detector's frames against as many random ones (one draw each: a goal)
     "pose.nmpjpe.round1 < refine.nmpjpe.round1.random",
     # issue 32: a world that needs refining (a share of gross errors at round 0), and rounds
-    # that halve it
+    # that halve it (strictly below half: no gross errors at either end halve nothing)
     "pose.gross_rate.round0 >= 0.05",
-    "pose.gross_rate.round2 <= 0.5*pose.gross_rate.round0",
+    "pose.gross_rate.round2 < 0.5*pose.gross_rate.round0",
     # issue 15
     "synthesize.drawn10_body_length_ratio_min >= 0.9",  # issue 15: 10 pieces of a drawn path
     "synthesize.drawn10_body_length_ratio_max <= 1.1",
