@@ -2,8 +2,9 @@
 # finished demo's folders (`make frame-choice`: its labels, round 0's keypoint model, frames,
 # clips, crops and truth are read, not changed), in work/frame-choice: round 1 trained again from
 # round 0's model with the frames the queue chose, and with as many chosen at random, evenly in
-# time and by DeepLabCut's k-means, over 5 seeds (stages/scoring/refine_baseline.py). 21
-# trainings of round 1's 200 steps: about 50 minutes on the project's 2-core CPU.
+# time and by DeepLabCut's k-means, over 5 seeds (stages/scoring/refine_baseline.py). 20
+# trainings of round 1's 200 steps: 35-45 minutes on the project's 2-core CPU (44.5 with other
+# work beside it).
 refine-baseline:
   strategies: [queue, random, uniform, kmeans]
   seeds: 5
