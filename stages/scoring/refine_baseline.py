@@ -36,6 +36,7 @@ from stages.formats.videos import videos_of
 from stages.keypoints import trainer as kp
 from stages.keypoints.accuracy import score_crops
 from stages.keypoints.model import FORMAT as KEYPOINT_FORMAT
+from stages.keypoints.model import load_model
 from stages.refinement.frame_choice import check_strategies, choose_frames
 from stages.simulation.annotator import simulated_labels
 
@@ -76,15 +77,13 @@ def run(ctx: Context) -> None:
     held_out = [v for v in videos_of(ctx.inputs["crops"]) if v in p.holdout_videos]
     held_out = held_out or videos_of(ctx.inputs["clips"])
 
-    def scored(trainer) -> dict:
+    def scored(model, cfg) -> dict:
         crops, truth = ctx.inputs["crops"], ctx.inputs["truth"]
-        model, cfg = trainer.model, trainer.cfg
         result = score_crops(model, cfg, crops, truth, held_out, ctx.device, params.cpu_precision)
         return {k: result[k] for k in FIGURES}
 
-    round0 = kp.Trainer(params, ctx.device, params.refine_steps)
-    round0.load_state(start, model_only=True)
-    rows = [{"strategy": "round 0", "seed": -1, "frames": 0, **scored(round0)}]
+    round0 = load_model(ctx.inputs["keypoint_model"], ctx.device, round_=0)
+    rows = [{"strategy": "round 0", "seed": -1, "frames": 0, **scored(*round0)}]
     queued = round1[["video", "source_frame", "frame"]].reset_index(drop=True)
     for seed in range(p.seeds):
         for k, strategy in enumerate(p.strategies):
@@ -114,7 +113,8 @@ def run(ctx: Context) -> None:
                 frames_root=ctx.inputs["frames"],
                 progress=lambda it, desc, label=label: ctx.progress(it, desc=f"{label}: {desc}"),
             )
-            row = {"strategy": strategy, "seed": seed, "frames": len(picks), **scored(trainer)}
+            scores = scored(trainer.model, trainer.cfg)
+            row = {"strategy": strategy, "seed": seed, "frames": len(picks), **scores}
             rows.append(row)
     results = pd.DataFrame(rows)
     results.to_csv(ctx.out / "frame_choice.csv", index=False)
