@@ -44,15 +44,6 @@ def check_strategies(names: tuple[str, ...], setting: str) -> None:
         raise ValueError(f"{setting}: give each strategy once, at least one, got {list(names)}")
 
 
-def check_budget(wanted: int, candidates: int, setting: str) -> None:
-    """More frames wanted than there are to choose from is refused, naming the setting."""
-    if wanted > candidates:
-        raise ValueError(
-            f"{setting}: {wanted} frames are to be chosen, but only {candidates} kept frames "
-            "are not annotated yet"
-        )
-
-
 def random_frames(count: int, n: int, rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.choice(n, size=count, replace=False))
 
@@ -125,7 +116,11 @@ def choose_frames(
     video) chosen by `strategy` (random, uniform, kmeans: the frames' images under
     frames_root/<video>/<file>)."""
     n = len(candidates)
-    check_budget(count, n, f"strategy {strategy}")
+    if count > n:
+        raise ValueError(
+            f"strategy {strategy}: {count} frames are to be chosen, but only {n} kept frames "
+            "are not annotated yet"
+        )
     if strategy == "random":
         return random_frames(count, n, rng)
     if strategy == "uniform":
