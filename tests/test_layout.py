@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import functools
+import subprocess
 import sys
 from pathlib import Path
 
@@ -145,3 +146,12 @@ def test_the_ground_floors_import_no_step(name):
     # formats and common helpers sit below every step: they import no step's module
     steps = ("video", "annotation", "segmentation", "keypoints", "refinement", "dataset")
     assert not [m for m in manifest.imported_modules(name) if m.split(".")[1] in steps]
+
+
+def test_the_registry_imports_no_detector_library():
+    # Every `dlpose` command starts by importing the registry; torchvision brings torch._dynamo
+    # with it (1.5 s of a 2-core CPU's start): only building a Mask R-CNN may import it.
+    code = "import sys, stages.registry; print([m for m in sys.modules if 'torchvision' in m])"
+    run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "[]"

@@ -30,7 +30,6 @@ import cv2
 import numpy as np
 import torch
 from torch import nn
-from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
 from pipeline.errors import InputError
 from stages.common import training
@@ -66,6 +65,10 @@ def build_maskrcnn(cfg: SegmenterConfig) -> nn.Module:
     from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
     from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 
+    # torchvision only where a detector is built: it imports torch._dynamo, 1.5 s of every
+    # `dlpose` command's start (fixed_scale.py's docstring)
+    from stages.segmentation.fixed_scale import FixedScale
+
     groups = cfg.group_norm_groups
     backbone = resnet_fpn_backbone(
         backbone_name=cfg.backbone,
@@ -99,21 +102,6 @@ def build_maskrcnn(cfg: SegmenterConfig) -> nn.Module:
     # `segment` brings each video's larva to it): torchvision's own resizing would undo both.
     model.transform = FixedScale(model.transform)
     return model
-
-
-class FixedScale(GeneralizedRCNNTransform):
-    """torchvision's detection transform (normalization, batching) without its resizing, in
-    training and inference alike. torchvision skips it only in training (`_skip_resize`); in
-    inference it would enlarge a frame reduced below input_size back to it, and shrink a frame
-    enlarged past it: the larva would come back to the size the caller took it from."""
-
-    def __init__(self, transform: GeneralizedRCNNTransform):
-        super().__init__(
-            transform.min_size, transform.max_size, transform.image_mean, transform.image_std
-        )
-
-    def resize(self, image, target=None):
-        return image, target
 
 
 def load_weights(model: nn.Module, path: str | Path) -> list[str]:
