@@ -12,6 +12,7 @@ import os
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import yaml
@@ -326,6 +327,23 @@ def print_metrics(workdir: Workdir, reg: registry.Registry, show_all: bool = Fal
     return figures
 
 
+@contextlib.contextmanager
+def shared_workers(args, reg: registry.Registry, jobs: int) -> Iterator[LocalExecutor | None]:
+    """One local executor for a command's several runs (the passes of `dlpose refine` and
+    `dlpose demo`), closed after the last: its worker processes start once, not once a pass (a
+    spawned worker imports torch and the stages, 5-8 s of a 2-core CPU each). Jobs set their own
+    seeds and threads, so what a worker ran in an earlier pass is no input. None on a Dask
+    cluster, whose workers outlive the runs anyway: each run connects its own client."""
+    executor = _executor(args, resolve_config(args, reg), jobs)
+    if not isinstance(executor, LocalExecutor):
+        yield None
+        return
+    try:
+        yield executor
+    finally:
+        executor.close()
+
+
 def run_pipeline(
     args,
     reg: registry.Registry,
@@ -333,11 +351,13 @@ def run_pipeline(
     until: str | None = None,
     force: bool = False,
     jobs: int = 1,
+    workers: LocalExecutor | None = None,
 ) -> tuple[bool, Runner]:
     """Run `targets` (and what they need; all stages when empty) as `dlpose run` does, with the
-    config of the common options in `args`. Returns (no stage failed, the runner)."""
+    config of the common options in `args`. Returns (no stage failed, the runner). `workers`:
+    a caller's executor (shared_workers), left open for its next run; else one of this run's."""
     config = resolve_config(args, reg)
-    executor = _executor(args, config, jobs)
+    executor = workers or _executor(args, config, jobs)
     workdir = Workdir(args.workdir)
     if isinstance(executor, DaskExecutor):  # workers' current folders are not this one
         workdir = Workdir(args.workdir.absolute())
@@ -366,7 +386,8 @@ def run_pipeline(
         forced = (set(targets) or set(plan)) if force else set()
         ok = runner.run(plan, forced)
     finally:
-        executor.close()
+        if workers is None:
+            executor.close()
         workdir.close()
         sources.close()
     for name, why in runner.waiting.items():

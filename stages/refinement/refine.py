@@ -16,6 +16,7 @@ is `refine-baseline` (stages/scoring/refine_baseline.py).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +24,7 @@ from pathlib import Path
 from pipeline import cli, dag, registry
 from pipeline.command import Command
 from pipeline.errors import DlposeError
+from pipeline.runner import LocalExecutor
 from pipeline.workdir import holding
 from stages.formats import rounds
 from stages.formats.labels import rejected_lines
@@ -84,17 +86,23 @@ class Passes:
         return self
 
 
-def refine_rounds(args: argparse.Namespace) -> Passes:
+def refine_rounds(args: argparse.Namespace, workers: LocalExecutor | None = None) -> Passes:
     """`dlpose refine`: what its passes did (Passes). It holds the annotations folder from its
     first pass to its last (the simulated annotator writes there between passes): a second
-    refine on the same folder stops."""
+    refine on the same folder stops. The passes share one pool of workers: the caller's
+    (`workers`, cli.shared_workers) or their own."""
     reg = registry.load()
     config = cli.resolve_config(args, reg)
-    with holding(config.inputs["annotations"], f"dlpose refine of {args.workdir}"):
-        return _refine_passes(args, reg, config)
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(
+            holding(config.inputs["annotations"], f"dlpose refine of {args.workdir}")
+        )
+        if workers is None:
+            workers = stack.enter_context(cli.shared_workers(args, reg, args.jobs))
+        return _refine_passes(args, reg, config, workers)
 
 
-def _refine_passes(args, reg, config) -> Passes:
+def _refine_passes(args, reg, config, workers: LocalExecutor | None) -> Passes:
     graph = dag.build_graph(reg.stages, bound=config.inputs)
     targets = [t for t in PASS_TARGETS if t in graph.stages and t not in graph.unavailable]
     root = config.inputs["annotations"]
@@ -111,7 +119,9 @@ def _refine_passes(args, reg, config) -> Passes:
                     # frames of the round before saved after a `dlpose run` exported this one
                     # from a model of fewer frames. A round without saved files is exported
                     # anew where its inputs changed.
-                    ok, runner = cli.run_pipeline(args, reg, targets, jobs=args.jobs)
+                    ok, runner = cli.run_pipeline(
+                        args, reg, targets, jobs=args.jobs, workers=workers
+                    )
                     passes.add(runner)
                     if not ok:
                         return passes.ended(1)
@@ -122,7 +132,7 @@ def _refine_passes(args, reg, config) -> Passes:
                 raise DlposeError(f"{truth}: the simulated annotator needs the simulator's truth")
             written = simulate_round(waiting, truth, config.run.seed)
             print(f"{waiting.folder}: the simulated annotator annotated {written} frames")
-        ok, runner = cli.run_pipeline(args, reg, targets, jobs=args.jobs)
+        ok, runner = cli.run_pipeline(args, reg, targets, jobs=args.jobs, workers=workers)
         passes.add(runner)
         if not ok:
             return passes.ended(1)

@@ -162,11 +162,12 @@ def _demo(args: argparse.Namespace) -> int:
     if args.preset == "demo" and not args.config:  # the reference is the demo preset's run
         estimate(args)
     args.annotator = "simulated"
-    passes = refine_rounds(args)
-    if passes.code:
-        return passes.code
     reg = registry.load()
-    ok, runner = cli.run_pipeline(args, reg, [], jobs=args.jobs)
+    with cli.shared_workers(args, reg, args.jobs) as workers:  # one pool for every pass
+        passes = refine_rounds(args, workers)
+        if passes.code:
+            return passes.code
+        ok, runner = cli.run_pipeline(args, reg, [], jobs=args.jobs, workers=workers)
     if not ok:
         return 1
     passes.add(runner)

@@ -81,3 +81,28 @@ def test_durations_read_as_people_say_them():
     assert [duration(s) for s in (0.2, 40, 89, 210, 3000, 3600, 4235)] == [
         "1 s", "40 s", "89 s", "4 min", "50 min", "1 h 0 min", "1 h 11 min"
     ]  # fmt: skip
+
+
+def test_the_runs_of_one_command_share_one_pool_of_workers(tmp_path, toy_registry, monkeypatch):
+    """`dlpose refine` and `dlpose demo` run several passes: their workers start once (a spawned
+    worker imports torch and the stages, seconds each), and end with the command."""
+    from pipeline import cli, registry, runner
+
+    pools = []
+
+    class CountedPool(runner.ProcessPoolExecutor):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            pools.append(self)
+
+    monkeypatch.setattr(runner, "ProcessPoolExecutor", CountedPool)
+    reg = registry.load()
+    args = cli.build_parser(reg).parse_args(["run", "--workdir", str(tmp_path), "-q"])
+    with cli.shared_workers(args, reg, jobs=2) as workers:
+        for _ in range(2):
+            assert cli.run_pipeline(args, reg, [], force=True, jobs=2, workers=workers)[0]
+        assert len(pools) == 1 and workers._pool is pools[0]
+    assert workers._pool is None  # closed with the command
+    assert cli.run_pipeline(args, reg, [], force=True, jobs=2)[0]  # a lone run: its own pool
+    assert len(pools) == 2
+    assert (tmp_path / "total" / "total.txt").read_text() == "14"

@@ -52,7 +52,7 @@ def test_a_round_waiting_for_a_person_stops_refine_after_bringing_it_up_to_date(
     work, round_ = work
     passes = []
 
-    def export_only(args, reg, targets, jobs=1):
+    def export_only(args, reg, targets, jobs=1, workers=None):
         passes.append(targets)
         return True, SimpleNamespace(waiting=[], ran=[], reused=[], stage_seconds={})
 
@@ -79,7 +79,7 @@ def test_a_finished_round_runs_one_pass_and_ends_where_export_queue_says(work, m
         write_annotation(round_.folder / frame.json, frame.image, pose, 128, 128)
     passes = []
 
-    def one_pass(args, reg, targets, jobs=1):
+    def one_pass(args, reg, targets, jobs=1, workers=None):
         passes.append(targets)
         record = work / "next_round" / "next_round.json"
         record.parent.mkdir(parents=True, exist_ok=True)
