@@ -16,7 +16,6 @@ is `refine-baseline` (stages/scoring/refine_baseline.py).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,7 +60,8 @@ def _pending(root: Path) -> rounds.Round | None:
 
 
 def _refine(args: argparse.Namespace) -> int:
-    return refine_rounds(args).code
+    with cli.shared_workers(args, registry.load(), args.jobs) as workers:
+        return refine_rounds(args, workers).code
 
 
 @dataclass
@@ -86,19 +86,14 @@ class Passes:
         return self
 
 
-def refine_rounds(args: argparse.Namespace, workers: LocalExecutor | None = None) -> Passes:
+def refine_rounds(args: argparse.Namespace, workers: LocalExecutor | None) -> Passes:
     """`dlpose refine`: what its passes did (Passes). It holds the annotations folder from its
     first pass to its last (the simulated annotator writes there between passes): a second
-    refine on the same folder stops. The passes share one pool of workers: the caller's
-    (`workers`, cli.shared_workers) or their own."""
+    refine on the same folder stops. Every pass runs on the command's `workers`
+    (cli.shared_workers)."""
     reg = registry.load()
     config = cli.resolve_config(args, reg)
-    with contextlib.ExitStack() as stack:
-        stack.enter_context(
-            holding(config.inputs["annotations"], f"dlpose refine of {args.workdir}")
-        )
-        if workers is None:
-            workers = stack.enter_context(cli.shared_workers(args, reg, args.jobs))
+    with holding(config.inputs["annotations"], f"dlpose refine of {args.workdir}"):
         return _refine_passes(args, reg, config, workers)
 
 
