@@ -33,7 +33,7 @@ from stages.segmentation.segmenters import ClassicalSegmenter, MaskRCNNSegmenter
 from stages.segmentation.segmenters import Params as SegmentParams
 from stages.simulation import world
 
-DEMO_SEGMENTER = SegmenterConfig(backbone="resnet18", input_size=192)
+DEMO_SEGMENTER = SegmenterConfig(backbone="resnet18", input_size=192, fpn_channels=128)
 DEMO_KEYPOINTS = KeypointConfig(backbone="hrnet_w18_small", crop_size=(128, 64))
 BATCH = 4  # segment.batch_size
 REPEATS = 2

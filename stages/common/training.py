@@ -252,7 +252,9 @@ def train_rounds(
     start = f"weights:{params.weights}" if params.weights else f"seed:{ctx.seed}"
     if pretrained is not None:
         start = "pretrained:" + hashlib.sha256(Path(pretrained).read_bytes()).hexdigest()
-    chain = chain_keys(table, plain, start, frames_root)
+    # the checkpoint format counts: a round trained by a model of another architecture (a
+    # format's version) is trained again, not loaded into weights it does not fit
+    chain = chain_keys(table, {**plain, "format": fmt}, start, frames_root)
     if params.refine_steps == 0:
         # later rounds do not retrain this model: round 0's stays, byte for byte, and so do
         # the outputs made from it (the engine sees the same content downstream)

@@ -25,9 +25,15 @@ sample:
 # test larva. Later rounds keep round 0's segmenter (refine_steps 0): re-segmenting every kept
 # frame after each round would cost minutes for a mask that is already right; the corrected
 # frames retrain the keypoint model, whose errors they are.
+# The feature pyramid 128 wide (torchvision's 256): its 3 x 3 convolutions and the RPN head's,
+# at 256, were most of the detector's work at this size; at 128 a training step here took
+# 0.85 -> 0.52 s and inference 115 -> 55 ms a frame (one thread), and the masks on the
+# annotated larvae's frames no label came from were as good (mask IoU 0.61 both, box recall
+# 0.65 / 0.66, the same seed; the closing note of issue 34).
 train-segmenter:
   backbone: resnet18
   input_size: 192
+  fpn_channels: 128
   crop: 128
   batch_size: 4
   steps: 300

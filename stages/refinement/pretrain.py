@@ -119,6 +119,7 @@ class Params(KeypointConfig):
     # the weights do not fit it), and its pretraining budget
     segmenter_backbone: Literal["resnet18", "resnet34", "resnet50"] = SegmenterConfig.backbone
     segmenter_input_size: int = SegmenterConfig.input_size
+    segmenter_fpn_channels: int = SegmenterConfig.fpn_channels
     segmenter_box_head: int = SegmenterConfig.box_head
     segmenter_mask_head: int = SegmenterConfig.mask_head
     segmenter_detections: int = SegmenterConfig.detections

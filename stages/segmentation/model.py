@@ -9,6 +9,10 @@ torchvision's defaults, and why:
   is ~96 px long in 384 px frames, the paper's ~1,000 px in 2,000 px frames); boxes and masks
   are mapped back to full resolution. Training feeds crops at the same scale, so the model
   never sees a scale it is not used on.
+- The feature pyramid's width a setting (`fpn_channels`; torchvision fixes 256): its 3 x 3
+  convolutions and the RPN head's are most of a small backbone's detector (the demo's
+  ResNet-18 at 192 px: 256 wide, 0.85 s a training step and 115 ms a frame on one CPU core;
+  128 wide, 0.52 s and 55 ms, the masks as good).
 - One larva per dish: proposal counts cut from 2,000 / 1,000 to 300 / 100 (train / test RPN
   pre-NMS), 64 RPN and 16 box samples per image (a quarter positive: 4 views of the one
   larva for the mask head), a 256-wide box head (1,024 in torchvision: for two classes a
@@ -45,6 +49,7 @@ IMAGE_STD = 0.2
 class SegmenterConfig:
     backbone: Literal["resnet18", "resnet34", "resnet50"] = "resnet50"
     input_size: int = 512  # long side of the reduced frame the detector sees (px)
+    fpn_channels: int = 256  # width of the feature pyramid, the RPN head and the heads' input
     box_head: int = 256  # width of the box head's two fully connected layers
     mask_head: int = 128  # width of the mask head's four convolutions
     detections: int = 3  # kept per frame: the best is the larva
@@ -53,28 +58,39 @@ class SegmenterConfig:
     def __post_init__(self):
         if self.input_size < 64:
             raise ValueError(f"input_size must be at least 64 px, got {self.input_size}")
+        if self.fpn_channels < 8:
+            raise ValueError(f"fpn_channels must be at least 8, got {self.fpn_channels}")
         if self.detections < 1:
             raise ValueError(f"detections must be at least 1, got {self.detections}")
 
 
 def build_maskrcnn(cfg: SegmenterConfig) -> nn.Module:
     """A Mask R-CNN (background + larva) as the module docstring describes, weights random."""
+    from torchvision.models import resnet
     from torchvision.models.detection import MaskRCNN
     from torchvision.models.detection.anchor_utils import AnchorGenerator
-    from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
+    from torchvision.models.detection.backbone_utils import BackboneWithFPN
     from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
     from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
+    from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 
     # torchvision only where a detector is built: it imports torch._dynamo, 1.5 s of every
     # `dlpose` command's start (fixed_scale.py's docstring)
     from stages.segmentation.fixed_scale import FixedScale
 
     groups = cfg.group_norm_groups
-    backbone = resnet_fpn_backbone(
-        backbone_name=cfg.backbone,
-        weights=None,
-        trainable_layers=5,
-        norm_layer=lambda channels: nn.GroupNorm(groups, channels),
+    # torchvision's resnet_fpn_backbone, all layers trained, with the pyramid's width a setting
+    # (it fixes 256): the same modules and parameter names, so its checkpoints load here
+    body = getattr(resnet, cfg.backbone)(
+        weights=None, norm_layer=lambda channels: nn.GroupNorm(groups, channels)
+    )
+    stage_channels = [body.inplanes // 8 * 2**k for k in range(4)]  # layer1..layer4's outputs
+    backbone = BackboneWithFPN(
+        body,
+        {f"layer{k + 1}": str(k) for k in range(4)},
+        stage_channels,
+        cfg.fpn_channels,
+        extra_blocks=LastLevelMaxPool(),
     )
     anchors = AnchorGenerator(((16,), (32,), (64,), (128,), (256,)), ((0.5, 1.0, 2.0),) * 5)
     box_head = TwoMLPHead(backbone.out_channels * 7 * 7, cfg.box_head)

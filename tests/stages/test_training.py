@@ -28,7 +28,7 @@ def test_checkpoint_round_trip_and_a_wrong_format_tag(tmp_path):
     back = training.load_checkpoint(path, "dlpose.test/1", "test")
     assert back["step"] == 7 and torch.equal(back["model"]["w"], ckpt["model"]["w"])
     with pytest.raises(InputError) as info:
-        training.load_checkpoint(path, "dlpose.keypoints/1", "keypoint")
+        training.load_checkpoint(path, "dlpose.keypoints/2", "keypoint")
     message = str(info.value)
     assert str(path) in message and "\n" not in message
     assert "not a dlpose keypoint checkpoint" in message and "dlpose.test/1" in message
@@ -128,7 +128,7 @@ class FakeTrainer:
         raise AssertionError("not used here")
 
 
-def run_rounds(tmp_path, name, frames, table, previous=None, fits=None):
+def run_rounds(tmp_path, name, frames, table, previous=None, fits=None, fmt="dlpose.fake/1"):
     """train_rounds into tmp_path/name; `fits` collects (round, its rows, starting weights)."""
     out = tmp_path / name
     out.mkdir()
@@ -164,7 +164,7 @@ def run_rounds(tmp_path, name, frames, table, previous=None, fits=None):
         artifact="model",
         table=table,
         params=FakeParams(),
-        fmt="dlpose.fake/1",
+        fmt=fmt,
         what="fake",
         frames_root=frames,
         new_trainer=lambda: FakeTrainer(FakeParams()),
@@ -198,6 +198,16 @@ def test_train_rounds_reuses_the_earlier_rounds_and_warm_starts_the_new_one(tmp_
     third, info3 = run_rounds(tmp_path, "c", frames, table([0, 0, 1]), second, fits)
     assert fits == [] and info3 == info2
     assert torch.equal(weights(third / training.CHECKPOINT), weights(second / training.CHECKPOINT))
+
+
+def test_rounds_of_another_checkpoint_format_train_again(tmp_path, annotated):
+    # A new format version is a model of another architecture: its old rounds' weights would
+    # not load into it, so none is reused, and none is read (the old files are not of /2).
+    frames, table = annotated
+    first, _ = run_rounds(tmp_path, "a", frames, table([0, 0, 1]))
+    fits: list = []
+    _, info = run_rounds(tmp_path, "b", frames, table([0, 0, 1]), first, fits, "dlpose.fake/2")
+    assert [f[0] for f in fits] == [0, 1] and info["round"] == 1
 
 
 def test_a_corrected_round_retrains_from_the_round_before_it(tmp_path, annotated):
