@@ -3,11 +3,11 @@ sub-pixel decoding of its heatmaps.
 
 The backbone's four branches (strides 4 to 32) are brought to stride 4 and concatenated, as
 HRNetV2 does for dense prediction; a 1 x 1 convolution fuses them. With `heatmap_stride` 2 the
-fused map is upsampled once more and joined with the stem's stride-2 features by a
-depthwise-separable convolution before the output layer: a larva's edge points sit a few pixels
-apart, and finer heatmaps halve the quantization that decoding has to undo. One heatmap per
-keypoint, read as a distribution over its cells (softmax) and trained towards a Gaussian target
-(sigma in heatmap cells) by cross-entropy (stages/keypoints/trainer.py).
+fused map is upsampled once more and joined with the stem's stride-2 features before the output
+layer: a larva's edge points sit a few pixels apart, and finer heatmaps halve the quantization
+that decoding has to undo. One heatmap per keypoint, read as a distribution over its cells
+(softmax) and trained towards a Gaussian target (sigma in heatmap cells) by cross-entropy
+(stages/keypoints/trainer.py).
 
 Coordinates: heatmap cell (u, v) stands for the crop pixel (s u + (s - 1) / 2, s v + (s - 1) / 2)
 with s the stride (cell centres on the pixels they cover); `heatmap_targets` and `decode` use the
@@ -69,16 +69,8 @@ class HeatmapNet(nn.Module):
         )
         self.refine = None
         if cfg.heatmap_stride == 2:
-            # Depthwise-separable (a 3 x 3 per channel, then a 1 x 1 across them): a full 3 x 3
-            # convolution here, on 4x the cells of the stride-4 maps, was half of a training
-            # step (the demo's model, batch 32, 2 CPU cores: 0.51 s a step, 0.35 s with this,
-            # 0.28 s at stride 4 with no refinement), and it reads as well: the demo's round 0,
-            # 3 seeds each, on the annotated larvae's frames no label came from, NMPJPE
-            # 0.0068 (0.0065-0.0071) against the full convolution's 0.0069 (0.0066-0.0070).
-            joined = c + channels[0]
             self.refine = nn.Sequential(
-                nn.Conv2d(joined, joined, 3, padding=1, groups=joined, bias=False),
-                nn.Conv2d(joined, c, 1, bias=False),
+                nn.Conv2d(c + channels[0], c, 3, padding=1, bias=False),
                 nn.BatchNorm2d(c),
                 nn.ReLU(inplace=True),
             )
@@ -176,8 +168,7 @@ def decode(heatmaps: np.ndarray, stride: int, sigma: float) -> tuple[np.ndarray,
     return to_pixels(cells, stride).astype(np.float32), conf.astype(np.float32)
 
 
-# /2: the stride-2 refinement is depthwise-separable (HeatmapNet); /1's weights do not fit it
-FORMAT = "dlpose.keypoints/2"
+FORMAT = "dlpose.keypoints/1"
 
 
 def is_validation(video: str, source_frame: int, fraction: float) -> bool:

@@ -28,7 +28,7 @@ def test_checkpoint_round_trip_and_a_wrong_format_tag(tmp_path):
     back = training.load_checkpoint(path, "dlpose.test/1", "test")
     assert back["step"] == 7 and torch.equal(back["model"]["w"], ckpt["model"]["w"])
     with pytest.raises(InputError) as info:
-        training.load_checkpoint(path, "dlpose.keypoints/2", "keypoint")
+        training.load_checkpoint(path, "dlpose.keypoints/1", "keypoint")
     message = str(info.value)
     assert str(path) in message and "\n" not in message
     assert "not a dlpose keypoint checkpoint" in message and "dlpose.test/1" in message
