@@ -408,3 +408,31 @@ def test_a_frame_shrunk_below_the_detectors_size_is_set_into_a_field_of_its_bord
     assert scaled[63, 63] == pytest.approx(30 / 255) and scaled[25, 15] == pytest.approx(200 / 255)
     same, full = segmenters.scaled_input(image, 1.0, 64, 0.0)
     assert same.shape == (100, 60) and full == (100, 60)
+
+
+def test_the_pyramid_width_is_a_setting_and_256_is_torchvisions_backbone():
+    from torch import nn
+    from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
+
+    # 256 wide: torchvision's own backbone, name for name and shape for shape, so checkpoints
+    # of the detector as it was built before the setting existed load into it
+    built = seg_model.build_maskrcnn(seg_model.SegmenterConfig(backbone="resnet18"))
+    theirs = resnet_fpn_backbone(
+        backbone_name="resnet18",
+        weights=None,
+        trainable_layers=5,
+        norm_layer=lambda channels: nn.GroupNorm(8, channels),
+    )
+    ours = {k: tuple(v.shape) for k, v in built.backbone.state_dict().items()}
+    assert ours == {k: tuple(v.shape) for k, v in theirs.state_dict().items()}
+    narrow = seg_model.build_maskrcnn(
+        seg_model.SegmenterConfig(backbone="resnet18", input_size=128, fpn_channels=64)
+    ).eval()
+    assert narrow.backbone.out_channels == 64
+    assert narrow.backbone.fpn.layer_blocks[0][0].out_channels == 64
+    assert sum(p.numel() for p in narrow.parameters()) < sum(p.numel() for p in built.parameters())
+    with torch.inference_mode():
+        (out,) = narrow([torch.rand(3, 128, 128)])
+    assert set(out) >= {"boxes", "scores", "masks"}
+    with pytest.raises(ValueError, match="fpn_channels must be at least 8, got 4"):
+        seg_model.SegmenterConfig(fpn_channels=4)
