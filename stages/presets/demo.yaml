@@ -28,8 +28,9 @@ sample:
 # The feature pyramid 128 wide (torchvision's 256): its 3 x 3 convolutions and the RPN head's,
 # at 256, were most of the detector's work at this size; at 128 a training step here took
 # 0.85 -> 0.52 s and inference 115 -> 55 ms a frame (one thread), and the masks on the
-# annotated larvae's frames no label came from were as good (mask IoU 0.61 both, box recall
-# 0.65 / 0.66, the same seed; the closing note of issue 34).
+# annotated larvae's frames no label came from were as good (seed 1: mask IoU 0.61 both, box
+# recall 0.65 / 0.66, a food clump followed in both; seed 2 at 128: 0.94, 1.0; the closing note
+# of issue 34).
 train-segmenter:
   backbone: resnet18
   input_size: 192

@@ -21,8 +21,9 @@ pretrain:
   batch_size: 16
   epoch_steps: 500
   # The segmenter must be the one train-segmenter trains (the demo's: ResNet-18 Mask R-CNN at
-  # 192 px, a 128-wide pyramid): another backbone or input size is refused. 1,000 of the rendered frames (10 of
-  # each larva), 300 steps of 4 crops of 128 px: as many as the demo's own round 0.
+  # 192 px, a 128-wide pyramid): another backbone, input size or width is refused. 1,000 of the
+  # rendered frames (10 of each larva), 300 steps of 4 crops of 128 px: as many as the demo's
+  # own round 0.
   segmenter_backbone: resnet18
   segmenter_input_size: 192
   segmenter_fpn_channels: 128
