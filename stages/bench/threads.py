@@ -1,6 +1,6 @@
 """`make bench` figures of torch's CPU threads: what two threads and OpenMP's wait policy give.
 
-The work is the demo's keypoint training step (HRNet-W18-small, 32 crops of 128 x 64, the demo
+The work is the demo's keypoint training step (HRNet-W18-small, 16 crops of 128 x 64, the demo
 preset's bfloat16 where the CPU computes it natively), on random crops: the cost of a step does
 not depend on the pixels. Each setting runs in a process of its own, because OpenMP reads its
 wait policy once, when torch loads it:
@@ -37,7 +37,9 @@ def step_ms() -> float:
 
     torch.manual_seed(0)
     precision = "bf16" if training.cpu_bf16_native() else "fp32"
-    params = Params(backbone="hrnet_w18_small", crop_size=(128, 64), cpu_precision=precision)
+    params = Params(
+        backbone="hrnet_w18_small", crop_size=(128, 64), batch_size=16, cpu_precision=precision
+    )
     trainer = Trainer(params, "cpu", total_steps=STEPS + 2)
     rng = np.random.default_rng(0)
     h, w = params.crop_size

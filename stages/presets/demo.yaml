@@ -57,9 +57,15 @@ crop:
 # gave nearly the same round-0 model (test-larva NMPJPE 0.00869 against 0.00863, same seed),
 # but in the demo round 1 then came out worse than round 0 (0.00840 against 0.00822): the
 # refinement rounds fine-tune from round 0 and need it converged.
+# Batches of 16 (the paper's 32): half the work of every step, in train-keypoints, refine-baseline
+# and score-real's first-frames fine-tunes. Round 0 trained both ways on the same labels, 3 seeds,
+# NMPJPE on the annotated larvae's frames no label came from: 0.0071 against 0.0068 (medians
+# 0.0064 / 0.0063); on the real frames' tuning half (0-19), 2 seeds: 0.032 / 0.033 against
+# 0.038 / 0.026, no swaps (the closing note of issue 34).
 train-keypoints:
   backbone: hrnet_w18_small
   crop_size: [128, 64]
+  batch_size: 16
   steps: 600
   refine_steps: 200
   epoch_steps: 200

@@ -37,7 +37,7 @@ pretrain:
 
 # Every point of the curve trains the same steps (200 of 8 crops: the 8 trainings fit in about
 # half an hour of one shared core) with and without pretraining; the test larva is never
-# annotated. The demo's own round 0 trains 600 steps of 32 from random weights.
+# annotated. The demo's own round 0 trains 600 steps of 16 from random weights.
 pretrain-curve:
   annotated: [0, 15, 30, 60, 120]
   steps: 200
