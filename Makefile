@@ -114,7 +114,8 @@ pretrain-curve: install
 # Issue 32, measured: the refinement queue's frames against as many chosen at random, evenly in
 # time and by DeepLabCut's k-means, over 5 seeds, each retraining round 1 from round 0's model,
 # on a finished demo's folders (DEMO=work/demo, read, not changed), in work/frame-choice
-# (stages/presets/frame_choice.yaml; 35-45 minutes on 2 cores; niced, as the machine may be shared).
+# (stages/presets/frame_choice.yaml; 35-45 minutes on 2 cores at batches of 32, less at the
+# demo's 16; niced, as the machine may be shared).
 FRAME_CHOICE = --preset demo --config stages/presets/frame_choice.yaml --workdir work/frame-choice \
 	$(foreach a,labels keypoint_model frames clips crops truth,--set inputs.$(a)=$(abspath $(DEMO))/$(a))
 .PHONY: frame-choice

@@ -80,32 +80,30 @@ def stage_table(seconds: dict[str, float]) -> str:
 #: the real frames bound) on a quiet machine, and its calibration there (the median of three
 #: calibration_seconds(), 0.55-0.76 s). Per stage: (its jobs' seconds summed, demo.stage_s, and
 #: how many jobs it ran, the refinement passes and the videos counted); stages under 5 s left
-#: out. Its times vary by about a fifth from run to run on one machine. Assembled from two runs
-#: on one machine: the fresh clone of 2026-12-23 (the 128-wide pyramid; demo.wall_s 1299 s), whose
-#: keypoint model had a separable head since taken back, with the four stages that run that
-#: model (train-keypoints, estimate, score-real, refine-baseline) from the run of 2026-12-22,
-#: whose model is today's; the wall time is the first run's with those four stages' difference.
+#: out. Its times vary by about a fifth from run to run on one machine. The fresh clone of
+#: 2026-12-23 at the demo's keypoint batches of 16 (demo.wall_s 1259 s; `make demo` 1407 s with
+#: its install).
 REFERENCE = {
-    "machine": "the 2-core AMD EPYC (AVX2) of 2026-12-22/23",
-    "wall_s": 1660.0,
-    "calibration_s": 0.63,
+    "machine": "the 2-core AMD EPYC (AVX2) of 2026-12-23",
+    "wall_s": 1259.0,
+    "calibration_s": 0.60,
     "stages": {
-        "train-keypoints": (608.0, 3),
-        "train-path2pose": (227.1, 1),
-        "score-real": (154.0, 1),
-        "train-segmenter": (129.6, 3),
-        "refine-baseline": (127.0, 1),
-        "segment": (117.7, 4),
-        "estimate": (109.0, 12),
-        "simulate": (96.6, 1),
-        "evaluate": (70.1, 1),
-        "train-baselines": (48.3, 1),
-        "clips": (13.2, 4),
-        "report": (8.3, 1),
-        "downsample": (7.7, 4),
-        "synthesize": (7.5, 1),
-        "export-poses": (6.0, 1),
-        "score-segment": (5.6, 3),
+        "train-keypoints": (309.0, 3),
+        "train-path2pose": (219.2, 1),
+        "train-segmenter": (153.0, 3),
+        "segment": (136.0, 4),
+        "estimate": (102.5, 12),
+        "simulate": (102.3, 1),
+        "score-real": (87.9, 1),
+        "evaluate": (75.3, 1),
+        "refine-baseline": (73.1, 1),
+        "train-baselines": (43.7, 1),
+        "clips": (13.6, 4),
+        "report": (9.0, 1),
+        "synthesize": (7.7, 1),
+        "downsample": (7.5, 4),
+        "score-segment": (6.7, 3),
+        "export-poses": (6.3, 1),
     },
 }
 
