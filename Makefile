@@ -23,10 +23,14 @@ $(STAMP): pyproject.toml
 # pytest exits 5 when it collects no test: make treats that as a failure, as CI must.
 # Two pytest workers (pytest-xdist), a file's tests on one worker (its module fixtures made
 # once): the stage tests run one torch thread each, so two cores take two of them at a time;
-# TEST_WORKERS=0 runs them in this process.
+# TEST_WORKERS=0 runs them in this process. --no-loadscope-reorder keeps the files in the order
+# tests/conftest.py puts them (the end-to-end file, half the suite's time, first): xdist's own
+# order, by number of tests, sent that file of 11 tests last, and one worker ran it alone for
+# the last ~3 minutes. Quiet, this 2-core machine: 7:52 and 8:35 before, 8:16 with it (the
+# end-to-end tests then run beside the others, and slower): the same within the suite's swing.
 TEST_WORKERS ?= 2
 test: install
-	$(BIN)/python -m pytest $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
+	$(BIN)/python -m pytest $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder)
 
 # The demo (stages/scoring/demo.py): the refinement rounds first (the simulated annotator annotates
 # each round through the same files and import a person's go through), then the rest of the
