@@ -21,6 +21,7 @@ from types import ModuleType
 
 from pipeline import checks as figure_checks
 from pipeline.command import Command
+from pipeline.config import load_config
 from pipeline.errors import ConfigError, DlposeError
 from pipeline.stage import Stage
 
@@ -57,6 +58,11 @@ class Registry:
 
     def param_types(self) -> dict[str, type | None]:
         return {stage.config_section: stage.params for stage in self.stages}
+
+    def preset_section(self, preset: str, section: str):
+        """One config section's params as preset `preset` sets them (the defaults where it is
+        silent): for the commands and benches that work at a preset's sizes outside a run."""
+        return load_config(self.param_types(), self.preset(preset)).sections[section]
 
 
 def load(name: str | None = None) -> Registry:

@@ -24,17 +24,16 @@ import cv2
 import numpy as np
 import torch
 
+from pipeline import registry
 from stages.common import training
 from stages.formats.crops import crop_transform, video_scale, warp
-from stages.keypoints.model import HeatmapNet, KeypointConfig, predict
+from stages.keypoints.model import HeatmapNet, predict
 from stages.segmentation.crop import Params as CropParams
-from stages.segmentation.model import SegmenterConfig, build_maskrcnn
+from stages.segmentation.model import build_maskrcnn
 from stages.segmentation.segmenters import ClassicalSegmenter, MaskRCNNSegmenter, prefetched
 from stages.segmentation.segmenters import Params as SegmentParams
 from stages.simulation import world
 
-DEMO_SEGMENTER = SegmenterConfig(backbone="resnet18", input_size=192, fpn_channels=128)
-DEMO_KEYPOINTS = KeypointConfig(backbone="hrnet_w18_small", crop_size=(128, 64))
 BATCH = 4  # segment.batch_size
 REPEATS = 2
 
@@ -86,8 +85,12 @@ def _segment_and_crop(paths: list[Path], segmenter, crop_size) -> tuple[list[np.
 
 def benchmark() -> dict[str, float]:
     torch.manual_seed(0)
-    detector = build_maskrcnn(DEMO_SEGMENTER).eval()
-    keypoints = HeatmapNet(DEMO_KEYPOINTS).eval()
+    # the demo preset's models (train-segmenter's and train-keypoints' sizes)
+    stages = registry.load(registry.DEFAULT)
+    segmenter_cfg = stages.preset_section("demo", "train-segmenter").model_config()
+    keypoint_cfg = stages.preset_section("demo", "train-keypoints").model_config()
+    detector = build_maskrcnn(segmenter_cfg).eval()
+    keypoints = HeatmapNet(keypoint_cfg).eval()
     # the stage's segmenters; the best detection whatever its score, the edge redrawn
     margin = SegmentParams().refine_margin  # the demo's
     classical = ClassicalSegmenter()
@@ -104,17 +107,15 @@ def benchmark() -> dict[str, float]:
             scaled = [cv2.resize(f, (size, size), interpolation=cv2.INTER_LINEAR) for f in frames]
             paths = _stored(scaled, folder)
             classical_s = min(
-                _segment_and_crop(paths, classical, DEMO_KEYPOINTS.crop_size)[1]
+                _segment_and_crop(paths, classical, keypoint_cfg.crop_size)[1]
                 for _ in range(REPEATS)
             )
             for precision, kind in precisions:
-                maskrcnn = MaskRCNNSegmenter(
-                    detector, DEMO_SEGMENTER, "cpu", 0.0, margin, precision
-                )
-                _segment_and_crop(paths[:BATCH], maskrcnn, DEMO_KEYPOINTS.crop_size)  # warm-up
+                maskrcnn = MaskRCNNSegmenter(detector, segmenter_cfg, "cpu", 0.0, margin, precision)
+                _segment_and_crop(paths[:BATCH], maskrcnn, keypoint_cfg.crop_size)  # warm-up
                 # each timing is the best of REPEATS (the machine may be shared)
                 runs = [
-                    _segment_and_crop(paths, maskrcnn, DEMO_KEYPOINTS.crop_size)
+                    _segment_and_crop(paths, maskrcnn, keypoint_cfg.crop_size)
                     for _ in range(REPEATS)
                 ]
                 crops, seconds = min(runs, key=lambda run: run[1])
@@ -129,7 +130,7 @@ def benchmark() -> dict[str, float]:
                     predict(
                         keypoints,
                         batch[:8] if repeat == 0 else batch,
-                        DEMO_KEYPOINTS,
+                        keypoint_cfg,
                         "cpu",
                         flip_test=True,
                         cpu_precision=precision,

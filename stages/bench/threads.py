@@ -1,9 +1,9 @@
 """`make bench` figures of torch's CPU threads: what two threads and OpenMP's wait policy give.
 
-The work is the demo's keypoint training step (HRNet-W18-small, 16 crops of 128 x 64, the demo
-preset's bfloat16 where the CPU computes it natively), on random crops: the cost of a step does
-not depend on the pixels. Each setting runs in a process of its own, because OpenMP reads its
-wait policy once, when torch loads it:
+The work is the demo's keypoint training step (the demo preset's train-keypoints: HRNet-W18-small,
+batches of 16 crops of 128 x 64, its bfloat16 where the CPU computes it natively), on random
+crops: the cost of a step does not depend on the pixels. Each setting runs in a process of its
+own, because OpenMP reads its wait policy once, when torch loads it:
 
 - `threads.step_ms_1` one thread; `threads.step_ms_2` two threads, OpenMP's own wait policy (what
   `dlpose` runs with: pipeline/cli.py main); `threads.step_ms_2_passive` two threads with
@@ -20,9 +20,11 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 
+from pipeline import registry
 from stages.common import training
-from stages.keypoints.trainer import Params, Trainer
+from stages.keypoints.trainer import Trainer
 
 STEPS = 8
 
@@ -37,9 +39,8 @@ def step_ms() -> float:
 
     torch.manual_seed(0)
     precision = "bf16" if training.cpu_bf16_native() else "fp32"
-    params = Params(
-        backbone="hrnet_w18_small", crop_size=(128, 64), batch_size=16, cpu_precision=precision
-    )
+    demo = registry.load(registry.DEFAULT).preset_section("demo", "train-keypoints")
+    params = replace(demo, cpu_precision=precision)
     trainer = Trainer(params, "cpu", total_steps=STEPS + 2)
     rng = np.random.default_rng(0)
     h, w = params.crop_size

@@ -38,7 +38,6 @@ import numpy as np
 
 from pipeline import registry
 from pipeline.command import Command
-from pipeline.config import load_config
 from pipeline.errors import ConfigError
 from pipeline.stage import Context, Stage
 from stages.common.appearance import LOOK_FIGURES
@@ -54,12 +53,6 @@ from stages.simulation.world import (
     simulate,
     video_renderer,
 )
-
-
-def demo_params() -> Params:
-    """The simulate section of the demo preset (stages/presets/demo.yaml), where it is set."""
-    stages = registry.load(registry.DEFAULT)
-    return load_config(stages.param_types(), stages.preset("demo")).sections["simulate"]
 
 
 def run(ctx: Context) -> None:
@@ -198,7 +191,9 @@ def render_fps(params: Params, n_frames: int = 100) -> float:
 def benchmark() -> dict[str, float]:
     """Render speed; `fps_demo_mild` (the demo's nuisances) beside `fps_demo` (none), the goal
     being at most 1.5 x slower (`mild_slowdown`)."""
-    demo = replace(demo_params(), nuisance="none")
+    demo = replace(
+        registry.load(registry.DEFAULT).preset_section("demo", "simulate"), nuisance="none"
+    )
     clean = render_fps(demo, 400)
     mild = render_fps(replace(demo, nuisance="mild"), 400)
     return {
