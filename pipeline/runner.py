@@ -338,9 +338,12 @@ class Runner:
         #: after run(): stage -> the seconds its finished jobs ran, summed over its items (two
         #: at once with --jobs 2: a per-video stage's sum can exceed its wall time)
         self.stage_seconds: dict[str, float] = {}
-        #: stage -> the seconds one of its jobs is expected to take, shown on the job's
-        #: running line (`dlpose demo` sets it from its reference run; empty: nothing shown)
-        self.expected_s: dict[str, float] = {}
+        #: stage -> the seconds one of its jobs is expected to take in each of the stage's
+        #: runs in turn, shown on the job's running line: a command of several passes (`dlpose
+        #: demo`, from its reference run) shares one dict between its passes' runners, each run
+        #: of a stage takes the first time left and the last one stays (round 0's keypoint
+        #: training is three times a later round's); empty: nothing shown
+        self.expected_s: dict[str, list[float]] = {}
 
     # -- where artifacts are -----------------------------------------------------------
     def artifact(self, name: str) -> Path:
@@ -527,9 +530,10 @@ class Runner:
             self.echo(f"= {stage.name}: up to date" + _count(states))
             return "done"
         why = {item: s.reason or s.status for item, (s, _) in states.items()}
+        times = self.expected_s.get(stage.name) or [None]
+        expected = times.pop(0) if len(times) > 1 else times[0]
         for job in todo:
             reason = "forced" if force else why[job.item]
-            expected = self.expected_s.get(stage.name)
             reason += f"; expected about {duration(expected)}" if expected else ""
             self.echo(f"> {job.label}: running ({reason})")
         results = self._execute_all(todo)

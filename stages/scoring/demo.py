@@ -78,32 +78,32 @@ def stage_table(seconds: dict[str, float]) -> str:
 
 #: The reference run the demo's estimate scales: `dlpose demo` of a fresh work folder (make demo,
 #: the real frames bound) on a quiet machine, and its calibration there (the median of three
-#: calibration_seconds(), 0.55-0.76 s). Per stage: (its jobs' seconds summed, demo.stage_s, and
-#: how many jobs it ran, the refinement passes and the videos counted); stages under 5 s left
-#: out. Its times vary by about a fifth from run to run on one machine. The fresh clone of
-#: 2026-12-23 at the demo's keypoint batches of 16 (demo.wall_s 1259 s; `make demo` 1407 s with
-#: its install).
+#: calibration_seconds(), 0.55-0.76 s). Per stage, the seconds one of its jobs took in each run
+#: of the stage, the refinement passes in turn (a per-video stage's: the mean over its videos);
+#: stages under 5 s in all left out. Its times vary by about a fifth from run to run on one
+#: machine. The fresh clone of 2026-12-23 at the demo's keypoint batches of 16 (demo.wall_s
+#: 1259 s; `make demo` 1407 s with its install).
 REFERENCE = {
     "machine": "the 2-core AMD EPYC (AVX2) of 2026-12-23",
     "wall_s": 1259.0,
     "calibration_s": 0.60,
     "stages": {
-        "train-keypoints": (309.0, 3),
-        "train-path2pose": (219.2, 1),
-        "train-segmenter": (153.0, 3),
-        "segment": (136.0, 4),
-        "estimate": (102.5, 12),
-        "simulate": (102.3, 1),
-        "score-real": (87.9, 1),
-        "evaluate": (75.3, 1),
-        "refine-baseline": (73.1, 1),
-        "train-baselines": (43.7, 1),
-        "clips": (13.6, 4),
-        "report": (9.0, 1),
-        "synthesize": (7.7, 1),
-        "downsample": (7.5, 4),
-        "score-segment": (6.7, 3),
-        "export-poses": (6.3, 1),
+        "train-keypoints": (181.0, 66.0, 62.0),
+        "train-path2pose": (219.2,),
+        "train-segmenter": (51.0,),
+        "segment": (34.0,),
+        "estimate": (8.5,),
+        "simulate": (102.3,),
+        "score-real": (87.9,),
+        "evaluate": (75.3,),
+        "refine-baseline": (73.1,),
+        "train-baselines": (43.7,),
+        "clips": (3.4,),
+        "report": (9.0,),
+        "synthesize": (7.7,),
+        "downsample": (1.9,),
+        "score-segment": (2.2,),
+        "export-poses": (6.3,),
     },
 }
 
@@ -147,7 +147,7 @@ def estimate(args) -> None:
     (shown on its running line): the reference run's, scaled by this machine's speed."""
     factor = calibration_seconds() / REFERENCE["calibration_s"]
     args.expected_s = {
-        stage: seconds / jobs * factor for stage, (seconds, jobs) in REFERENCE["stages"].items()
+        stage: [seconds * factor for seconds in runs] for stage, runs in REFERENCE["stages"].items()
     }
     print(
         f"demo: a full run takes about {duration(REFERENCE['wall_s'] * factor)} on this machine "

@@ -51,8 +51,10 @@ def test_the_demo_says_its_time_from_this_machines_speed(monkeypatch, capsys):
         f"demo: a full run takes about {demo.duration(2 * reference['wall_s'])} on this machine "
     )
     assert "in 2.00x its time" in out
-    seconds, jobs = reference["stages"]["train-keypoints"]
-    assert args.expected_s["train-keypoints"] == 2 * seconds / jobs
+    # round 0's keypoint training, then each later round's: a time per run of the stage
+    runs = reference["stages"]["train-keypoints"]
+    assert len(runs) == 3 and runs[0] > 2 * runs[1]
+    assert args.expected_s["train-keypoints"] == [2 * s for s in runs]
     assert set(args.expected_s) == set(reference["stages"])
 
 
@@ -67,12 +69,17 @@ def test_a_stages_running_line_says_its_expected_time(tmp_path, toy_registry, ca
 
     reg = registry.load()
     args = cli.build_parser(reg).parse_args(["run", "--workdir", str(tmp_path)])
-    args.expected_s = {"total": 150.0}  # as `dlpose demo` sets it
+    args.expected_s = {"total": [150.0, 20.0]}  # as `dlpose demo` sets it: a time per run
     ok, _ = cli.run_pipeline(args, reg, [])
     assert ok
     out = capsys.readouterr().out
     assert "> total: running (never run; expected about 2 min)" in out
     assert "> make-items: running (never run)\n" in out  # no estimate, nothing said
+    # the stage's next run (the next pass of a command of several) takes the next time, and
+    # the last time stays for any run after it
+    for _ in range(2):
+        assert cli.run_pipeline(args, reg, ["total"], force=True)[0]
+        assert "> total: running (forced; expected about 20 s)" in capsys.readouterr().out
 
 
 def test_durations_read_as_people_say_them():
