@@ -340,9 +340,9 @@ class Runner:
         self.stage_seconds: dict[str, float] = {}
         #: stage -> the seconds one of its jobs is expected to take in each of the stage's
         #: runs in turn, shown on the job's running line: a command of several passes (`dlpose
-        #: demo`, from its reference run) shares one dict between its passes' runners, each run
-        #: of a stage takes the first time left and the last one stays (round 0's keypoint
-        #: training is three times a later round's); empty: nothing shown
+        #: demo`, from its reference run) shares one dict between its passes' runners; a run of
+        #: a stage that did its work uses up the first time left, the last one stays (round 0's
+        #: keypoint training is three times a later round's); empty: nothing shown
         self.expected_s: dict[str, list[float]] = {}
 
     # -- where artifacts are -----------------------------------------------------------
@@ -531,12 +531,14 @@ class Runner:
             return "done"
         why = {item: s.reason or s.status for item, (s, _) in states.items()}
         times = self.expected_s.get(stage.name) or [None]
-        expected = times.pop(0) if len(times) > 1 else times[0]
+        expected = times[0]
         for job in todo:
             reason = "forced" if force else why[job.item]
             reason += f"; expected about {duration(expected)}" if expected else ""
             self.echo(f"> {job.label}: running ({reason})")
         results = self._execute_all(todo)
+        if len(times) > 1 and any(r.ok for r in results):
+            times.pop(0)  # this run's time is used; a job that waits for a person did not run
         self.ran.extend(r.label for r in results if r.ok)
         done_s = sum(r.seconds for r in results if r.ok)
         self.stage_seconds[stage.name] = self.stage_seconds.get(stage.name, 0.0) + done_s

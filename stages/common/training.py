@@ -135,16 +135,6 @@ def autocast(device: torch.device, amp: bool, cpu_precision: str = "fp32"):
     return context, torch.amp.GradScaler("cuda", enabled=dtype == torch.float16)
 
 
-def fused(optimizer: type[torch.optim.Optimizer], parameters, **settings) -> torch.optim.Optimizer:
-    """`optimizer(parameters, **settings)` with torch's fused kernel (CPU and CUDA, torch 2.4+):
-    one pass over all the tensors instead of a few small ops for each; the same update. Per
-    step here (2 threads, AdamW): HRNet's 221 tensors 11.4 -> 2.8 ms, 2.3 % of the demo's
-    keypoint training step. (Mask R-CNN's step would be 12 % faster, but its training is a
-    draw that one rounding difference changes: the tests' tiny segmenter lost its masks in one
-    seed of three with it, in none without; its trainer keeps torch's loop.)"""
-    return optimizer(parameters, fused=True, **settings)
-
-
 def one_cycle(optimizer: torch.optim.Optimizer, total_steps: int):
     """The learning rate of a round: a linear warm-up over its first tenth, then a cosine down
     to zero (as OneCycleLR, which fails on rounds of a few steps)."""

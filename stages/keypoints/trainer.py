@@ -195,11 +195,8 @@ class Trainer:
         self.params, self.device = params, torch.device(device)
         self.cfg = params.model_config()
         self.model = HeatmapNet(self.cfg).to(self.device)
-        self.opt = training.fused(
-            torch.optim.AdamW,
-            self.model.parameters(),
-            lr=params.lr,
-            weight_decay=params.weight_decay,
+        self.opt = torch.optim.AdamW(
+            self.model.parameters(), lr=params.lr, weight_decay=params.weight_decay
         )
         self.reset_schedule(total_steps)
         self.autocast, self.scaler = training.autocast(

@@ -90,7 +90,7 @@ REFERENCE = {
     "stages": {
         "train-keypoints": (181.0, 66.0, 62.0),
         "train-path2pose": (219.2,),
-        "train-segmenter": (51.0,),
+        "train-segmenter": (152.8, 0.1),
         "segment": (34.0,),
         "estimate": (8.5,),
         "simulate": (102.3,),

@@ -70,10 +70,15 @@ def test_a_stages_running_line_says_its_expected_time(tmp_path, toy_registry, ca
     reg = registry.load()
     args = cli.build_parser(reg).parse_args(["run", "--workdir", str(tmp_path)])
     args.expected_s = {"total": [150.0, 20.0]}  # as `dlpose demo` sets it: a time per run
+    waits = cli.build_parser(reg).parse_args(
+        ["run", "--workdir", str(tmp_path), "--set", "total.wait=true"]
+    )
+    waits.expected_s = args.expected_s
+    assert cli.run_pipeline(waits, reg, [])[0]  # a run that waits for a person uses no time up
     ok, _ = cli.run_pipeline(args, reg, [])
     assert ok
     out = capsys.readouterr().out
-    assert "> total: running (never run; expected about 2 min)" in out
+    assert out.count("> total: running (never run; expected about 2 min)") == 2
     assert "> make-items: running (never run)\n" in out  # no estimate, nothing said
     # the stage's next run (the next pass of a command of several) takes the next time, and
     # the last time stays for any run after it

@@ -69,30 +69,6 @@ def annotated(tmp_path):
     return frames, table
 
 
-def test_the_fused_optimizer_makes_the_plain_ones_updates():
-    """training.fused is a speed-up only: a few AdamW steps of it and of torch's loop over the
-    tensors leave the same weights (a channels-last conv weight among them, as HRNet's are)."""
-    torch.manual_seed(0)
-    plain = nn.Sequential(nn.Conv2d(1, 4, 3), nn.Flatten(), nn.Linear(4 * 6 * 6, 2))
-    plain.to(memory_format=torch.channels_last)
-    fast = nn.Sequential(nn.Conv2d(1, 4, 3), nn.Flatten(), nn.Linear(4 * 6 * 6, 2))
-    fast.load_state_dict(plain.state_dict())
-    fast.to(memory_format=torch.channels_last)
-    optimizers = (
-        torch.optim.AdamW(plain.parameters(), lr=1e-2, weight_decay=1e-4),
-        training.fused(torch.optim.AdamW, fast.parameters(), lr=1e-2, weight_decay=1e-4),
-    )
-    assert optimizers[1].defaults["fused"] is True
-    x = torch.randn(5, 1, 8, 8)
-    for _ in range(5):
-        for model, optimizer in zip((plain, fast), optimizers, strict=True):
-            optimizer.zero_grad()
-            model(x).square().mean().backward()
-            optimizer.step()
-    for a, b in zip(plain.parameters(), fast.parameters(), strict=True):
-        assert torch.allclose(a, b, atol=1e-6)
-
-
 def test_a_new_round_changes_only_the_later_keys(annotated):
     frames, table = annotated
     params = {"steps": 3}
