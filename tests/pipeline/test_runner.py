@@ -255,6 +255,7 @@ def test_config_show_prints_resolved_values(toy_registry, capsys):
         (["run", "--set", "make-items.count=0"], "count must be >= 1, got 0"),
         (["run", "nosuchstage"], "unknown stage 'nosuchstage'"),
         (["run", "--jobs", "0"], "argument --jobs: must be at least 1, got 0"),
+        (["run", "--jobs", "abc"], "argument --jobs: expected a whole number, got 'abc'"),
         (["run", "--set", "total.scale"], "--set 'total.scale': expected section.key=value"),
         (["run", "--preset", "nope"], "unknown preset 'nope'"),
         (["run", "--device", "tpu"], "device must be auto, cpu, cuda or cuda:N"),
