@@ -36,6 +36,7 @@ from pipeline.config import Config, to_plain
 from pipeline.dag import Graph
 from pipeline.device import capped_threads, resolve_device
 from pipeline.errors import DlposeError, GraphError, Waiting
+from pipeline.pools import end_now
 from pipeline.stage import ITEMS_FILE, Context, Stage
 from pipeline.workdir import Workdir, file_digests, promote, temp_for, write_json_atomic
 
@@ -229,19 +230,7 @@ class LocalExecutor:
         would wait for every running job to finish and promote its outputs."""
         if self._pool is None:
             return
-        # concurrent.futures has no public way to end a running task; its processes are
-        # this map (CPython 3.8+), and a terminated worker only breaks this pool
-        for process in list(getattr(self._pool, "_processes", {}).values()):
-            process.terminate()
-        manager = getattr(self._pool, "_executor_manager_thread", None)
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        # Wait for the pool's manager thread to see its workers gone and close its wake-up pipe:
-        # CPython 3.11's exit hook (concurrent.futures.process._python_exit) wakes that thread
-        # without a lock, and a thread closing the pipe at that moment made the run's last line
-        # "OSError: [Errno 9] Bad file descriptor" after the interrupted message (seen once in
-        # the SIGINT fault test under load; CPython gh-125451 puts a lock there in 3.12+).
-        if manager is not None:
-            manager.join(timeout=10)
+        end_now(self._pool)
         self._pool = None
 
     def run(self, jobs: list[Job], report: Callable[[Result], None]) -> list[Result]:

@@ -20,6 +20,7 @@ import numpy as np
 import tifffile
 
 from pipeline.errors import DlposeError
+from pipeline.pools import ended_on_interrupt
 from stages.common import appearance
 from stages.common.skeleton import body_mask, body_outline, contour_from_centerline
 from stages.formats.truth import TRUTH_FILE
@@ -379,7 +380,8 @@ def simulate(
     start = time.perf_counter()
     if jobs > 1 and params.larvae > 1:
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(jobs, params.larvae), mp_context=context) as pool:
+        pool = ProcessPoolExecutor(min(jobs, params.larvae), mp_context=context)
+        with ended_on_interrupt(pool):  # Ctrl-C / SIGTERM end the renders at once
             render = partial(
                 simulate_video, params, seed=seed, videos_dir=videos_dir, truth_dir=truth_dir
             )

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
+import time
 
 import cv2
 import numpy as np
+import psutil
 import pytest
 import tifffile
 
@@ -197,6 +200,34 @@ def test_other_codecs_hold_the_same_frames(tmp_path, codec):
 def test_bad_params_name_the_field(change, field):
     with pytest.raises(ValueError, match=rf"simulate\.{field}"):
         world.Params(**change)
+
+
+def test_an_interrupt_ends_the_renders_at_once(tmp_path):
+    """Ctrl-C (and SIGTERM, which pipeline.cli turns into the same) while the larvae render in
+    two processes: their workers end now, not after their videos (here about a minute each)."""
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    params = world.Params(larvae=2, seconds=120.0, size=(384, 384))
+    # Processes of other tests in this process (a test runner's worker) are not this pool's.
+    before = {child.pid for child in psutil.Process().children(recursive=True)}
+    previous = signal.signal(signal.SIGALRM, interrupt)
+    signal.setitimer(signal.ITIMER_REAL, 4.0)
+    started = time.monotonic()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            world.simulate(params, 0, tmp_path / "videos", tmp_path / "truth", jobs=2)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    workers = [
+        child
+        for child in psutil.Process().children(recursive=True)
+        if child.pid not in before and "spawn_main" in " ".join(child.cmdline())
+    ]
+    _, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive and time.monotonic() - started < 30
 
 
 def test_command_turns_bad_values_into_a_config_error(tmp_path):
