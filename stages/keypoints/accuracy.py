@@ -46,6 +46,7 @@ def pose_errors(estimate: np.ndarray, reference: np.ndarray) -> dict:
     gross[found] = (per_frame[found] > GROSS_NMPJPE) | head_tail | side_swapped
     return {
         "per_frame": per_frame,
+        "per_frame_gross": gross,
         "nmpjpe": float(np.nanmean(per_frame)) if found.any() else float("nan"),
         "nmpjpe_sd": float(np.nanstd(per_frame)) if found.any() else float("nan"),
         "nmpjpe_median": float(np.nanmedian(per_frame)) if found.any() else float("nan"),
@@ -87,6 +88,30 @@ def score_crops(
     return pose_errors(np.stack(estimate), np.stack(reference))
 
 
+#: pose_errors' per-frame and per-keypoint entries; the rest is its summary.
+PER_FRAME = ("per_frame", "per_frame_gross", "per_keypoint")
+
+
+def summary(result: dict) -> dict:
+    """pose_errors' figures without its per-frame and per-keypoint entries (JSON-ready)."""
+    return {k: v for k, v in result.items() if k not in PER_FRAME}
+
+
+def by_state(result: dict, states: np.ndarray) -> dict[str, dict]:
+    """pose_errors' frames grouped by the behaviour (`states`, a name per frame) the truth says
+    the larva was in: frames, NMPJPE and gross-error rate of each."""
+    out = {}
+    for name in dict.fromkeys(states):
+        chosen = np.asarray(states) == name
+        errors = result["per_frame"][chosen]
+        out[str(name)] = {
+            "frames": int(chosen.sum()),
+            "nmpjpe": float(np.nanmean(errors)) if np.isfinite(errors).any() else float("nan"),
+            "gross_rate": float(result["per_frame_gross"][chosen].mean()),
+        }
+    return out
+
+
 def write_results(out: Path, result: dict, frames: pd.DataFrame, title: str) -> dict:
     """scores.json, keypoints.csv, frames.csv and error_over_time.png; returns the scores."""
     import matplotlib
@@ -94,7 +119,7 @@ def write_results(out: Path, result: dict, frames: pd.DataFrame, title: str) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    scores = {k: v for k, v in result.items() if k not in ("per_frame", "per_keypoint")}
+    scores = summary(result)
     (out / "scores.json").write_text(json.dumps(scores, indent=1))
     result["per_keypoint"].round(5).to_csv(out / "keypoints.csv", index=False)
     frames = frames.assign(nmpjpe=result["per_frame"])

@@ -753,6 +753,28 @@ def section_rounds(page: Page) -> str:
         "already below the annotator's own label error.</p>",
         table_html(["round", *(label for _, label in names)], rows, "numbers"),
     ]
+    ordered = sorted(rounds, key=int)
+    behaviours = {}  # behaviour -> (frames, gross rate by round), in the first round's order
+    for r in ordered:
+        for state, figures in rounds[r].get("by_state", {}).items():
+            behaviours.setdefault(state, (figures["frames"], {}))[1][r] = figures["gross_rate"]
+    if behaviours:
+        total = sum(frames for frames, _ in behaviours.values())
+        behaviour_rows = [
+            [esc(state), f"{frames} ({100 * frames / total:.1f} %)",
+             *(_figure(rates.get(r)) for r in ordered)]
+            for state, (frames, rates) in behaviours.items()
+        ]  # fmt: skip
+        parts += [
+            "<h3>Gross errors by behaviour</h3><p>The same frames by what the truth says the "
+            "larva was doing: where round 0 fails, and whether the rounds' corrections reach "
+            "it.</p>",
+            table_html(
+                ["behaviour", "frames", *(f"round {r}" for r in ordered)],
+                behaviour_rows,
+                "numbers",
+            ),
+        ]
     folder = page.inputs.get("refine_baseline")
     if folder is not None and (Path(folder) / "frame_choice.csv").is_file():
         table = pd.read_csv(Path(folder) / "frame_choice.csv")

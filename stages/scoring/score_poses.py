@@ -1,7 +1,9 @@
 """Stage `score-poses` (demo): the poses of every kept frame against the simulator's truth, round
 after round (pose.nmpjpe.round<r> and the other figures: pose.gross_rate.round<r>, the share of
 frames with a gross error, and pose.nmpjpe_p95.round<r>, the error of the worst twentieth, are
-what a refinement round should move; rounds.csv, rounds.png)."""
+what a refinement round should move; rounds.csv, rounds.png), and the gross-error rate by
+the behaviour the truth says the larva was in (pose.by_behaviour.<name>.gross_rate.round<r>:
+where a round's corrections should land)."""
 
 from __future__ import annotations
 
@@ -16,7 +18,14 @@ from stages.formats import labels as label_table
 from stages.formats import posetable
 from stages.formats.truth import load_truth
 from stages.formats.videos import videos_of
-from stages.keypoints.accuracy import model_info, pose_errors, read_poses, write_results
+from stages.keypoints.accuracy import (
+    by_state,
+    model_info,
+    pose_errors,
+    read_poses,
+    summary,
+    write_results,
+)
 
 HISTORY_FILE = "rounds.json"
 
@@ -41,6 +50,11 @@ def run(ctx: Context) -> None:
             ]
         )
         results[name] = (pose_errors(posetable.keypoints(poses), reference), poses)
+        if name == "held_out":
+            states = np.array([
+                truth[v].state_names[truth[v].state[int(s)]]
+                for v, s in zip(poses["video"], poses["source_frame"], strict=True)
+            ])  # fmt: skip
     result, poses = results["held_out"]
     scores = write_results(
         ctx.out,
@@ -50,9 +64,8 @@ def run(ctx: Context) -> None:
         f"against the truth; keypoint model of round {round_}",
     )
     scores["videos"] = held_out
-    scores["all_videos"] = {
-        k: v for k, v in results["all"][0].items() if k not in ("per_frame", "per_keypoint")
-    }
+    scores["all_videos"] = summary(results["all"][0])
+    scores["by_state"] = by_state(result, states)
     (ctx.out / "scores.json").write_text(json.dumps(scores, indent=1))
     # The figures of the earlier rounds' models, kept while those models are still the chain's
     # (each round is scored when it is the newest; an earlier model is not run again).
@@ -66,6 +79,7 @@ def run(ctx: Context) -> None:
         "model": info["model"],
         **{k: scores[k] for k in ROUND_FIGURES},
         "nmpjpe_all": scores["all_videos"]["nmpjpe"],
+        "by_state": scores["by_state"],
     }
     (ctx.out / HISTORY_FILE).write_text(json.dumps(history, indent=1))
     write_rounds(ctx.out, history, held_out)
@@ -73,6 +87,8 @@ def run(ctx: Context) -> None:
         for name in (*ROUND_FIGURES, "nmpjpe_all"):
             if name in h:  # a round scored before a figure existed lacks it until rescored
                 ctx.metric(f"pose.{name}.round{r}", h[name])
+        for state, figures in h.get("by_state", {}).items():  # the behaviours the truth holds
+            ctx.metric(f"pose.by_behaviour.{state}.gross_rate.round{r}", figures["gross_rate"])
 
 
 def write_rounds(out: Path, history: dict, held_out: list[str]) -> None:
@@ -83,7 +99,10 @@ def write_rounds(out: Path, history: dict, held_out: list[str]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    table = pd.DataFrame([{"round": int(r), **h} for r, h in history.items()]).sort_values("round")
+    table = pd.DataFrame(
+        [{"round": int(r), **{k: v for k, v in h.items() if k != "by_state"}}
+         for r, h in history.items()]
+    ).sort_values("round")  # fmt: skip
     table.to_csv(out / "rounds.csv", index=False)
     fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
     ax.plot(table["round"], table["nmpjpe"], "o-", label=f"{', '.join(held_out)} (no labels)")

@@ -14,6 +14,13 @@ Backward bouts run the same waves head to tail. Head sweeps bend the front joint
 again; turns bend them and then crawl on in the new direction (the trail is redrawn through the
 bent front, so the bend propagates back). Pauses are exactly still.
 
+Rarer bouts, each a share of the bouts (`RareBouts`; none unless asked for), are what a 1-in-30
+uniform sample of frames seldom holds and a round-0 model reads worst: C-bends (the whole body
+curled, head towards tail), rears (the front lifted off the agar, so its segments shorten in
+the image by the cosine of its elevation) and rolls (curled into a C, the body rolls sideways
+over the agar, about a body length a second). Each returns to the body's shape from before;
+a roll leaves it displaced, and the trail with it.
+
 All lengths are pixels; one frame is 1/fps s.
 """
 
@@ -26,8 +33,10 @@ import numpy as np
 from stages.common.skeleton import N_CENTERLINE, N_SEGMENTS
 from stages.simulation.body import BodyPlan, bulged_half_widths
 
-STATE_NAMES = ("run", "pause", "sweep", "turn", "back")
-RUN, PAUSE, SWEEP, TURN, BACK = range(len(STATE_NAMES))
+STATE_NAMES = ("run", "pause", "sweep", "turn", "back", "c_bend", "rear", "roll")
+RUN, PAUSE, SWEEP, TURN, BACK, C_BEND, REAR, ROLL = range(len(STATE_NAMES))
+#: The rare bouts, in RareBouts' order.
+RARE_STATES = (C_BEND, REAR, ROLL)
 
 # Contraction onset of segments 1..11 (tail A8/9 ... T1+head) as a fraction of the stride
 # cycle: A7 0.05, A1 0.72 (Greaney 2026; A4 lands at 0.34 against 0.31 measured, because the
@@ -46,6 +55,8 @@ _CAST_WEIGHTS = np.zeros(N_CENTERLINE - 2)
 # Spread over the front 7 joints, so that no joint bends more than about 15 deg and the inner
 # side of the bent body never folds over itself (the half width is about a segment length).
 _CAST_WEIGHTS[-7:] = [0.04, 0.08, 0.12, 0.15, 0.18, 0.21, 0.22]
+#: Seconds (low, high) a C-bend or a rear takes to form, to hold, to undo.
+CURL_SECONDS = ((0.4, 0.8), (0.5, 1.5), (0.5, 1.0))
 
 
 @dataclass(frozen=True)
@@ -65,6 +76,21 @@ def draw_behaviour(rng: np.random.Generator) -> Behaviour:
         back_stride_fraction=float(rng.uniform(0.1, 0.14)),
         wander=float(rng.uniform(0.3, 0.5)),
     )
+
+
+@dataclass(frozen=True)
+class RareBouts:
+    """The share of the bouts a free larva (not at the wall) gives to each rare behaviour; the
+    other bouts follow the state machine's table. Zero for all (the default) draws nothing extra
+    from the random stream, so a world without them is the same world as before they existed."""
+
+    c_bend: float = 0.0
+    rear: float = 0.0
+    roll: float = 0.0
+
+    @property
+    def shares(self) -> np.ndarray:
+        return np.array([self.c_bend, self.rear, self.roll])
 
 
 @dataclass(frozen=True)
@@ -200,6 +226,19 @@ class Trail:
         back = nodes[0] - nodes[1]
         self.heading_back = float(np.arctan2(back[1], back[0]))
 
+    def shift(self, offset: np.ndarray, lo: float, hi: float) -> None:
+        """Move the trail under the body (arc positions lo..hi) by `offset` (a roll) and drop
+        the rest: ahead of the head and behind the tail it is drawn again from the new place."""
+        # From the last point at or behind lo to the first at or ahead of hi: the body's ends
+        # stay on the trail (at() would clamp them to its ends otherwise).
+        first = max(int(np.searchsorted(self.arc, lo, side="right")) - 1, 0)
+        last = int(np.searchsorted(self.arc, hi, side="left")) + 1
+        self.points, self.arc = self.points[first:last] + offset, self.arc[first:last]
+        front, back = self.points[-1] - self.points[-2], self.points[0] - self.points[1]
+        self.heading_front = float(np.arctan2(front[1], front[0]))
+        self.heading_back = float(np.arctan2(back[1], back[0]))
+        self.kappa = 0.0
+
     def redraw_front(self, points: np.ndarray, arc_points: np.ndarray) -> None:
         """Replace the trail from arc position arc_points[0] on by the polyline `points` placed
         at `arc_points` (its first point is the trail's point there). The heading ahead
@@ -225,10 +264,16 @@ def _straightened(nodes: np.ndarray, amount: float) -> np.ndarray:
 
 def _rotate_front(nodes: np.ndarray, bend: np.ndarray) -> np.ndarray:
     """Bend the front joints: nodes (n, 12, 2), bend (n,) radians at the head (split over joints
-    by _CAST_WEIGHTS). Joint j rotates every node ahead of node j + 1 about node j + 1."""
+    by _CAST_WEIGHTS)."""
+    return _rotate_joints(nodes, bend, _CAST_WEIGHTS)
+
+
+def _rotate_joints(nodes: np.ndarray, bend: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Joint j (0..9) turns by bend (n,) x weights[j], rotating every node ahead of node j + 1
+    about node j + 1."""
     out = nodes.copy()
-    for joint in np.nonzero(_CAST_WEIGHTS)[0]:
-        angle = bend * _CAST_WEIGHTS[joint]
+    for joint in np.nonzero(weights)[0]:
+        angle = bend * weights[joint]
         c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
         pivot = out[:, joint + 1 : joint + 2, :]
         rel = out[:, joint + 2 :, :] - pivot
@@ -237,11 +282,46 @@ def _rotate_front(nodes: np.ndarray, bend: np.ndarray) -> np.ndarray:
     return out
 
 
+def _bend_about_middle(nodes: np.ndarray, bend: np.ndarray) -> np.ndarray:
+    """Curl the whole body: nodes (n, 12, 2), bend (n,) radians from tail to head, shared evenly
+    by the 10 joints. The middle node stays put: the joints ahead of it turn the nodes ahead of
+    them, the joints behind it (the body read head to tail) the nodes behind them, so the body
+    curls into a C about its middle. Segment lengths are kept."""
+    joints = N_CENTERLINE - 2
+    ahead = np.arange(joints) + 1 >= N_CENTERLINE // 2  # joint j is at node j + 1
+    share = np.full(joints, 1.0 / joints)
+    out = _rotate_joints(nodes, bend, np.where(ahead, share, 0.0))
+    behind = np.where(ahead, 0.0, share)[::-1]
+    return _rotate_joints(out[:, ::-1], -bend, behind)[:, ::-1]
+
+
+def _out_hold_back(n_out: int, n_hold: int, n_back: int, wobble: float) -> np.ndarray:
+    """A bout's profile in [0, 1]: a smooth rise over n_out frames, a hold with a slow wobble of
+    relative size `wobble` (a held pose is never exactly still: a still > 2 s would be cut as a
+    pause), a smooth fall over n_back frames ending at exactly 0."""
+    rise = 0.5 - 0.5 * np.cos(np.pi * np.arange(1, n_out + 1) / n_out)
+    hold = 1.0 - wobble * np.sin(np.pi * np.arange(1, n_hold + 1) / n_hold) ** 2
+    fall = 0.5 + 0.5 * np.cos(np.pi * np.arange(1, n_back + 1) / n_back)
+    fall[-1] = 0.0
+    return np.concatenate([rise, hold, fall])
+
+
+#: The front lifted in a rear: the nodes ahead of this one (T2, T1 + head: 0.29 of the body).
+REAR_PIVOT = 8
+
+
 class ProceduralLarva:
     """Generates a larva's motion bout by bout; `simulate(n_frames)` returns the Motion."""
 
-    def __init__(self, plan: BodyPlan, arena: Arena, fps: float, rng: np.random.Generator):
-        self.plan, self.arena, self.fps, self.rng = plan, arena, fps, rng
+    def __init__(
+        self,
+        plan: BodyPlan,
+        arena: Arena,
+        fps: float,
+        rng: np.random.Generator,
+        rare: RareBouts = RareBouts(),
+    ):
+        self.plan, self.arena, self.fps, self.rng, self.rare = plan, arena, fps, rng, rare
         self.behaviour = draw_behaviour(rng)
         # Start somewhere in the inner half of the dish, in a random direction, lying straight.
         r = arena.radius * 0.5 * np.sqrt(rng.uniform())
@@ -309,6 +389,61 @@ class ProceduralLarva:
         nodes = np.broadcast_to(self.trail.at(self.sigma), (n, N_CENTERLINE, 2))
         self._emit(nodes, np.zeros((n, N_SEGMENTS)), PAUSE)
 
+    def _c_bend(self) -> None:
+        """Curl into a C of 120-220 degrees from tail to head (the head comes within 0.4-0.65
+        body lengths of the tail), hold 0.5-1.5 s, uncurl."""
+        rng = self.rng
+        n_out, n_hold, n_back = (self._frames(rng.uniform(*s)) for s in CURL_SECONDS)
+        amplitude = rng.choice([-1.0, 1.0]) * np.deg2rad(rng.uniform(120.0, 220.0))
+        profile = _out_hold_back(n_out, n_hold, n_back, wobble=0.08)
+        straight = np.broadcast_to(self.trail.at(self.sigma), (len(profile), N_CENTERLINE, 2))
+        nodes = _bend_about_middle(straight, amplitude * profile)
+        self._emit(nodes, np.zeros((len(profile), N_SEGMENTS)), C_BEND)
+
+    def _rear(self) -> None:
+        """Lift the front 45-75 degrees off the agar, its head waving +-10 degrees, hold
+        0.5-1.5 s, lower it: in the image the front's segments shorten by cos(elevation)."""
+        rng = self.rng
+        n_out, n_hold, n_back = (self._frames(rng.uniform(*s)) for s in CURL_SECONDS)
+        elevation = np.deg2rad(rng.uniform(45.0, 75.0))
+        profile = _out_hold_back(n_out, n_hold, n_back, wobble=0.1)
+        n = len(profile)
+        nodes = np.array(np.broadcast_to(self.trail.at(self.sigma), (n, N_CENTERLINE, 2)))
+        pivot = nodes[:, REAR_PIVOT : REAR_PIVOT + 1]
+        shrink = np.cos(elevation * profile)[:, None, None]
+        nodes[:, REAR_PIVOT + 1 :] = pivot + (nodes[:, REAR_PIVOT + 1 :] - pivot) * shrink
+        wave = np.deg2rad(10.0) * np.sin(2 * np.pi * np.arange(n) / max(n_hold, 2)) * profile
+        weights = np.zeros(N_CENTERLINE - 2)
+        weights[REAR_PIVOT - 1] = 1.0  # the whole raised front turns about the pivot
+        self._emit(_rotate_joints(nodes, wave, weights), np.zeros((n, N_SEGMENTS)), REAR)
+
+    def _roll(self) -> None:
+        """Curl into a C of 60-120 degrees and roll sideways 0.5-1.2 body lengths (towards the
+        dish's middle, less where the wall is nearer) over 1-2.5 s, then uncurl where it ends."""
+        rng = self.rng
+        seconds = rng.uniform(1.0, 2.5)
+        n = self._frames(seconds)
+        quarter = max(1, n // 4)
+        profile = _out_hold_back(quarter, n - 2 * quarter, quarter, wobble=0.05)
+        amplitude = rng.choice([-1.0, 1.0]) * np.deg2rad(rng.uniform(60.0, 120.0))
+        start = self.trail.at(self.sigma)
+        axis = start[-1] - start[0]
+        across = np.array([-axis[1], axis[0]]) / max(np.linalg.norm(axis), 1e-9)
+        if across @ (np.asarray(self.arena.center) - start.mean(axis=0)) < 0:
+            across = -across
+        offset = across * rng.uniform(0.5, 1.2) * self.plan.length_px
+        center, radius = np.asarray(self.arena.center), self.arena.radius
+        for fraction in np.linspace(1.0, 0.0, 11):  # the most of it that stays in the arena
+            if (np.linalg.norm(start + fraction * offset - center, axis=1) <= radius).all():
+                offset = fraction * offset
+                break
+        moved = _ramp(np.arange(1, len(profile) + 1) / len(profile))[:, None, None]
+        curled = _bend_about_middle(
+            np.broadcast_to(start, (len(profile), N_CENTERLINE, 2)), amplitude * profile
+        )
+        self._emit(curled + moved * offset, np.zeros((len(profile), N_SEGMENTS)), ROLL)
+        self.trail.shift(offset, self.sigma[0], self.sigma[-1])
+
     def _emit(self, nodes: np.ndarray, shortening: np.ndarray, state: int) -> None:
         self.chunks.append((np.array(nodes), shortening, np.full(len(nodes), state, np.int8)))
 
@@ -344,6 +479,15 @@ class ProceduralLarva:
     def _next(self, previous: int) -> int:
         if self._near_wall():  # larvae back up or turn away when the head meets the wall
             return int(self.rng.choice([BACK, TURN, SWEEP], p=[0.06, 0.76, 0.18]))
+        shares = self.rare.shares
+        # One draw decides whether this bout is a rare one, and which; a turn crawls on in
+        # its new direction first.
+        if shares.any() and previous != TURN:
+            u = self.rng.uniform()
+            if u < shares.sum():
+                return RARE_STATES[int(np.searchsorted(np.cumsum(shares), u, side="right"))]
+        if previous in RARE_STATES:  # the larva goes on as after a head sweep
+            previous = SWEEP
         table = {  # transition probabilities after each bout: run, pause, sweep, turn, back
             RUN: [0.08, 0.33, 0.28, 0.29, 0.02],
             PAUSE: [0.60, 0.0, 0.20, 0.20, 0.0],
@@ -351,7 +495,7 @@ class ProceduralLarva:
             TURN: [1.0, 0.0, 0.0, 0.0, 0.0],
             BACK: [0.0, 0.3, 0.0, 0.7, 0.0],
         }
-        return int(self.rng.choice(len(STATE_NAMES), p=table[previous]))
+        return int(self.rng.choice(len(table[previous]), p=table[previous]))
 
     def _bout(self, state: int) -> None:
         rng = self.rng
@@ -370,6 +514,12 @@ class ProceduralLarva:
             long = rng.uniform() < 0.35
             seconds = rng.uniform(2.3, 5.0) if long else max(0.3, rng.exponential(1.1))
             self._pause(float(seconds))
+        elif state == C_BEND:
+            self._c_bend()
+        elif state == REAR:
+            self._rear()
+        elif state == ROLL:
+            self._roll()
         else:  # a cast lasts about 1 s
             seconds = float(np.clip(rng.lognormal(np.log(1.0), 0.3), 0.5, 2.5))
             self._cast(self._cast_amplitude(self._near_wall()), seconds, turn=state == TURN)

@@ -132,7 +132,7 @@ def write_figure(run_dir: Path, out_png: Path, reference_gif: Path | None, n: in
     scale = 500.0 / tr.px_per_mm
     # The middle frame of each behaviour present, then evenly spread frames to fill up.
     picks = []
-    for name in ("run", "sweep", "turn", "pause", "back"):
+    for name in ("run", "sweep", "turn", "pause", "back", "c_bend", "rear", "roll"):
         idx = np.nonzero(tr.state_mask(name))[0]
         if len(idx) and len(picks) < n:
             picks.append(int(idx[len(idx) // 2]))

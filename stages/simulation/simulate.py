@@ -2,8 +2,9 @@
 
 One larva per video, as in the paper's recordings. Each video is driven either procedurally
 (stages/simulation/behaviour.py: peristaltic strides, casts, turns, backward bouts, pauses, inside
-the dish wall) or by playing back a real larva track from the larvaworld wheel
-(stages/simulation/playback.py), rendered at 100 FPS (stages/simulation/render.py).
+the dish wall, and as shares of the bouts C-bends, rears and rolls) or by playing back a real
+larva track from the larvaworld wheel (stages/simulation/playback.py), rendered at 100 FPS
+(stages/simulation/render.py).
 
 Artifacts:
 - `videos/<video_id>.avi` (MJPG, or raw 8-bit gray frames with codec="raw"), or
@@ -48,6 +49,7 @@ from stages.simulation.report import write_report
 from stages.simulation.world import (
     CODECS,
     DRIVES,
+    RARE_SHARES,
     Params,
     larva_motion,
     simulate,
@@ -133,6 +135,11 @@ def _configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--nuisance", default=d.nuisance, help="none, mild or hard (the demo: mild)"
     )
+    for name, what in zip(RARE_SHARES, ("C-bends", "rears", "rolls"), strict=True):
+        parser.add_argument(
+            f"--{name.replace('_', '-')}", type=float, default=getattr(d, name),
+            help=f"share of a free larva's bouts that are {what} (procedural drive)",
+        )  # fmt: skip
 
 
 def _command(args: argparse.Namespace) -> int:
@@ -146,6 +153,7 @@ def _command(args: argparse.Namespace) -> int:
             drive=args.drive,
             codec=args.codec,
             nuisance=args.nuisance,
+            **{name: getattr(args, name) for name in RARE_SHARES},
         )
     except ValueError as exc:
         raise ConfigError(str(exc)) from None

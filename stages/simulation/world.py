@@ -26,7 +26,13 @@ from stages.common.skeleton import body_mask, body_outline, contour_from_centerl
 from stages.formats.truth import TRUTH_FILE
 from stages.segmentation.classical import classical_mask, mask_iou
 from stages.simulation import nuisance
-from stages.simulation.behaviour import STATE_NAMES, Arena, Motion, ProceduralLarva
+from stages.simulation.behaviour import (
+    STATE_NAMES,
+    Arena,
+    Motion,
+    ProceduralLarva,
+    RareBouts,
+)
 from stages.simulation.body import make_body_plan
 from stages.simulation.playback import playback_motion
 from stages.simulation.render import Look, Renderer, body_texture, calcium_trace, clean_background
@@ -41,6 +47,10 @@ PAPER_PX_PER_MM = 500.0  # the scale the renderer's look (blur, edge, glow) is t
 #: (stages/common/appearance.py; truth's look_*, simulate.look.*).
 LOOK_FRAMES = 20
 CLASSICAL_EVERY_S = 1.0
+
+
+#: Params' fields of the rare bouts' shares, in RareBouts' order.
+RARE_SHARES = ("c_bend_share", "rear_share", "roll_share")
 
 
 @dataclass(frozen=True)
@@ -64,6 +74,12 @@ class Params:
     gain: float = 0.5  # gray levels per photo-electron: sets the Poisson (shot) noise
     blur_um: float = 4.0  # Gaussian blur sigma in micrometres (2 px at 500 px/mm)
     bleach_tau_s: float = 1200.0  # photobleaching time constant (guess: 5-60 min)
+    # Rare bouts of the procedural drive (stages/simulation/behaviour.py RareBouts): the share
+    # of a free larva's bouts that are C-bends, rears and rolls; 0 = none (the shares of time
+    # they take are in the report's kinematics table).
+    c_bend_share: float = 0.0
+    rear_share: float = 0.0
+    roll_share: float = 0.0
     # What a real dish adds (stages/simulation/nuisance.py): a level sets them all together,
     # and any of the fields below, when set, overrides its level's value.
     nuisance: Literal["none", "mild", "hard"] = "none"
@@ -106,9 +122,18 @@ class Params:
         ):
             if not getattr(self, name) > 0:
                 bad(name, "must be positive")
-        for name in ("background", "read_noise", "blur_um"):
+        for name in ("background", "read_noise", "blur_um", *RARE_SHARES):
             if not getattr(self, name) >= 0:
                 bad(name, "must not be negative")
+        rare = sum(getattr(self, name) for name in RARE_SHARES)
+        if rare > 1:
+            raise ValueError(
+                "simulate." + " + ".join(RARE_SHARES) + f" = {rare:g}: shares of the bouts, "
+                "they must not sum past 1"
+            )
+        if rare > 0 and self.drive != "procedural":
+            first = next(name for name in RARE_SHARES if getattr(self, name) > 0)
+            bad(first, "rare bouts are the procedural drive's (larvaworld plays real tracks)")
         if len(self.size) != 2 or min(self.size) < 32:
             bad("size", "must be (width, height), each at least 32 px")
         if self.px_per_mm is not None and not self.px_per_mm > 0:
@@ -129,6 +154,10 @@ class Params:
                 f"shows {view_mm:.2f} mm at {self.scale:.1f} px/mm: too small for a "
                 f"{self.body_length_mm} mm larva to move (need 2.75 body lengths)",
             )
+
+    @property
+    def rare_bouts(self) -> RareBouts:
+        return RareBouts(self.c_bend_share, self.rear_share, self.roll_share)
 
     @property
     def scale(self) -> float:
@@ -234,7 +263,7 @@ def larva_motion(params: Params, index: int, seed: int) -> tuple[Motion, float, 
         center=(width / 2, height / 2), radius=min(dish_radius, view_radius) - 0.45 * length
     )
     if params.drive == "procedural":
-        larva = ProceduralLarva(plan, arena, params.fps, rng)
+        larva = ProceduralLarva(plan, arena, params.fps, rng, params.rare_bouts)
         return larva.simulate(params.n_frames), length, ""
 
     motion, track = playback_motion(plan, arena, params.fps, params.n_frames, index, rng)

@@ -11,7 +11,7 @@ import pytest
 from pipeline.config import build_params
 from pipeline.errors import ConfigError
 from stages.common.skeleton import HEAD_TAIL_SWAP, PAIRS, body_length
-from stages.keypoints.accuracy import GROSS_NMPJPE, pose_errors
+from stages.keypoints.accuracy import GROSS_NMPJPE, by_state, pose_errors
 from stages.refinement import frame_choice
 from stages.scoring import refine_baseline
 from tests.stages.peristalsis import crawl
@@ -103,6 +103,12 @@ def test_gross_errors_count_far_poses_swaps_and_missing_frames():
     per_frame = result["per_frame"]
     assert result["nmpjpe_p95"] == pytest.approx(np.nanpercentile(per_frame, 95))
     assert result["nmpjpe_p95"] > result["nmpjpe_median"]
+    # by behaviour: frames 0-4 in runs (1 to 3 gross), 5-9 in C-bends (5 gross: no pose)
+    groups = by_state(result, np.array(["run"] * 5 + ["c_bend"] * 5))
+    assert list(groups) == ["run", "c_bend"]
+    assert groups["run"]["frames"] == 5 and groups["run"]["gross_rate"] == pytest.approx(3 / 5)
+    assert groups["c_bend"]["gross_rate"] == pytest.approx(1 / 5)
+    assert groups["c_bend"]["nmpjpe"] == pytest.approx(0.0)  # the four frames with a pose
 
 
 def test_the_summary_counts_the_seeds_the_queue_beats_both_baselines():

@@ -142,7 +142,11 @@ def test_the_rounds_section_shows_gross_errors_and_the_frame_choices(page, tmp_p
     (tmp_path / "pose_scores").mkdir()
     rounds = {str(r): {"nmpjpe": 0.01 - r / 1000, "nmpjpe_p95": 0.08 - r / 100,
                        "gross_rate": 0.12 / (r + 1), "swap_rate": 0.02, "side_swap_rate": 0.0,
-                       "nmpjpe_all": 0.009} for r in range(3)}  # fmt: skip
+                       "nmpjpe_all": 0.009,
+                       "by_state": {"run": {"frames": 90, "nmpjpe": 0.008, "gross_rate": 0.0},
+                                    "c_bend": {"frames": 10, "nmpjpe": 0.1,
+                                               "gross_rate": 0.8 / (r + 1)}}}
+              for r in range(3)}  # fmt: skip
     (tmp_path / "pose_scores" / "rounds.json").write_text(json.dumps(rounds))
     choice = tmp_path / "refine_baseline"
     choice.mkdir()
@@ -161,6 +165,8 @@ def test_the_rounds_section_shows_gross_errors_and_the_frame_choices(page, tmp_p
     assert "means over 2 seed(s)" in section
     assert "<td>queue</td><td>15</td><td>0.06</td>" in section  # the mean of 0.05 and 0.07
     assert "<td>random</td><td>15</td><td>0.09</td>" in section
+    # by behaviour: frames with their share, then the gross-error rate of each round
+    assert "<td>c_bend</td><td>10 (10.0 %)</td><td>0.8</td><td>0.4</td><td>0.2667</td>" in section
     # without refine_baseline the rounds are shown alone
     del inputs["refine_baseline"]
     text = report.render(inputs, report.Params(n_labelled=0))

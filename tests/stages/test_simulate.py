@@ -20,7 +20,13 @@ from stages.common.skeleton import body_mask, body_outline, contour_from_centerl
 from stages.formats import truth as truth_file
 from stages.simulation import playback, world
 from stages.simulation import simulate as sim
-from stages.simulation.behaviour import STATE_NAMES, Arena, ProceduralLarva
+from stages.simulation.behaviour import (
+    REAR_PIVOT,
+    STATE_NAMES,
+    Arena,
+    ProceduralLarva,
+    RareBouts,
+)
 from stages.simulation.body import make_body_plan
 from stages.simulation.kinematics import kinematics
 from stages.simulation.render import Renderer, body_texture, calcium_trace
@@ -195,11 +201,81 @@ def test_other_codecs_hold_the_same_frames(tmp_path, codec):
         ({"size": (64, -5)}, "size"),
         ({"codec": "h264"}, "codec"),
         ({"fps": 0.0}, "fps"),
+        ({"rear_share": -0.1}, "rear_share"),
+        ({"roll_share": 0.1, "drive": "larvaworld"}, "roll_share"),
     ],
 )
 def test_bad_params_name_the_field(change, field):
     with pytest.raises(ValueError, match=rf"simulate\.{field}"):
         world.Params(**change)
+
+
+def test_rare_bout_shares_that_sum_past_one_are_refused_naming_them():
+    with pytest.raises(ValueError, match=r"c_bend_share \+ rear_share \+ roll_share = 1.2: "):
+        world.Params(c_bend_share=0.5, rear_share=0.4, roll_share=0.3)
+
+
+@pytest.fixture(scope="module")
+def rare_motion():
+    """200 s of a procedural larva (80 px long) with a tenth of its free bouts each a C-bend, a
+    rear and a roll."""
+    plan = make_body_plan(80.0, 0.27)
+    arena = Arena((160.0, 160.0), 124.0)
+    larva = ProceduralLarva(plan, arena, 100.0, np.random.default_rng(2), RareBouts(0.1, 0.1, 0.1))
+    return larva.simulate(20000), plan, arena
+
+
+def _bouts(state: np.ndarray, code: int) -> list[tuple[int, int]]:
+    edges = np.diff(np.concatenate([[0], (state == code).astype(int), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
+
+
+def test_c_bends_and_rolls_curl_the_body_without_stretching_it(rare_motion):
+    motion, plan, arena = rare_motion
+    segments = np.linalg.norm(np.diff(motion.nodes, axis=1), axis=2)
+    for name in ("c_bend", "roll"):
+        code = STATE_NAMES.index(name)
+        bouts = _bouts(motion.state, code)
+        assert len(bouts) >= 2, name
+        for start, end in bouts:  # the segments as long as before; held poses wobble
+            np.testing.assert_allclose(
+                segments[start:end], np.broadcast_to(segments[start - 1], (end - start, 11)),
+                rtol=1e-9,
+            )  # fmt: skip
+            assert (np.abs(np.diff(motion.nodes[start:end], axis=0)).max(axis=(1, 2)) > 0).all()
+    head_to_tail = np.linalg.norm(motion.nodes[:, -1] - motion.nodes[:, 0], axis=1)
+    assert head_to_tail[motion.state == STATE_NAMES.index("c_bend")].min() < 0.65 * plan.length_px
+    distance = np.linalg.norm(motion.nodes - np.asarray(arena.center), axis=2)
+    assert distance.max() <= arena.radius + 0.45 * plan.length_px
+
+
+def test_a_roll_moves_the_larva_sideways_and_a_rear_shortens_only_its_front(rare_motion):
+    motion, _, _ = rare_motion
+    roll = STATE_NAMES.index("roll")
+    for start, end in _bouts(motion.state, roll):
+        before, after = motion.nodes[start - 1], motion.nodes[end - 1]
+        shift = after.mean(axis=0) - before.mean(axis=0)
+        axis = (before[-1] - before[0]) / np.linalg.norm(before[-1] - before[0])
+        assert abs(shift @ axis) < 0.05 * np.linalg.norm(shift)  # across the body, not along
+        np.testing.assert_allclose(after - after.mean(axis=0), before - before.mean(axis=0),
+                                   atol=1e-6)  # fmt: skip
+    segments = np.linalg.norm(np.diff(motion.nodes, axis=1), axis=2)
+    bouts = _bouts(motion.state, STATE_NAMES.index("rear"))
+    assert bouts
+    for start, end in bouts:
+        relative = segments[start:end] / segments[start - 1]
+        np.testing.assert_allclose(relative[:, :REAR_PIVOT], 1.0, rtol=1e-9)
+        assert relative[:, REAR_PIVOT:].min() < 0.71 and relative.max() <= 1 + 1e-9
+        np.testing.assert_allclose(motion.nodes[end - 1], motion.nodes[start - 1], atol=1e-9)
+
+
+def test_no_rare_bouts_is_the_world_from_before_they_existed():
+    """Zero shares draw nothing from the random stream: the demo's world stays as it was (the
+    states and the head of 60 s of larva 0, seed 7, from the code before rare bouts)."""
+    params = world.Params(larvae=1, seconds=60.0, size=(320, 320))
+    motion, _, _ = world.larva_motion(params, 0, seed=7)
+    assert np.bincount(motion.state).tolist() == [4314, 383, 496, 807]
+    np.testing.assert_allclose(motion.nodes[-1, -1], [130.8673812969546, 135.2659780856834])
 
 
 def test_an_interrupt_ends_the_renders_at_once(tmp_path):
