@@ -374,8 +374,7 @@ class ProceduralLarva:
         profile = 0.5 - 0.5 * np.cos(np.pi * u) if turn else np.sin(np.pi * u**0.8)
         if not turn:
             profile[-1] = 0.0  # exactly straight again (sin(pi) is 1e-16)
-        straight = np.broadcast_to(self.trail.at(self.sigma), (n, N_CENTERLINE, 2))
-        nodes = _rotate_front(straight, amplitude * profile)
+        nodes = _rotate_front(self._lying(n), amplitude * profile)
         # Casting bends the front; the segments keep their length along the midline (the
         # one-sided muscle activity of a cast is not modelled in the calcium signal).
         self._emit(nodes, np.zeros((n, N_SEGMENTS)), TURN if turn else SWEEP)
@@ -386,8 +385,7 @@ class ProceduralLarva:
 
     def _pause(self, seconds: float) -> None:
         n = self._frames(seconds)
-        nodes = np.broadcast_to(self.trail.at(self.sigma), (n, N_CENTERLINE, 2))
-        self._emit(nodes, np.zeros((n, N_SEGMENTS)), PAUSE)
+        self._emit(self._lying(n), np.zeros((n, N_SEGMENTS)), PAUSE)
 
     def _c_bend(self) -> None:
         """Curl into a C of 120-220 degrees from tail to head (the head comes within 0.4-0.65
@@ -396,8 +394,7 @@ class ProceduralLarva:
         n_out, n_hold, n_back = (self._frames(rng.uniform(*s)) for s in CURL_SECONDS)
         amplitude = rng.choice([-1.0, 1.0]) * np.deg2rad(rng.uniform(120.0, 220.0))
         profile = _out_hold_back(n_out, n_hold, n_back, wobble=0.08)
-        straight = np.broadcast_to(self.trail.at(self.sigma), (len(profile), N_CENTERLINE, 2))
-        nodes = _bend_about_middle(straight, amplitude * profile)
+        nodes = _bend_about_middle(self._lying(len(profile)), amplitude * profile)
         self._emit(nodes, np.zeros((len(profile), N_SEGMENTS)), C_BEND)
 
     def _rear(self) -> None:
@@ -408,7 +405,7 @@ class ProceduralLarva:
         elevation = np.deg2rad(rng.uniform(45.0, 75.0))
         profile = _out_hold_back(n_out, n_hold, n_back, wobble=0.1)
         n = len(profile)
-        nodes = np.array(np.broadcast_to(self.trail.at(self.sigma), (n, N_CENTERLINE, 2)))
+        nodes = np.array(self._lying(n))
         pivot = nodes[:, REAR_PIVOT : REAR_PIVOT + 1]
         shrink = np.cos(elevation * profile)[:, None, None]
         nodes[:, REAR_PIVOT + 1 :] = pivot + (nodes[:, REAR_PIVOT + 1 :] - pivot) * shrink
@@ -438,11 +435,13 @@ class ProceduralLarva:
                 offset = fraction * offset
                 break
         moved = _ramp(np.arange(1, len(profile) + 1) / len(profile))[:, None, None]
-        curled = _bend_about_middle(
-            np.broadcast_to(start, (len(profile), N_CENTERLINE, 2)), amplitude * profile
-        )
+        curled = _bend_about_middle(self._lying(len(profile)), amplitude * profile)
         self._emit(curled + moved * offset, np.zeros((len(profile), N_SEGMENTS)), ROLL)
         self.trail.shift(offset, self.sigma[0], self.sigma[-1])
+
+    def _lying(self, n: int) -> np.ndarray:
+        """The body as it lies on the trail now, n times over: (n, 12, 2), read-only."""
+        return np.broadcast_to(self.trail.at(self.sigma), (n, N_CENTERLINE, 2))
 
     def _emit(self, nodes: np.ndarray, shortening: np.ndarray, state: int) -> None:
         self.chunks.append((np.array(nodes), shortening, np.full(len(nodes), state, np.int8)))

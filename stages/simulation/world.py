@@ -49,8 +49,8 @@ LOOK_FRAMES = 20
 CLASSICAL_EVERY_S = 1.0
 
 
-#: Params' fields of the rare bouts' shares, in RareBouts' order.
-RARE_SHARES = ("c_bend_share", "rear_share", "roll_share")
+#: Params' fields of the rare bouts' shares: <bout>_share for each field of RareBouts.
+RARE_SHARES = tuple(f"{bout.name}_share" for bout in dataclasses.fields(RareBouts))
 
 
 @dataclass(frozen=True)
@@ -157,7 +157,7 @@ class Params:
 
     @property
     def rare_bouts(self) -> RareBouts:
-        return RareBouts(self.c_bend_share, self.rear_share, self.roll_share)
+        return RareBouts(*(getattr(self, name) for name in RARE_SHARES))
 
     @property
     def scale(self) -> float:
