@@ -16,6 +16,7 @@ import os
 import shutil
 from contextlib import nullcontext
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -188,12 +189,16 @@ def chain_keys(
 
 
 def reusable(previous_chain: list, chain: list) -> int:
-    """How many leading rounds of `chain` the previous output already trained (same keys)."""
-    count = 0
-    for old, new in zip(previous_chain, chain, strict=False):
-        if list(old) != list(new):
-            break
-        count += 1
+    """How many leading rounds of `chain` the previous output covers: its rounds (those it
+    trained; a round its model did not need is absent) are, in order, the same keys in `chain`,
+    and the leading rounds end at the last of them found. A key's data includes every round
+    before it, so a round the previous output left out before one it trained was left out for
+    the same model and frames as now."""
+    count, matched = 0, 0
+    for index, new in enumerate(chain):
+        if matched < len(previous_chain) and list(previous_chain[matched]) == list(new):
+            matched += 1
+            count = index + 1
     return count
 
 
@@ -231,6 +236,7 @@ def train_rounds(
     new_trainer,
     fit,
     pretrained: Path | None = None,
+    needs_round=None,
 ) -> dict:
     """Train (or reuse) one model per annotation round into ctx.outputs[artifact].
 
@@ -241,10 +247,13 @@ def train_rounds(
     round's figures. Round 0 starts from random weights of the seed (or `weights`, or the
     `pretrained` weights of the pretrain stage, checked by the caller) and trains
     `steps`; each later round starts from the round before and trains `refine_steps` (0: later
-    rounds keep round 0's model). The
-    output keeps the last round's checkpoint, model.json (the chain of round keys, figures per
-    round) and history.csv; rounds whose key is unchanged since the previous output are reused,
-    so a new round of annotations trains only itself.
+    rounds keep round 0's model). `needs_round(trainer, rows)`, when given, is asked before each
+    later round with the model as it stands and the frames first annotated in that round: a
+    round it answers False for is not trained (the model stays, and so does the output, byte
+    for byte, when no other round is trained). The
+    output keeps the last round's checkpoint, model.json (the chain of the trained rounds' keys,
+    figures per round) and history.csv; rounds whose key is unchanged since the previous output
+    are reused, so a new round of annotations trains only itself.
     """
 
     out = ctx.outputs[artifact]
@@ -260,24 +269,22 @@ def train_rounds(
         # the outputs made from it (the engine sees the same content downstream)
         chain = chain[:1]
     previous = ctx.previous.get(artifact)
-    done, info = 0, {}
+    done, info, trained_before = 0, {}, []
     if previous is not None and (previous / MODEL_FILE).is_file():
         info = json.loads((previous / MODEL_FILE).read_text())
-        done = reusable(info.get("chain", []), chain)
-        if done == len(chain) < len(info.get("chain", [])):
+        trained_before = [tuple(c) for c in info.get("chain", [])]
+        done = reusable(trained_before, chain)
+        if done == len(chain) and sum(tuple(c) in trained_before for c in chain) < len(
+            trained_before
+        ):
             # rounds were taken away since (a round's annotations deleted): the previous
             # output's checkpoint is a later round's, so the last round kept is trained again
             # (from its own seeded streams: the same model it was)
-            done -= 1
-    for round_, _ in chain[:done]:  # the weights of the rounds reused
+            done = max(i for i, c in enumerate(chain) if tuple(c) in trained_before)
+    effective = [c for c in chain[:done] if tuple(c) in trained_before]  # the models kept
+    for round_, _ in effective:  # the weights of the rounds reused
         shutil.copyfile(previous / round_file(round_), out / round_file(round_))
-    if done == len(chain):
-        for name in (CHECKPOINT, MODEL_FILE, HISTORY):
-            if (previous / name).is_file():
-                shutil.copyfile(previous / name, out / name)
-        ctx.log.info("%s: every round's model is up to date; reused", ctx.stage)
-        return json.loads((out / MODEL_FILE).read_text())
-    kept = chain[done - 1][0] if done else -1
+    kept = effective[-1][0] if effective else -1
     rounds_info = {k: v for k, v in info.get("rounds", {}).items() if int(k) <= kept}
     history: list[dict] = []
     if done and (previous / HISTORY).is_file():
@@ -295,7 +302,8 @@ def train_rounds(
         set_rng_state(ckpt["rng"], device, rng)
         history, first_step = list(ckpt["history"]), int(ckpt["step"])
         done = next(i for i, c in enumerate(chain) if c[0] == ckpt["round"])
-    elif done:  # from the last reused round's model (the previous output may hold later ones)
+        effective = [tuple(c) for c in ckpt["chain"][:-1]]  # the rounds before the resumed one
+    elif effective:  # from the last reused round's model (the previous output may hold later)
         start_from = load_checkpoint(previous / round_file(kept), fmt, what)
         trainer.load_state(start_from, model_only=True)
     elif params.weights or pretrained is not None:
@@ -303,17 +311,38 @@ def train_rounds(
         missing = trainer.load_weights(source)
         ctx.log.info("%s: %s loaded, %d tensors stay random", ctx.stage, source, len(missing))
 
+    def save_state(step, *, round_, upto, rng, trainer):
+        ckpt = {
+            "format": fmt,
+            "round": round_,
+            "step": step,
+            "config": asdict(params.model_config()),
+            "params": asdict(params),
+            **trainer.state(),
+            "rng": rng_state(device, rng),
+            "history": history,
+            "chain": [list(c) for c in upto],
+        }
+        save_checkpoint(out / CHECKPOINT, ckpt)
+        pd.DataFrame(history).to_csv(out / HISTORY, index=False)
+
+    trained = False  # whether this run trained a round (the trainer then holds its optimizer)
     for index in range(done, len(chain)):
         round_, key = chain[index]
+        resumed = params.resume and index == done
+        if index and needs_round is not None and not resumed and chain[index] not in trained_before:
+            rows = rows_of_round(table, round_)
+            if not needs_round(trainer, rows[rows["round"] == round_]):
+                continue
         steps = params.steps if index == 0 else params.refine_steps
-        if index > done:
+        if trained:
             # a later round starts from the round before's weights alone, with a new optimizer,
             # as it does when the round before is reused from an earlier output: rounds
             # trained in one run give the bytes of rounds trained one run each
             weights = trainer.state()["model"]
             trainer = new_trainer()
             trainer.load_state({"model": weights}, model_only=True)
-        if not (params.resume and index == done):
+        if not resumed:
             trainer.reset_schedule(steps)
             first_step = 0
             # each round draws from its own seeded streams, so a round trains the same whether
@@ -323,21 +352,10 @@ def train_rounds(
                 int(np.random.SeedSequence([ctx.seed, 17, round_]).generate_state(1)[0])
             )
 
-        def save(step, round_=round_, upto=chain[: index + 1], rng=rng, trainer=trainer):
-            ckpt = {
-                "format": fmt,
-                "round": round_,
-                "step": step,
-                "config": asdict(params.model_config()),
-                "params": asdict(params),
-                **trainer.state(),
-                "rng": rng_state(device, rng),
-                "history": history,
-                "chain": [list(c) for c in upto],
-            }
-            save_checkpoint(out / CHECKPOINT, ckpt)
-            pd.DataFrame(history).to_csv(out / HISTORY, index=False)
+        effective.append(chain[index])
+        trained = True
 
+        save = partial(save_state, round_=round_, upto=list(effective), rng=rng, trainer=trainer)
         rows = rows_of_round(table, round_)
         figures = fit(trainer, rows, steps, round_, first_step, rng, history, save)
         rounds_info[str(round_)] = {"key": key, **figures}
@@ -348,12 +366,24 @@ def train_rounds(
             "model": trainer.state()["model"],
         }
         save_checkpoint(out / round_file(round_), weights)
+    if not trained and effective == trained_before:
+        for name in (CHECKPOINT, MODEL_FILE, HISTORY):
+            if (previous / name).is_file():
+                shutil.copyfile(previous / name, out / name)
+        ctx.log.info("%s: every round's model is up to date; reused", ctx.stage)
+        return json.loads((out / MODEL_FILE).read_text())
+    if not trained:
+        # a later round's model was taken away (its annotations changed) and the rounds left
+        # did not need training: the output is the last kept round's model, a finished round
+        round_ = effective[-1][0]
+        steps = params.steps if len(effective) == 1 else params.refine_steps
+        save_state(steps, round_=round_, upto=effective, rng=rng, trainer=trainer)
     info = {
-        "model": chain[-1][1],
-        "round": chain[-1][0],
+        "model": effective[-1][1],
+        "round": effective[-1][0],
         "config": asdict(params.model_config()),
         "params": {k: v for k, v in asdict(params).items() if k != "resume"},
-        "chain": [list(c) for c in chain],
+        "chain": [list(c) for c in effective],
         "start": start,  # what round 0 started from: seed:N, weights:FILE or pretrained:SHA256
         "rounds": rounds_info,
     }
@@ -362,13 +392,20 @@ def train_rounds(
 
 
 def train_annotated(
-    ctx, *, artifact: str, fmt: str, what: str, new_trainer, fit_round, pretrained=None
+    ctx,
+    *,
+    artifact: str,
+    fmt: str,
+    what: str,
+    new_trainer,
+    fit_round,
+    pretrained=None,
+    needs_round=None,
 ) -> dict:
     """train_rounds on the annotation table (`labels`) and the stored frames (`frames`), each
     round fitted by fit_round(..., frames_root=, progress=), round 0 from `pretrained` weights
-    when given; waits for a person while nothing is annotated yet."""
-    from functools import partial
-
+    when given, a later round only where `needs_round` says so (train_rounds); waits for a
+    person while nothing is annotated yet."""
     keep_freed_memory()
     table = label_table.read(ctx.inputs["labels"])
     if table.empty:
@@ -387,6 +424,7 @@ def train_annotated(
         frames_root=frames_root,
         new_trainer=new_trainer,
         pretrained=pretrained,
+        needs_round=needs_round,
         fit=partial(
             fit_round,
             frames_root=frames_root,

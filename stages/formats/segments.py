@@ -7,6 +7,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pandas as pd
 
 from pipeline.errors import InputError
 
@@ -35,6 +36,19 @@ COLUMNS = [
     "length",
     "others",
 ]
+
+
+def read_table(folder: Path) -> pd.DataFrame:
+    """A video's segments.csv (its COLUMNS); InputError naming the file when it is missing or
+    lacks a column."""
+    path = Path(folder) / SEGMENTS_FILE
+    if not path.is_file():
+        raise InputError(path, "no segments table")
+    table = pd.read_csv(path)
+    missing = [c for c in COLUMNS if c not in table.columns]
+    if missing:
+        raise InputError(path, f"columns missing: {', '.join(missing)}")
+    return table
 
 
 def read_mask(folder: Path, row, shape: tuple[int, int]) -> np.ndarray | None:

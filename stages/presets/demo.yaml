@@ -22,9 +22,11 @@ sample:
 
 # Mask R-CNN at demo size: a ResNet-18 FPN that sees frames reduced to 192 px (the larva is
 # then ~48 px long) and trains on 128 px crops; 300 steps reach a mask IoU of ~0.90 on the
-# test larva. Later rounds keep round 0's segmenter (refine_steps 0): re-segmenting every kept
-# frame after each round would cost minutes for a mask that is already right; the corrected
-# frames retrain the keypoint model, whose errors they are.
+# test larva. A later round retrains it (150 steps from the round before) only when the round's
+# corrections show it was wrong (`retrain_below`: its mask IoU below 0.65 on one of the round's
+# frames; on frames it gets right it scores 0.72 or more): re-segmenting every kept frame after
+# each round costs minutes, for masks that are mostly right already; the corrected frames
+# retrain the keypoint model, whose errors they mostly are.
 # The feature pyramid 128 wide (torchvision's 256): its 3 x 3 convolutions and the RPN head's,
 # at 256, were most of the detector's work at this size; at 128 a training step here took
 # 0.85 -> 0.52 s and inference 115 -> 55 ms a frame (one thread), and the masks on the
@@ -38,7 +40,8 @@ train-segmenter:
   crop: 128
   batch_size: 4
   steps: 300
-  refine_steps: 0
+  refine_steps: 150
+  retrain_below: 0.65
   epoch_steps: 100
   cpu_precision: bf16
 

@@ -13,7 +13,7 @@ from sklearn.decomposition import PCA
 from stages.common.skeleton import HEAD, TAIL, body_length, segment_lengths
 from stages.formats import posetable
 
-SIGNALS = ("pca", "motion", "confidence", "shape", "flip")
+SIGNALS = ("pca", "motion", "confidence", "shape", "flip", "segment")
 
 
 #: What a queued frame no signal flagged is queued for: it is among the nearest to a bar.
@@ -160,6 +160,14 @@ class Params:
     min_gap: int = 3  # kept frames around a chosen one that are not queued too
     strategy: Literal["detector", "random"] = "detector"
     holdout_videos: tuple[str, ...] = ()  # never queued (the demo's test larva)
+    # A larva's outline keeps its area as it crawls, bends and turns: the demo's segmenter's
+    # masks of the annotated larvae lie within 0.81-1.17 of each video's median area (1,172
+    # frames, default world); with rare bouts, C-bends, rears and rolls within 0.91-1.10 and 6
+    # of 1,240 frames below 0.8 (runs, 0.74 at least). Where the larva crossed a food clump
+    # the detection took the clump in, 1.35x the median area (1.61x at most): not the larva
+    # alone. Such a frame is flagged `segment` (its area this share above its video's median,
+    # or below it by the same factor).
+    area_change: float = 0.25
 
     def __post_init__(self):
         if not 1 <= self.components <= 44:
@@ -168,18 +176,40 @@ class Params:
             raise ValueError(f"outliers.queue_size must be at least 1, got {self.queue_size}")
         if self.min_gap < 0:
             raise ValueError(f"outliers.min_gap must be >= 0, got {self.min_gap}")
+        if not self.area_change > 0:
+            raise ValueError(f"outliers.area_change must be above 0, got {self.area_change}")
 
 
-def signals(poses: pd.DataFrame, p: Params) -> pd.DataFrame:
+def area_ratios(poses: pd.DataFrame, areas: np.ndarray, change: float) -> np.ndarray:
+    """Per frame, how far its detection's mask area (px, NaN where none) lies from the median
+    of its video's, as a ratio to the bar `change` (1 = `change` above the median, or below it
+    by the same factor: |log(area / median)| / log(1 + change)); 0 where there is no area."""
+    ratio = np.zeros(len(poses))
+    for _, rows in poses.groupby("video", sort=False):
+        index = poses.index.get_indexer(rows.index)
+        own = areas[index]
+        if not (np.isfinite(own) & (own > 0)).any():
+            continue
+        with np.errstate(divide="ignore", invalid="ignore"):
+            off = np.abs(np.log(own / np.nanmedian(own[own > 0])))
+        ratio[index] = np.nan_to_num(off / np.log1p(change), nan=0.0, posinf=0.0)
+    return ratio
+
+
+def signals(poses: pd.DataFrame, p: Params, areas: np.ndarray | None = None) -> pd.DataFrame:
     """Per frame of a pose table (all videos): each signal's flag, and `strength`: the largest
     of the continuous signals' ratios to their bars (above 1 where one flags the frame; below
-    1 it ranks the frames no signal flags)."""
+    1 it ranks the frames no signal flags). `areas`: the mask area (px) of the detection each
+    pose was read from, aligned with `poses` (the `segment` signal; without it, it flags
+    nothing)."""
     kp = posetable.keypoints(poses).astype(np.float64)
     complete = np.isfinite(kp).all(axis=(1, 2))
     out = pd.DataFrame(index=poses.index)
     for name in SIGNALS:
         out[name] = False
     ratios = {name: np.zeros(len(poses)) for name in ("pca", "motion", "confidence", "shape")}
+    if areas is not None:
+        ratios["segment"] = area_ratios(poses, np.asarray(areas, np.float64), p.area_change)
     if complete.sum() > p.components:
         shape = aligned(kp[complete]).reshape(int(complete.sum()), -1)
         # the top components' scores, and what they leave out: the distance of the pose from

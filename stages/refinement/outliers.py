@@ -25,6 +25,10 @@ PersistAD (ADTK) finds an anomaly in those series, are annotated next. Here:
   larva's own median beyond Q3 + c IQR of that larva's, or a self-intersecting contour) and a
   head/tail flip against both neighbouring frames (the head nearer each neighbour's tail than
   its head).
+- The detection itself (`segment`): its mask area against the median of its video's, beyond
+  `area_change` above or below it (a food clump taken in with the larva, a tail end lost). The
+  pose read from such a crop may even look right; the person who corrects the frame draws the
+  larva, and the segmenter learns from it (train-segmenter's `retrain_below`).
 - Each continuous signal is measured as a ratio to its bar (1 = on it), so frames are ranked
   by how many signals flag them, then by their largest ratio; frames within `min_gap` kept
   frames of an already chosen one in the same clip are dropped (near duplicates), and the top
@@ -50,7 +54,7 @@ import pandas as pd
 from pipeline.errors import InputError
 from pipeline.stage import Context, Stage
 from stages.formats import labels as label_table
-from stages.formats import posetable
+from stages.formats import posetable, segments
 from stages.formats.queue import QUEUE_FILE
 from stages.formats.videos import videos_of
 from stages.refinement.detector import (
@@ -60,6 +64,18 @@ from stages.refinement.detector import (
     choose,
     signals,
 )
+
+
+def detection_areas(poses: pd.DataFrame, segments_root) -> np.ndarray:
+    """The mask area (px) of the detection each pose was read from (NaN where none)."""
+    areas = np.full(len(poses), np.nan)
+    for video, rows in poses.groupby("video", sort=False):
+        table = segments.read_table(segments_root / video)
+        found = table[table["status"] == "ok"]
+        area = pd.Series(found["area"].to_numpy(float), index=found["source_frame"].astype(int))
+        index = poses.index.get_indexer(rows.index)
+        areas[index] = area.reindex(rows[posetable.SOURCE_COLUMN].astype(int)).to_numpy()
+    return areas
 
 
 def run(ctx: Context) -> None:
@@ -72,7 +88,7 @@ def run(ctx: Context) -> None:
         raise InputError(ctx.inputs["poses"], "every pose is missing: nothing to rank")
     table = label_table.read(ctx.inputs["labels"])
     annotated = set(zip(table["video"], table["source_frame"].astype(int), strict=True))
-    flags = signals(poses, p)
+    flags = signals(poses, p, detection_areas(poses, ctx.inputs["segments"]))
     queue = choose(poses, flags, p, annotated, np.random.default_rng([ctx.seed, 23]))
     queue.to_csv(ctx.out / QUEUE_FILE, index=False)
     counts = {name: int(flags[name].sum()) for name in SIGNALS}
@@ -83,6 +99,10 @@ def run(ctx: Context) -> None:
         "flagged": int((flags["count"] > 0).sum()),
         "queued_flagged": int((~queue["signals"].isin([NEAREST, "random"])).sum()),
         "flagged_by": counts,
+        # frames of the held-out videos flagged (never queued): their poses are suspect too
+        "held_out_flagged": int(
+            (flags["count"] > 0)[poses["video"].isin(p.holdout_videos).to_numpy()].sum()
+        ),
         "model": json.loads((ctx.inputs["keypoint_model"] / "model.json").read_text())["model"],
     }
     (ctx.out / "queue.json").write_text(json.dumps(info, indent=1))
@@ -94,8 +114,9 @@ def run(ctx: Context) -> None:
 STAGE = Stage(
     name="outliers",
     run=run,
-    inputs=("poses", "labels", "keypoint_model"),
+    inputs=("poses", "segments", "labels", "keypoint_model"),
     outputs=("queue",),
     params=Params,
-    doc="PCA(5) + PersistAD, confidence, shape and flips: the frames to annotate next",
+    doc="PCA(5) + PersistAD, confidence, shape, flips and detections' areas: the frames to "
+    "annotate next",
 )

@@ -16,7 +16,12 @@ Rounds: round r's model starts from round r - 1's (warm start) and trains `refin
 round 0 starts from random weights (or `weights`, a local file, or with `pretrain` on the
 segmenter it pretrained on simulated larvae: stages/refinement/pretrain.py) and trains `steps`. The
 output keeps the last round's checkpoint and the chain of round keys (stages/common/training.py):
-when only a new round of annotations arrived, the earlier rounds are not trained again.
+when only a new round of annotations arrived, the earlier rounds are not trained again. With
+`retrain_below`, a later round trains only when the model before it was wrong on one of the
+frames the round annotated (its mask IoU there below the bar): the queue sends frames whose
+detection is not the larva alone (outliers' `segment` signal), and their corrected outlines
+teach the segmenter; a round whose frames it already gets right leaves the model, and every
+output made from it, as they were (no frame is segmented again).
 
 Output `segmenter/`: model.json (method, the model's config and key, the chain, validation
 figures per round), checkpoint.pt (model, optimizer, scheduler, step, config, params, RNG
@@ -27,6 +32,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from functools import partial
 
 from pipeline.errors import ConfigError, InputError
 from pipeline.stage import Context, Stage
@@ -35,7 +41,7 @@ from stages.formats.pretrained import pretrained_segmenter
 from stages.segmentation.model import (
     FORMAT,
 )
-from stages.segmentation.trainer import Params, Trainer, fit, load_examples
+from stages.segmentation.trainer import Params, Trainer, fit, frame_ious, load_examples
 
 CHECKPOINT, MODEL_FILE = training.CHECKPOINT, training.MODEL_FILE
 
@@ -72,6 +78,25 @@ def fit_round(
     }
 
 
+def wrong_on(ctx: Context, trainer: Trainer, rows) -> bool:
+    """Whether a round's newly annotated frames (`rows`) show the model before it wrong: its
+    mask IoU on one of them below `retrain_below`. Says so in the log and the metrics."""
+    bar = trainer.params.retrain_below
+    examples = load_examples(rows, ctx.inputs["frames"], trainer.params.input_size)
+    if not examples:
+        return False
+    ious = frame_ious(trainer, examples)
+    round_ = int(rows["round"].iloc[0])
+    wrong = sum(iou < bar for iou in ious)
+    ctx.metric(f"segmenter.new_frames_wrong.round{round_}", wrong)
+    ctx.log.info(
+        "%s: round %d's %d new frames: the model's mask IoU %.3f at least, %d below %.2f: %s",
+        ctx.stage, round_, len(ious), min(ious), wrong, bar,
+        "retrained" if wrong else "kept (no frame is segmented again)",
+    )  # fmt: skip
+    return wrong > 0
+
+
 def run(ctx: Context) -> None:
     params: Params = ctx.params
     training.warn_cpu_precision(ctx, params.cpu_precision)
@@ -94,6 +119,7 @@ def run(ctx: Context) -> None:
         new_trainer=lambda: Trainer(params, ctx.device, params.steps),
         fit_round=fit_round,
         pretrained=pretrained,
+        needs_round=None if params.retrain_below is None else partial(wrong_on, ctx),
     )
     info = {"method": "maskrcnn", **info}
     (ctx.out / training.MODEL_FILE).write_text(json.dumps(info, indent=1))

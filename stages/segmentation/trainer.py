@@ -35,6 +35,13 @@ class Params(SegmenterConfig):
     method: Literal["maskrcnn", "classical"] = "maskrcnn"
     steps: int = 4000  # round 0, from scratch (the paper preset, on a GPU)
     refine_steps: int = 1000  # each later round, from the round before (0: round 0's stays)
+    # A later round retrains only when its corrections show the model was wrong: its mask IoU
+    # on one of the round's new frames (against the outline annotated there) below this. None:
+    # every round retrains. The demo's round-0 segmenter scores 0.72-0.87 on frames it got
+    # right (the annotation's outline is the 22 points' polygon, not the mask's own edge); a
+    # detection that took in a food clump at 1.35x the larva's area scores about 0.6, one of
+    # another object 0.
+    retrain_below: float | None = None
     epoch_steps: int = 100  # validation after every this many steps
     batch_size: int = 8
     crop: int = 384  # training crops at the detector's scale (<= input_size)
@@ -53,6 +60,10 @@ class Params(SegmenterConfig):
         super().__post_init__()
         training.check_round_settings(self, "train-segmenter", counts=("negative_every",))
         training.check_cpu_precision(self.cpu_precision, "train-segmenter")
+        if self.retrain_below is not None and not 0 < self.retrain_below <= 1:
+            raise ValueError(
+                f"train-segmenter.retrain_below must be in (0, 1] or null, got {self.retrain_below}"
+            )
         if not 32 <= self.crop <= self.input_size:
             raise ValueError(f"train-segmenter.crop must be in [32, input_size], got {self.crop}")
 
@@ -160,6 +171,17 @@ def target_of(mask: np.ndarray) -> dict:
 
 # --- validation ---------------------------------------------------------------------------
 @torch.inference_mode()
+def best_detection(model, ex: Example, device, cpu_precision: str) -> tuple[float, dict]:
+    """The mask IoU of a frame's best-scoring detection against its annotated mask (0 when
+    there is none), and the detections (the model in eval mode)."""
+    size = ex.full_mask.shape
+    out = detect(model, [ex.pixels()], [size], device, cpu_precision)[0]
+    if len(out["scores"]) == 0:
+        return 0.0, out
+    best = int(np.argmax(out["scores"].cpu().numpy()))
+    return mask_iou(full_mask(out, best, size), ex.full_mask.full()), out
+
+
 def validate(
     model, examples: list[Example], device: torch.device, cpu_precision: str = "fp32"
 ) -> dict[str, float]:
@@ -167,21 +189,27 @@ def validate(
     model.eval()
     ious, detections = [], []
     for ex in examples:
-        size = ex.full_mask.shape
-        out = detect(model, [ex.pixels()], [size], device, cpu_precision)[0]
+        iou, out = best_detection(model, ex, device, cpu_precision)
+        ious.append(iou)
         truth_box = ex.full_mask.box()
-        scores = out["scores"].cpu().numpy()
-        boxes = out["boxes"].cpu().numpy()
-        if len(scores) == 0:
-            ious.append(0.0)
-            continue
-        best = int(np.argmax(scores))
-        ious.append(mask_iou(full_mask(out, best, size), ex.full_mask.full()))
+        scores, boxes = out["scores"].cpu().numpy(), out["boxes"].cpu().numpy()
         detections += [
             (float(s), box_iou(b, truth_box), len(ious)) for s, b in zip(scores, boxes, strict=True)
         ]
     model.train()
     return {"val_mask_iou": float(np.mean(ious)), "val_box_ap50": ap50(detections, len(examples))}
+
+
+def frame_ious(trainer, examples: list[Example]) -> list[float]:
+    """The trainer's model's mask IoU on each example (its best detection's)."""
+    model = trainer.model
+    model.eval()
+    ious = [
+        best_detection(model, ex, trainer.device, trainer.params.cpu_precision)[0]
+        for ex in examples
+    ]
+    model.train()
+    return ious
 
 
 def ap50(detections: list[tuple[float, float, int]], n_truth: int) -> float:

@@ -7,10 +7,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from pipeline.errors import InputError
 from stages.common.skeleton import HEAD_TAIL_SWAP
-from stages.formats import posetable
+from stages.formats import posetable, segments
 from stages.refinement import detector
 from stages.refinement.detector import persist_ad
+from stages.refinement.outliers import detection_areas
 from stages.scoring import score_outliers
 from tests.stages.peristalsis import crawl
 
@@ -187,3 +189,48 @@ def test_the_queue_takes_the_flagged_frames_first_then_the_nearest_to_a_bar():
     done = {(table.loc[40, "video"], int(table.loc[40, posetable.SOURCE_COLUMN]))}
     again = detector.choose(table, flags, params, done, np.random.default_rng(0))
     assert table.loc[40, "frame"] not in set(again.loc[again["video"] == "larva_00", "frame"])
+
+
+def test_a_detection_that_is_not_the_larva_alone_is_flagged_and_queued():
+    # the segmenter's masks of one larva keep their area within a few percent; a frame whose
+    # detection took in a food clump (1.4x) or lost the tail end (0.7x) is flagged `segment`,
+    # one at 1.15x (a contracted, wider body) is not, and the areas of each video are judged
+    # against that video's own median (the second larva is imaged larger)
+    rng = np.random.default_rng(3)
+    poses = crawling_table(rng)
+    areas = np.where(poses["video"] == "larva_00", 2000.0, 3100.0)
+    areas = areas * (1 + rng.normal(0, 0.03, len(poses)))
+    areas[[50, 500, 120]] *= [1.4, 0.7, 1.15]
+    areas[700] = np.nan  # no detection: nothing to judge
+    params = detector.Params(queue_size=4)
+    flags = detector.signals(poses, params, areas)
+    assert list(np.flatnonzero(flags["segment"])) == [50, 500]
+    assert not detector.signals(poses, params)["segment"].any()  # no areas, no flag
+    queue = detector.choose(poses, flags, params, set(), np.random.default_rng(0))
+    led = queue.iloc[:2]
+    assert set(led["frame"]) == {poses.loc[50, "frame"], poses.loc[500, "frame"]}
+    assert all("segment" in s.split(",") for s in led["signals"])
+    with pytest.raises(ValueError, match=r"outliers\.area_change must be above 0, got 0"):
+        detector.Params(area_change=0)
+
+
+def test_the_areas_come_from_each_videos_segments_table(tmp_path):
+    poses = crawling_table(np.random.default_rng(4))
+    for video, rows in poses.groupby("video"):
+        table = pd.DataFrame(0, index=range(len(rows)), columns=segments.COLUMNS)
+        table["frame"] = rows["frame"].to_numpy()[::-1]  # any order
+        table["source_frame"] = rows[posetable.SOURCE_COLUMN].to_numpy()[::-1]
+        table["status"] = "ok"
+        table["area"] = table["source_frame"] + (0 if video == "larva_00" else 10**6)
+        table.loc[0, "status"] = "missing"
+        (tmp_path / video).mkdir()
+        table.to_csv(tmp_path / video / segments.SEGMENTS_FILE, index=False)
+    areas = detection_areas(poses, tmp_path)
+    source = poses[posetable.SOURCE_COLUMN].to_numpy()
+    expected = np.where(poses["video"] == "larva_00", source, source + 10**6).astype(float)
+    last = poses.groupby("video").tail(1).index  # the rows written first, marked missing
+    expected[last] = np.nan
+    np.testing.assert_array_equal(areas, expected)
+    (tmp_path / "larva_01" / segments.SEGMENTS_FILE).write_text("frame,status\n0,ok\n")
+    with pytest.raises(InputError, match=r"larva_01/segments.csv: columns missing: source_frame"):
+        detection_areas(poses, tmp_path)

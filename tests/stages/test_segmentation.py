@@ -17,7 +17,7 @@ from pipeline.stage import Context
 from stages.common import training
 from stages.common.skeleton import body_mask
 from stages.formats import labels as label_table
-from stages.formats import segments
+from stages.formats import posetable, segments
 from stages.segmentation import model as seg_model
 from stages.segmentation import segment, segmenters
 from stages.segmentation import train as seg_train
@@ -436,3 +436,25 @@ def test_the_pyramid_width_is_a_setting_and_256_is_torchvisions_backbone():
     assert set(out) >= {"boxes", "scores", "masks"}
     with pytest.raises(ValueError, match="fpn_channels must be at least 8, got 4"):
         seg_model.SegmenterConfig(fpn_channels=4)
+
+
+def test_a_round_retrains_the_segmenter_only_where_its_frames_show_it_wrong(trained, tmp_path):
+    # the trained model on frames it segments right (mask IoU 0.7-0.8 against their outlines):
+    # the round needs no training; one frame whose annotated outline lies across the larva the
+    # model found (the person drew another object: turned 90 degrees, IoU ~0.2) shows it wrong
+    poses = random_poses(np.random.default_rng(1), 10)  # the frames `trained` learned from
+    ctx = train_context(tmp_path, poses, retrain_below=0.5)
+    trainer = seg_trainer.Trainer(ctx.params, "cpu", 1)
+    ckpt = training.load_checkpoint(trained.out / seg_train.CHECKPOINT, seg_model.FORMAT, "x")
+    trainer.load_state(ckpt, model_only=True)
+    rows = label_table.read(ctx.inputs["labels"]).iloc[:4].assign(round=1)
+    assert not seg_train.wrong_on(ctx, trainer, rows)
+    assert ctx.metrics["segmenter.new_frames_wrong.round1"] == 0
+    turned = posetable.keypoints(rows)[2]
+    centre = turned.mean(axis=0)
+    turned = (turned - centre) @ np.array([[0.0, 1.0], [-1.0, 0.0]]) + centre
+    rows.loc[rows.index[2], list(posetable.COORD_COLUMNS)] = turned.ravel().astype(np.float32)
+    assert seg_train.wrong_on(ctx, trainer, rows)
+    assert ctx.metrics["segmenter.new_frames_wrong.round1"] == 1
+    with pytest.raises(ValueError, match=r"retrain_below must be in \(0, 1\] or null, got 1.5"):
+        seg_trainer.Params(**{**TINY, "retrain_below": 1.5})

@@ -128,8 +128,11 @@ class FakeTrainer:
         raise AssertionError("not used here")
 
 
-def run_rounds(tmp_path, name, frames, table, previous=None, fits=None, fmt="dlpose.fake/1"):
-    """train_rounds into tmp_path/name; `fits` collects (round, its rows, starting weights)."""
+def run_rounds(
+    tmp_path, name, frames, table, previous=None, fits=None, fmt="dlpose.fake/1", needs=None
+):
+    """train_rounds into tmp_path/name; `fits` collects (round, its rows, starting weights);
+    `needs`, when given, is train_rounds' needs_round."""
     out = tmp_path / name
     out.mkdir()
     ctx = Context(
@@ -169,6 +172,7 @@ def run_rounds(tmp_path, name, frames, table, previous=None, fits=None, fmt="dlp
         frames_root=frames,
         new_trainer=lambda: FakeTrainer(FakeParams()),
         fit=fit,
+        needs_round=needs,
     )
     return out, info
 
@@ -242,6 +246,59 @@ def test_a_round_taken_away_leaves_the_model_of_the_last_round_kept(tmp_path, an
     assert torch.equal(
         weights(fourth / training.CHECKPOINT), weights(second / training.round_file(1))
     )
+
+
+def test_a_round_the_model_gets_right_is_not_trained_and_changes_no_byte(tmp_path, annotated):
+    frames, table = annotated
+    first, info1 = run_rounds(tmp_path, "a", frames, table([0, 0]))
+    asked: list = []
+
+    def needs(trainer, rows, wanted):
+        # asked with the model as it stands and the round's new frames alone
+        asked.append((int(rows["round"].iloc[0]), len(rows), trainer.model.weight.detach().clone()))
+        return int(rows["round"].iloc[0]) in wanted
+
+    fits: list = []
+    second, info2 = run_rounds(
+        tmp_path, "b", frames, table([0, 0, 1]), first, fits, needs=lambda t, r: needs(t, r, {2})
+    )
+    # round 1 not needed: nothing trains, every file is the previous output's
+    assert fits == [] and [(r, n) for r, n, _ in asked] == [(1, 1)]
+    assert torch.equal(asked[0][2], weights(first / training.round_file(0)))
+    assert info2 == info1
+    for name in (training.CHECKPOINT, training.MODEL_FILE, training.HISTORY):
+        assert (second / name).read_bytes() == (first / name).read_bytes()
+    # round 2 needed: it trains from round 0's model (the last trained), on all latest labels;
+    # round 1 is asked again (the previous output does not record it) and left out again
+    asked.clear()
+    third, info3 = run_rounds(
+        tmp_path,
+        "c",
+        frames,
+        table([0, 0, 1, 2]),
+        second,
+        fits,
+        needs=lambda t, r: needs(t, r, {2}),
+    )
+    assert [r for r, _, _ in asked] == [1, 2] and [(r, n) for r, n, _ in fits] == [(2, 4)]
+    assert torch.equal(fits[0][2], weights(first / training.round_file(0)))
+    assert [c[0] for c in info3["chain"]] == [0, 2] and info3["round"] == 2
+    assert set(info3["rounds"]) == {"0", "2"}
+    # the same annotations again: round 2 was trained, so it is reused without asking; round 1
+    # is asked (it lies before it) but nothing trains
+    asked.clear()
+    fits.clear()
+    _, info4 = run_rounds(
+        tmp_path, "d", frames, table([0, 0, 1, 2]), third, fits, needs=lambda t, r: needs(t, r, {2})
+    )
+    assert fits == [] and info4 == info3
+    # round 2 taken away again: the output is round 0's model once more
+    fits.clear()
+    fifth, info5 = run_rounds(
+        tmp_path, "e", frames, table([0, 0, 1]), third, fits, needs=lambda t, r: needs(t, r, {2})
+    )
+    assert fits == [] and [c[0] for c in info5["chain"]] == [0]
+    assert torch.equal(weights(fifth / training.CHECKPOINT), weights(first / training.CHECKPOINT))
 
 
 # --- the ledger -------------------------------------------------------------------------------
