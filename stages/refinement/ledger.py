@@ -33,16 +33,23 @@ def run(ctx: Context) -> None:
             rows[int(row["round"])] = row
     # Rows of rounds whose models are no longer the chains' were made by other models.
     kp_chain = {int(r): k for r, k in keypoints["chain"]}
-    seg_chain = {int(r): k for r, k in segmenter.get("chain", [])}
+    seg_chain = [(int(r), k) for r, k in segmenter.get("chain", [])]
+
+    def segmenter_of(r: int) -> tuple[int | None, str]:
+        """The round whose segmenter round r used, and its key: the last trained up to r (a
+        round whose corrections showed it right keeps the one before; classical: none)."""
+        trained = [(sr, k) for sr, k in seg_chain if sr <= r]
+        return trained[-1] if trained else (None, segmenter.get("model"))
 
     def still_valid(r: int, row: dict) -> bool:
-        seg = seg_chain.get(r, segmenter.get("model"))
+        seg = segmenter_of(r)[1]
         return kp_chain.get(r) == row.get("keypoint_model") and seg == row.get("segmenter_model")
 
     rows = {r: row for r, row in rows.items() if still_valid(r, row)}
     current = int(keypoints["round"])
     kp_round = keypoints["rounds"][str(current)]
-    seg_round = segmenter.get("rounds", {}).get(str(current), {})
+    seg_trained, seg_key = segmenter_of(current)
+    seg_round = segmenter.get("rounds", {}).get(str(seg_trained), {})
     upto = table[table["round"] <= current]
     rows[current] = {
         "round": current,
@@ -52,7 +59,8 @@ def run(ctx: Context) -> None:
         "queued_for_next": queue["queued"],
         "queued_flagged_for_next": queue["queued_flagged"],
         **{f"flagged_by_{k}": v for k, v in queue["flagged_by"].items()},
-        "segmenter_model": seg_chain.get(current, segmenter.get("model")),
+        "segmenter_model": seg_key,
+        "segmenter_trained_in_round": np.nan if seg_trained is None else seg_trained,
         "keypoint_model": keypoints["model"],
         "segmenter_val_mask_iou": seg_round.get("val_mask_iou", np.nan),
         "keypoints_val_nmpjpe": kp_round.get("val_nmpjpe", np.nan),

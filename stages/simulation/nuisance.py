@@ -48,6 +48,10 @@ class Nuisances:
     drift_um_per_s: float = 15.0  # their speed
     large_debris: int = 0  # larva-sized clumps (about half a body length), not larva-shaped
     large_debris_drifts: bool = False  # whether clumps drift too (at drifting_share), or stick
+    # Whether each clump lies on the larva's own path (where its centroid passes at a random
+    # moment, up to 0.3 body lengths off), so that the larva crosses it, as larvae crawl over
+    # the food of a dish; else anywhere in the view, and most larvae never meet one.
+    clumps_on_path: bool = False
     bubbles: int = 0  # air bubbles in the agar: dark discs with bright rims
     bubble_radius_um: tuple[float, float] = (60.0, 200.0)
     focus_drift_um: float = 0.0  # how much the blur sigma grows when the focus drifts
@@ -202,8 +206,11 @@ def make_scene(
     n_frames: int,
     dish_radius_px: float,
     rng: np.random.Generator,
+    path: np.ndarray | None = None,
 ) -> Scene:
-    """Draw one video's nuisances. `background` is the clean renderer's (H, W) background."""
+    """Draw one video's nuisances. `background` is the clean renderer's (H, W) background;
+    `path` (T, 2), the larva's centroid at every frame, where clumps lie on it
+    (`clumps_on_path`; without a path they lie anywhere)."""
     n = nuisances
     um = px_per_mm / 1000.0  # px per micrometre
     excitation = 1.0 + n.illumination * _smooth_field(rng, width, height)
@@ -231,6 +238,9 @@ def make_scene(
         drifting = float(rng.uniform() < n.drifting_share)
         if i >= n_small and not n.large_debris_drifts:
             drifting = 0.0
+        if i >= n_small and n.clumps_on_path and path is not None:
+            passed = path[int(rng.integers(len(path)))]
+            x, y = passed + rng.uniform(-0.3, 0.3, 2) * body_length_px
         if i >= n_small:  # a clump about half a body length across
             discs = []
             for _ in range(int(rng.integers(3, 7))):

@@ -96,6 +96,7 @@ class Params:
     drift_um_per_s: float | None = None
     large_debris: int | None = None
     large_debris_drifts: bool | None = None
+    clumps_on_path: bool | None = None
     bubbles: int | None = None
     bubble_radius_um: tuple[float, float] | None = None
     focus_drift_um: float | None = None
@@ -270,9 +271,12 @@ def larva_motion(params: Params, index: int, seed: int) -> tuple[Motion, float, 
     return motion, length, track
 
 
-def video_renderer(params: Params, length: float, index: int, seed: int) -> Renderer:
+def video_renderer(
+    params: Params, length: float, index: int, seed: int, path: np.ndarray | None = None
+) -> Renderer:
     """The renderer of video `index`: its look (signal varies +-15 % between larvae), texture,
-    noise stream and, unless the level is none, its scene of nuisances."""
+    noise stream and, unless the level is none, its scene of nuisances (`path`: the larva's
+    centroid at every frame, for clumps on its path)."""
     look_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 1]))
     look = replace(params.look, signal=params.look.signal * look_rng.uniform(0.85, 1.15))
     noise_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 2]))
@@ -292,6 +296,7 @@ def video_renderer(params: Params, length: float, index: int, seed: int) -> Rend
             params.n_frames,
             params.dish_mm * params.scale / 2,
             np.random.default_rng(np.random.SeedSequence([seed, index, 3])),
+            path,
         )
     return Renderer(width, height, look, body_texture(look_rng), noise_rng, scene)
 
@@ -309,7 +314,7 @@ def simulate_video(
     motion, length, track = larva_motion(params, index, seed)
     keypoints = contour_from_centerline(motion.nodes, motion.half_widths).astype(np.float32)
     calcium = calcium_trace(motion.shortening, params.fps)
-    renderer = video_renderer(params, length, index, seed)
+    renderer = video_renderer(params, length, index, seed, motion.nodes.mean(axis=1))
     width, height = params.size
     n = params.n_frames
     scene = renderer.scene

@@ -127,3 +127,19 @@ def test_debris_that_would_bury_the_larva_is_refused(tmp_path):
     params = world.Params(larvae=1, seconds=0.1, size=(160, 160), debris_per_mm2=200.0)
     with pytest.raises(ValueError, match=r"simulate\.debris_per_mm2 = 200 .* covers \d+ %"):
         world.simulate(params, 0, tmp_path / "videos", tmp_path / "truth")
+
+
+def test_clumps_on_the_path_lie_where_the_larva_passes(tmp_path):
+    # two clumps per larva, on its path: each within 0.3 body lengths (each way) of where the
+    # larva's centroid was at some frame; off, the same seed puts them anywhere, as before
+    change = dict(nuisance="mild", large_debris=2)
+    on = _simulate(tmp_path, "on", clumps_on_path=True, **change)
+    off = _simulate(tmp_path, "off", **change)
+    for near, far in zip(on, off, strict=True):
+        centroid = near.keypoints.mean(axis=1)
+        clumps, others = near.debris[-2:, :2], far.debris[-2:, :2]
+        reach = 0.3 * np.sqrt(2) * near.body_length_px + 1.0  # a node's contour, rounding
+        gap = np.linalg.norm(clumps[:, None] - centroid[None], axis=2).min(axis=1)
+        assert (gap <= reach).all(), gap
+        np.testing.assert_array_equal(near.debris[:-2], far.debris[:-2])  # the rest as before
+        assert not np.array_equal(clumps, others)

@@ -302,7 +302,9 @@ def test_a_round_the_model_gets_right_is_not_trained_and_changes_no_byte(tmp_pat
 
 
 # --- the ledger -------------------------------------------------------------------------------
-def ledger_inputs(tmp_path, table: pd.DataFrame, round_: int, chain: list) -> dict:
+def ledger_inputs(
+    tmp_path, table: pd.DataFrame, round_: int, chain: list, segmenter: dict | None = None
+) -> dict:
     inputs = {}
     for name in ("labels", "keypoint_model", "segmenter", "queue", "pose_evaluation"):
         inputs[name] = tmp_path / f"{name}{round_}"
@@ -312,7 +314,7 @@ def ledger_inputs(tmp_path, table: pd.DataFrame, round_: int, chain: list) -> di
     model = {"model": chain[-1][1], "round": round_, "chain": chain, "rounds": rounds_info}
     (inputs["keypoint_model"] / "model.json").write_text(json.dumps(model))
     (inputs["segmenter"] / "model.json").write_text(
-        json.dumps({"method": "classical", "model": "classical"})
+        json.dumps(segmenter or {"method": "classical", "model": "classical"})
     )
     queue = {"flagged": 3 + round_, "queued": 2, "queued_flagged": 1, "flagged_by": {"pca": 2}}
     (inputs["queue"] / "queue.json").write_text(json.dumps(queue))
@@ -349,6 +351,40 @@ def test_the_ledger_has_one_row_per_round(tmp_path, annotated):
     assert ledger["queued_flagged_for_next"].tolist() == [1, 1]
     assert ledger["keypoints_val_nmpjpe"].tolist() == pytest.approx([0.1, 0.05])
     assert (previous / "ledger.png").is_file()
+
+
+def test_a_round_that_kept_the_segmenter_names_the_one_it_used(tmp_path, annotated):
+    # the segmenter trained in rounds 0 and 2 only (round 1's corrections showed it right):
+    # round 1 used round 0's, and its row stays when round 2 brings a new segmenter
+    _, table = annotated
+    chain = [[0, "aaaa"], [1, "bbbb"], [2, "cccc"]]
+    trained_by_round = {0: [[0, "s0"]], 1: [[0, "s0"]], 2: [[0, "s0"], [2, "s2"]]}
+    previous = None
+    for round_, trained in trained_by_round.items():
+        rounds_info = {str(r): {"key": k, "val_mask_iou": 0.8 + r / 100} for r, k in trained}
+        segmenter = {"model": trained[-1][1], "chain": trained, "rounds": rounds_info}
+        out = tmp_path / f"ledger{round_}"
+        out.mkdir()
+        inputs = ledger_inputs(
+            tmp_path, table([0, 0, 1, 2][: 2 + round_]), round_, chain[: round_ + 1], segmenter
+        )
+        ctx = Context(
+            stage="ledger",
+            params=None,
+            inputs=inputs,
+            outputs={"ledger": out},
+            device="cpu",
+            seed=0,
+            previous={"ledger": previous},
+            show_progress=False,
+        )
+        ledger_stage.run(ctx)
+        previous = out
+    ledger = pd.read_csv(previous / "ledger.csv")
+    assert ledger["round"].tolist() == [0, 1, 2]
+    assert ledger["segmenter_model"].tolist() == ["s0", "s0", "s2"]
+    assert ledger["segmenter_trained_in_round"].tolist() == [0, 0, 2]
+    assert ledger["segmenter_val_mask_iou"].tolist() == pytest.approx([0.8, 0.8, 0.82])
 
 
 @pytest.mark.parametrize(
