@@ -322,26 +322,31 @@ def ledger_inputs(
     return inputs
 
 
+def run_ledger(out, inputs: dict, previous):
+    """The ledger stage into `out` on `inputs`, after the `previous` output; returns `out`."""
+    out.mkdir()
+    ctx = Context(
+        stage="ledger",
+        params=None,
+        inputs=inputs,
+        outputs={"ledger": out},
+        device="cpu",
+        seed=0,
+        previous={"ledger": previous},
+        show_progress=False,
+    )
+    ledger_stage.run(ctx)
+    return out
+
+
 def test_the_ledger_has_one_row_per_round(tmp_path, annotated):
     _, table = annotated
     chain = [[0, "aaaa"], [1, "bbbb"]]
     previous = None
     for round_ in (0, 1):
-        out = tmp_path / f"ledger{round_}"
-        out.mkdir()
         labels = table([0, 0, 1][: 2 + round_])
-        ctx = Context(
-            stage="ledger",
-            params=None,
-            inputs=ledger_inputs(tmp_path, labels, round_, chain[: round_ + 1]),
-            outputs={"ledger": out},
-            device="cpu",
-            seed=0,
-            previous={"ledger": previous},
-            show_progress=False,
-        )
-        ledger_stage.run(ctx)
-        previous = out
+        inputs = ledger_inputs(tmp_path, labels, round_, chain[: round_ + 1])
+        previous = run_ledger(tmp_path / f"ledger{round_}", inputs, previous)
     ledger = pd.read_csv(previous / "ledger.csv")
     assert ledger["round"].tolist() == [0, 1]
     assert ledger["annotated_in_round"].tolist() == [2, 1]
@@ -363,23 +368,10 @@ def test_a_round_that_kept_the_segmenter_names_the_one_it_used(tmp_path, annotat
     for round_, trained in trained_by_round.items():
         rounds_info = {str(r): {"key": k, "val_mask_iou": 0.8 + r / 100} for r, k in trained}
         segmenter = {"model": trained[-1][1], "chain": trained, "rounds": rounds_info}
-        out = tmp_path / f"ledger{round_}"
-        out.mkdir()
         inputs = ledger_inputs(
             tmp_path, table([0, 0, 1, 2][: 2 + round_]), round_, chain[: round_ + 1], segmenter
         )
-        ctx = Context(
-            stage="ledger",
-            params=None,
-            inputs=inputs,
-            outputs={"ledger": out},
-            device="cpu",
-            seed=0,
-            previous={"ledger": previous},
-            show_progress=False,
-        )
-        ledger_stage.run(ctx)
-        previous = out
+        previous = run_ledger(tmp_path / f"ledger{round_}", inputs, previous)
     ledger = pd.read_csv(previous / "ledger.csv")
     assert ledger["round"].tolist() == [0, 1, 2]
     assert ledger["segmenter_model"].tolist() == ["s0", "s0", "s2"]
