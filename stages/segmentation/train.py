@@ -41,7 +41,7 @@ from stages.formats.pretrained import pretrained_segmenter
 from stages.segmentation.model import (
     FORMAT,
 )
-from stages.segmentation.trainer import Params, Trainer, fit, frame_ious, load_examples
+from stages.segmentation.trainer import Params, Trainer, best_detections, fit, load_examples
 
 CHECKPOINT, MODEL_FILE = training.CHECKPOINT, training.MODEL_FILE
 
@@ -85,7 +85,8 @@ def wrong_on(ctx: Context, trainer: Trainer, rows) -> bool:
     examples = load_examples(rows, ctx.inputs["frames"], trainer.params.input_size)
     if not examples:
         return False
-    ious = frame_ious(trainer, examples)
+    found = best_detections(trainer.model, examples, trainer.device, trainer.params.cpu_precision)
+    ious = [iou for iou, _ in found]
     round_ = int(rows["round"].iloc[0])
     wrong = sum(iou < bar for iou in ious)
     ctx.metric(f"segmenter.new_frames_wrong.round{round_}", wrong)

@@ -171,45 +171,40 @@ def target_of(mask: np.ndarray) -> dict:
 
 # --- validation ---------------------------------------------------------------------------
 @torch.inference_mode()
-def best_detection(model, ex: Example, device, cpu_precision: str) -> tuple[float, dict]:
-    """The mask IoU of a frame's best-scoring detection against its annotated mask (0 when
-    there is none), and the detections (the model in eval mode)."""
-    size = ex.full_mask.shape
-    out = detect(model, [ex.pixels()], [size], device, cpu_precision)[0]
-    if len(out["scores"]) == 0:
-        return 0.0, out
-    best = int(np.argmax(out["scores"].cpu().numpy()))
-    return mask_iou(full_mask(out, best, size), ex.full_mask.full()), out
+def best_detections(
+    model, examples: list[Example], device, cpu_precision: str = "fp32"
+) -> list[tuple[float, dict]]:
+    """Per example, the mask IoU of its best-scoring detection against its annotated mask (0
+    when there is none), and the detections; the model runs in eval mode, then trains on."""
+    model.eval()
+    found = []
+    for ex in examples:
+        size = ex.full_mask.shape
+        out = detect(model, [ex.pixels()], [size], device, cpu_precision)[0]
+        iou = 0.0
+        if len(out["scores"]):
+            best = int(np.argmax(out["scores"].cpu().numpy()))
+            iou = mask_iou(full_mask(out, best, size), ex.full_mask.full())
+        found.append((iou, out))
+    model.train()
+    return found
 
 
 def validate(
     model, examples: list[Example], device: torch.device, cpu_precision: str = "fp32"
 ) -> dict[str, float]:
     """Mask IoU of the best detection (0 when none) and box AP50 over the held-out frames."""
-    model.eval()
     ious, detections = [], []
-    for ex in examples:
-        iou, out = best_detection(model, ex, device, cpu_precision)
+    for ex, (iou, out) in zip(
+        examples, best_detections(model, examples, device, cpu_precision), strict=True
+    ):
         ious.append(iou)
         truth_box = ex.full_mask.box()
         scores, boxes = out["scores"].cpu().numpy(), out["boxes"].cpu().numpy()
         detections += [
             (float(s), box_iou(b, truth_box), len(ious)) for s, b in zip(scores, boxes, strict=True)
         ]
-    model.train()
     return {"val_mask_iou": float(np.mean(ious)), "val_box_ap50": ap50(detections, len(examples))}
-
-
-def frame_ious(trainer, examples: list[Example]) -> list[float]:
-    """The trainer's model's mask IoU on each example (its best detection's)."""
-    model = trainer.model
-    model.eval()
-    ious = [
-        best_detection(model, ex, trainer.device, trainer.params.cpu_precision)[0]
-        for ex in examples
-    ]
-    model.train()
-    return ious
 
 
 def ap50(detections: list[tuple[float, float, int]], n_truth: int) -> float:
