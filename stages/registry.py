@@ -116,6 +116,7 @@ HEADLINE = (
     "annotation.fraction_annotated",
     "annotation.label_nmpjpe",
     "segment.mask_iou",
+    "segment.mask_iou.round*",
     "segment.mask_iou_classical",
     "segment.box_recall50",
     "pose.nmpjpe.round*",

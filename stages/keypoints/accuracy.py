@@ -138,9 +138,5 @@ def write_results(out: Path, result: dict, frames: pd.DataFrame, title: str) -> 
     return scores
 
 
-def model_info(folder: Path) -> dict:
-    return json.loads((Path(folder) / "model.json").read_text())
-
-
 def read_poses(root: Path, videos: list[str]) -> pd.DataFrame:
     return pd.concat([posetable.read(root / v) for v in videos], ignore_index=True)

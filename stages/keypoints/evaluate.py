@@ -26,14 +26,14 @@ import pandas as pd
 
 from pipeline.stage import Context, Stage
 from stages.formats import labels as label_table
-from stages.formats import posetable
+from stages.formats import model_record, posetable
 from stages.formats.videos import videos_of
-from stages.keypoints.accuracy import model_info, pose_errors, read_poses, write_results
+from stages.keypoints.accuracy import pose_errors, read_poses, write_results
 from stages.keypoints.model import is_validation
 
 
 def run(ctx: Context) -> None:
-    info = model_info(ctx.inputs["keypoint_model"])
+    info = model_record.read(ctx.inputs["keypoint_model"])
     fraction = info["params"]["val_fraction"]
     table = label_table.current(label_table.read(ctx.inputs["labels"]))
     trained_videos = {

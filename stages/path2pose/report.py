@@ -743,15 +743,25 @@ def section_rounds(page: Page) -> str:
     names = (("nmpjpe", "NMPJPE"), ("nmpjpe_p95", "NMPJPE p95"), ("gross_rate", "gross errors"),
              ("swap_rate", "head/tail swaps"), ("side_swap_rate", "side swaps"),
              ("nmpjpe_all", "NMPJPE, every larva"))  # fmt: skip
+    header = ["round", *(label for _, label in names)]
     rows = [
         [str(r), *(_figure(rounds[r].get(k)) for k, _ in names)] for r in sorted(rounds, key=int)
     ]
+    # the masks the same rounds' crops came from (score-segment), where it ran
+    segment_scores = page.inputs.get("segment_scores")
+    if segment_scores is not None and (Path(segment_scores) / "rounds.json").is_file():
+        segments = page.json("segment_scores", "rounds.json")
+        header.append("mask IoU")
+        for row in rows:
+            row.append(_figure(segments.get(row[0], {}).get("mask_iou")))
     parts = [
         "<p>Each round's keypoint model on every kept frame of the larvae no annotation came "
         "from, against the simulator's truth. A gross error: NMPJPE above 0.05, head and tail or "
         "the two sides swapped, or no pose; the figure a round should move when the mean is "
-        "already below the annotator's own label error.</p>",
-        table_html(["round", *(label for _, label in names)], rows, "numbers"),
+        "already below the annotator's own label error. The mask IoU is that of the masks the "
+        "round's crops were cut from, against the truth's body (the segmenter the round used: "
+        "a round whose corrections showed it right keeps the one before).</p>",
+        table_html(header, rows, "numbers"),
     ]
     ordered = sorted(rounds, key=int)
     behaviours = {}  # behaviour -> (frames, gross rate by round), in the first round's order

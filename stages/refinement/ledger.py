@@ -12,6 +12,7 @@ import pandas as pd
 
 from pipeline.stage import Context, Stage
 from stages.formats import labels as label_table
+from stages.formats import model_record
 
 
 def run(ctx: Context) -> None:
@@ -21,8 +22,8 @@ def run(ctx: Context) -> None:
     import matplotlib.pyplot as plt
 
     table = label_table.read(ctx.inputs["labels"])
-    keypoints = json.loads((ctx.inputs["keypoint_model"] / "model.json").read_text())
-    segmenter = json.loads((ctx.inputs["segmenter"] / "model.json").read_text())
+    keypoints = model_record.read(ctx.inputs["keypoint_model"])
+    segmenter = model_record.read(ctx.inputs["segmenter"])
     queue = json.loads((ctx.inputs["queue"] / "queue.json").read_text())
     evaluation_file = ctx.inputs["pose_evaluation"] / "scores.json"
     evaluation = json.loads(evaluation_file.read_text()) if evaluation_file.is_file() else {}
@@ -33,22 +34,15 @@ def run(ctx: Context) -> None:
             rows[int(row["round"])] = row
     # Rows of rounds whose models are no longer the chains' were made by other models.
     kp_chain = {int(r): k for r, k in keypoints["chain"]}
-    seg_chain = [(int(r), k) for r, k in segmenter.get("chain", [])]
-
-    def segmenter_of(r: int) -> tuple[int | None, str]:
-        """The round whose segmenter round r used, and its key: the last trained up to r (a
-        round whose corrections showed it right keeps the one before; classical: none)."""
-        trained = [(sr, k) for sr, k in seg_chain if sr <= r]
-        return trained[-1] if trained else (None, segmenter.get("model"))
 
     def still_valid(r: int, row: dict) -> bool:
-        seg = segmenter_of(r)[1]
+        seg = model_record.used_in_round(segmenter, r)[1]
         return kp_chain.get(r) == row.get("keypoint_model") and seg == row.get("segmenter_model")
 
     rows = {r: row for r, row in rows.items() if still_valid(r, row)}
     current = int(keypoints["round"])
     kp_round = keypoints["rounds"][str(current)]
-    seg_trained, seg_key = segmenter_of(current)
+    seg_trained, seg_key = model_record.used_in_round(segmenter, current)
     seg_round = segmenter.get("rounds", {}).get(str(seg_trained), {})
     upto = table[table["round"] <= current]
     rows[current] = {

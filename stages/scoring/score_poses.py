@@ -15,12 +15,11 @@ import pandas as pd
 
 from pipeline.stage import Context, Stage
 from stages.formats import labels as label_table
-from stages.formats import posetable
+from stages.formats import model_record, posetable
 from stages.formats.truth import load_truth
 from stages.formats.videos import videos_of
 from stages.keypoints.accuracy import (
     by_state,
-    model_info,
     pose_errors,
     read_poses,
     summary,
@@ -34,7 +33,7 @@ ROUND_FIGURES = ("nmpjpe", "nmpjpe_p95", "gross_rate", "pck05", "swap_rate", "si
 
 
 def run(ctx: Context) -> None:
-    info = model_info(ctx.inputs["keypoint_model"])
+    info = model_record.read(ctx.inputs["keypoint_model"])
     round_ = info["round"]
     videos = videos_of(ctx.inputs["poses"])
     annotated = set(label_table.read(ctx.inputs["labels"])["video"])

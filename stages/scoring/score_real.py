@@ -43,11 +43,11 @@ from pipeline.stage import Context, Stage
 from stages.common.appearance import LOOK_FIGURES, look
 from stages.common.skeleton import HEAD, TAIL, body_mask, nmpjpe_of
 from stages.common.training import warn_cpu_precision
-from stages.formats import real_frames
+from stages.formats import model_record, real_frames
 from stages.formats.crops import body_axis, crop_transform, to_crop, to_frame, video_scale, warp
 from stages.formats.pretrained import INFO_FILE, SEGMENTER_FILE, WEIGHTS_FILE
 from stages.keypoints import trainer as kp
-from stages.keypoints.accuracy import model_info, pose_errors
+from stages.keypoints.accuracy import pose_errors
 from stages.keypoints.model import load_checkpoint_model, load_model, predict
 from stages.segmentation.classical import mask_iou
 from stages.segmentation.segmenters import (
@@ -252,7 +252,7 @@ def run(ctx: Context) -> None:
     as_is = View(AS_IS, real.frames, reference)
     segmenter, _ = load_segmenter(ctx.inputs["segmenter"], ctx.device, segment)
     kp_folder = ctx.inputs["keypoint_model"]
-    rounds = [int(r) for r, _ in model_info(kp_folder)["chain"]]
+    rounds = [int(r) for r, _ in model_record.read(kp_folder)["chain"]]
     figures: dict[str, float] = {"real.frames": len(real.frames)}
     rows: list[pd.DataFrame] = []
 

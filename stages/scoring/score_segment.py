@@ -4,6 +4,13 @@ Scored on the larvae no annotation came from (videos without a row in the annota
 all videos when every one has annotations, said in scores.json): mean mask IoU against the
 truth's body mask (stages/skeleton.body_mask), box recall at IoU 0.5, the classical
 segmenter's IoU on the same frames beside it, and the frames with no detection.
+
+Round after round: each pass scores the segments of the newest annotation round r (the labels'
+last round), made by the segmenter that round used (the last trained up to it: a round whose
+corrections showed it right keeps the one before), as segment.<figure>.round<r>; the earlier
+rounds' figures are kept from the pass that scored them while their segmenter is still the one
+the segmenter's chain names for them (rounds.json), so the rounds' segmentation can be read
+beside score-poses' figures of the same rounds.
 """
 
 from __future__ import annotations
@@ -17,7 +24,8 @@ import pandas as pd
 from pipeline.stage import Context, Stage
 from stages.common.skeleton import body_mask
 from stages.formats import labels as label_table
-from stages.formats.segments import SEGMENTS_FILE, read_mask
+from stages.formats import model_record
+from stages.formats.segments import META_FILE, SEGMENTS_FILE, read_mask
 from stages.formats.truth import load_truth
 from stages.formats.videos import videos_of
 from stages.scoring.mask_scores import score_frame, summary
@@ -37,9 +45,27 @@ def score_video(segments_dir, frames_dir, truth) -> dict[str, list]:
     return out
 
 
+HISTORY_FILE = "rounds.json"
+#: The figures recorded for every round, as segment.<name>.round<r>.
+ROUND_FIGURES = ("mask_iou", "box_recall50", "mask_iou_classical", "missing_frames")
+
+
+def round_history(previous: dict, segmenter: dict, round_: int, current: dict) -> dict:
+    """The rounds' figures by round: `current` (with its segments' "model") as round `round_`'s,
+    and the earlier rounds' of `previous` whose model the segmenter's record (model.json) still
+    names for them; a later round's (one since taken away) is dropped."""
+    kept = {
+        r: h
+        for r, h in previous.items()
+        if int(r) < round_ and h["model"] == model_record.used_in_round(segmenter, int(r))[1]
+    }
+    return {**kept, str(round_): current}
+
+
 def run(ctx: Context) -> None:
     videos = videos_of(ctx.inputs["segments"])
-    annotated = set(label_table.read(ctx.inputs["labels"])["video"])
+    labels = label_table.read(ctx.inputs["labels"])
+    annotated = set(labels["video"])
     held_out = [v for v in videos if v not in annotated]
     scored = held_out or videos
     pooled = {"iou": [], "classical": [], "recall": [], "missing": 0}
@@ -68,14 +94,27 @@ def run(ctx: Context) -> None:
     (ctx.out / "scores.json").write_text(json.dumps(scores, indent=1))
     if not held_out:
         ctx.warn("every video has annotations: the segmenter is scored on frames it may know")
-    for key in ("mask_iou", "box_recall50", "mask_iou_classical", "missing_frames"):
+    for key in ROUND_FIGURES:
         ctx.metric(f"segment.{key}", scores[key])
+    round_ = int(labels["round"].max()) if len(labels) else 0
+    segmenter = model_record.read(ctx.inputs["segmenter"])
+    history = {}
+    previous = ctx.previous.get("segment_scores")
+    if previous is not None and (previous / HISTORY_FILE).is_file():
+        history = json.loads((previous / HISTORY_FILE).read_text())
+    used = json.loads((ctx.inputs["segments"] / scored[0] / META_FILE).read_text())
+    current = {"model": used.get("model"), **{k: scores[k] for k in ROUND_FIGURES}}
+    history = round_history(history, segmenter, round_, current)
+    (ctx.out / HISTORY_FILE).write_text(json.dumps(history, indent=1))
+    for r, h in sorted(history.items(), key=lambda item: int(item[0])):
+        for key in ROUND_FIGURES:
+            ctx.metric(f"segment.{key}.round{r}", h[key])
 
 
 STAGE = Stage(
     name="score-segment",
     run=run,
-    inputs=("segments", "frames", "truth", "labels"),
+    inputs=("segments", "frames", "truth", "labels", "segmenter"),
     outputs=("segment_scores",),
     doc="demo: the segmenter's masks and boxes against the truth, on larvae not annotated",
 )

@@ -148,6 +148,9 @@ def test_the_rounds_section_shows_gross_errors_and_the_frame_choices(page, tmp_p
                                                "gross_rate": 0.8 / (r + 1)}}}
               for r in range(3)}  # fmt: skip
     (tmp_path / "pose_scores" / "rounds.json").write_text(json.dumps(rounds))
+    (tmp_path / "segment_scores").mkdir()  # score-segment's rounds: round 1 kept round 0's
+    segments = {"0": {"model": "a", "mask_iou": 0.7}, "2": {"model": "b", "mask_iou": 0.91}}
+    (tmp_path / "segment_scores" / "rounds.json").write_text(json.dumps(segments))
     choice = tmp_path / "refine_baseline"
     choice.mkdir()
     (choice / "frame_choice.csv").write_text(
@@ -158,10 +161,14 @@ def test_the_rounds_section_shows_gross_errors_and_the_frame_choices(page, tmp_p
     )
     inputs = {"dataset": root / "dataset", "evaluation": root / "evaluation",
               "frames": root / "frames", "smoothed": root / "smoothed",
-              "pose_scores": tmp_path / "pose_scores", "refine_baseline": choice}  # fmt: skip
+              "pose_scores": tmp_path / "pose_scores", "refine_baseline": choice,
+              "segment_scores": tmp_path / "segment_scores"}  # fmt: skip
     text = report.render(inputs, report.Params(n_labelled=0))
     section = text[text.index('id="rounds"') : text.index("</section>", text.index('id="rounds"'))]
     assert "<td>2</td><td>0.008</td><td>0.06</td><td>0.04</td>" in section
+    assert "<th>mask IoU</th>" in section
+    assert "<td>0.009</td><td>0.91</td></tr>" in section  # round 2's row ends with its masks'
+    assert "<td>0.009</td><td>—</td></tr>" in section  # round 1's: not scored
     assert "means over 2 seed(s)" in section
     assert "<td>queue</td><td>15</td><td>0.06</td>" in section  # the mean of 0.05 and 0.07
     assert "<td>random</td><td>15</td><td>0.09</td>" in section

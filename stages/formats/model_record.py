@@ -1,0 +1,33 @@
+"""A trained model folder's model.json (stages/common/training.py train_rounds writes it): the
+model's key, its last round, and `chain`, the rounds that trained it with the key after each.
+
+A later round whose corrections showed the model right trains nothing and is left out of the
+chain (train_rounds' `needs_round`), so the model a pipeline round used is the last one trained
+up to it: `used_in_round`. A model made without rounds (the classical segmenter) has no chain.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from pipeline.errors import InputError
+
+FILE_NAME = "model.json"
+
+
+def read(folder: str | Path) -> dict:
+    path = Path(folder) / FILE_NAME
+    if not path.is_file():
+        raise InputError(path, "missing (written by the stage that trains the model)")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise InputError(path, f"not JSON ({error.msg} at line {error.lineno})") from None
+
+
+def used_in_round(record: dict, round_: int) -> tuple[int | None, str | None]:
+    """(the round whose training made the model round `round_` used, that model's key): the last
+    chain entry up to `round_`; (None, the record's own key) for a model with no chain."""
+    trained = [(int(r), key) for r, key in record.get("chain", []) if int(r) <= round_]
+    return trained[-1] if trained else (None, record.get("model"))
