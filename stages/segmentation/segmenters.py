@@ -41,11 +41,16 @@ class Params:
     # On the CPU, "bf16" runs Mask R-CNN under bfloat16 autocast (training.cpu_autocast: 2.1x
     # faster on AMX, the demo's mask IoU 0.9333 -> 0.9331); "fp32" is plain float32.
     cpu_precision: str = "fp32"
+    # The detection near where the larva was in the frame before is kept over a better-scoring
+    # one elsewhere only while the detector scores it within this of the best (choose_detection).
+    track_margin: float = 0.05
 
     def __post_init__(self):
         if self.batch_size < 1:
             raise ValueError(f"segment.batch_size must be at least 1, got {self.batch_size}")
         check_cpu_precision(self.cpu_precision, "segment")
+        if not 0 <= self.track_margin <= 1:
+            raise ValueError(f"segment.track_margin must be in [0, 1], got {self.track_margin}")
         if self.refine_margin < 0:
             raise ValueError(f"segment.refine_margin must be >= 0, got {self.refine_margin}")
         if not 0 <= self.score_threshold < 1:
@@ -65,6 +70,42 @@ MAX_ENLARGE = 2.0
 SIZE_TOLERANCE = 1.5
 #: Frames of a video its larva's size is measured on, spread over it.
 SCALE_FRAMES = 5
+
+
+def choose_detection(
+    scores: np.ndarray,
+    boxes: np.ndarray,
+    last: tuple[np.ndarray, float] | None,
+    threshold: float,
+    margin: float,
+) -> int | None:
+    """The index of the detection that is the larva (None: none at or above `threshold`).
+
+    The best-scoring one, unless one whose box centre lies within a body length of where the
+    larva was in the frame before (`last`: its centre and length) scores within `margin` of it:
+    then the best-scoring such one. A larva does not jump across the dish in a third of a
+    second, so where the detector cannot tell the larva from a food clump it also likes,
+    continuity decides. Beyond the margin the detector's preference wins: following the object
+    of the frame before whatever its score locks onto the first wrong choice, as a food clump
+    stays where it is while the larva crawls away. Measured on the annotated larvae of a demo
+    world with food clumps on every larva's path (simulate.rare bouts and clumps_on_path,
+    2026-12-24; the detection the truth's mask overlaps at IoU > 0.5), the share of a clump-
+    crossing larva's frames on the larva, with round 0's and round 2's segmenters: always
+    following 0.25 / 0.49, a margin of 0.05 0.73 / 0.72, 0.1 0.58 / 0.71, the best score
+    alone 0.78 / 0.72; the demo's own world the same for every rule (1.0 on its four larvae)."""
+    keep = np.flatnonzero(scores >= threshold)
+    if not len(keep):
+        return None
+    keep = keep[np.argsort(-scores[keep], kind="stable")]
+    best = int(keep[0])
+    if last is not None:
+        centres = (boxes[keep, :2] + boxes[keep, 2:]) / 2
+        near = np.linalg.norm(centres - last[0], axis=1) <= last[1]
+        if near.any():
+            candidate = int(keep[np.argmax(near)])
+            if scores[candidate] >= scores[best] - margin:
+                best = candidate
+    return best
 
 
 def sample_frames(n: int) -> np.ndarray:
@@ -122,6 +163,7 @@ class MaskRCNNSegmenter:
         refine_margin: float = 0.0,
         cpu_precision: str = "fp32",
         larva_length: float | None = None,
+        track_margin: float = Params.track_margin,
     ):
         # Channels-last weights make the convolutions channels-last (oneDNN's native layout):
         # the demo's detector on 8 frames 0.157 -> 0.123 s (bf16), detections equal to 1e-5.
@@ -129,7 +171,7 @@ class MaskRCNNSegmenter:
         self.model, self.cfg = model.to(memory_format=torch.channels_last), cfg
         self.device, self.threshold = device, score_threshold
         self.refine_margin, self.cpu_precision = refine_margin, cpu_precision
-        self.larva_length = larva_length
+        self.larva_length, self.track_margin = larva_length, track_margin
         self.last: tuple[np.ndarray, float] | None = None  # the larva's centre and length
         self.factor: float | None = None  # detector px per frame px; None: the default
 
@@ -141,12 +183,15 @@ class MaskRCNNSegmenter:
         score_threshold: float,
         refine_margin: float = 0.0,
         cpu_precision: str = "fp32",
+        track_margin: float = Params.track_margin,
     ) -> MaskRCNNSegmenter:
         """The segmenter of a train-segmenter (or pretrain) checkpoint."""
         ckpt = training.load_checkpoint(checkpoint, FORMAT, "segmenter")
         model, cfg = model_of(ckpt, device)
         length = ckpt.get("larva_length")
-        return cls(model, cfg, device, score_threshold, refine_margin, cpu_precision, length)
+        return cls(
+            model, cfg, device, score_threshold, refine_margin, cpu_precision, length, track_margin
+        )
 
     def reset(self, sample: list[np.ndarray] = ()) -> None:
         """Forget the larva of the frames before (a new video starts), and measure its size on
@@ -201,10 +246,8 @@ class MaskRCNNSegmenter:
 
     def __call__(self, images: list[np.ndarray]):
         """(mask, score, box, other objects) of each frame, in order, or None where no larva is
-        found. The larva is the best-scoring confident detection within one body length of
-        where it was in the frame before (one larva per dish: it does not jump across the dish
-        in a third of a second, and a food clump the detector also likes stays where it is);
-        the best-scoring one when none is near (the first frame, or after the larva was lost)."""
+        found (choose_detection: the best-scoring confident detection, or one near where the
+        larva was in the frame before that scores within `track_margin` of it)."""
         if self.factor is None:
             reduced = [reduce(image, self.cfg.input_size)[0] for image in images]
             sizes = [i.shape[:2] for i in images]
@@ -213,19 +256,12 @@ class MaskRCNNSegmenter:
             outputs = self._detect(images, self.factor)
         results = []
         for image, out in zip(images, outputs, strict=True):
-            scores = out["scores"].cpu().numpy()
-            keep = np.flatnonzero(scores >= self.threshold)
-            if not len(keep):
+            scores, boxes = out["scores"].cpu().numpy(), out["boxes"].cpu().numpy()
+            best = choose_detection(scores, boxes, self.last, self.threshold, self.track_margin)
+            if best is None:
                 results.append(None)
                 continue
-            keep = keep[np.argsort(-scores[keep], kind="stable")]
-            boxes = out["boxes"].cpu().numpy()
-            best = keep[0]
-            if self.last is not None:
-                centres = (boxes[keep, :2] + boxes[keep, 2:]) / 2
-                near = np.linalg.norm(centres - self.last[0], axis=1) <= self.last[1]
-                if near.any():
-                    best = keep[np.argmax(near)]
+            keep = np.flatnonzero(scores >= self.threshold)
             others = sum(box_iou(boxes[i], boxes[best]) < 0.5 for i in keep if i != best)
             mask = detection_mask(out, best, image.shape[:2])
             if self.refine_margin > 0:  # in detector pixels: the frame's are 1 / factor times
@@ -271,6 +307,7 @@ def load_segmenter(folder: Path, device: str, params: Params):
         params.score_threshold,
         params.refine_margin,
         params.cpu_precision,
+        params.track_margin,
     )
     return segmenter, info
 

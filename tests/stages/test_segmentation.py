@@ -318,39 +318,59 @@ def test_a_coarse_mask_is_redrawn_to_the_larvas_edge_and_debris_stays_out():
     assert mask_iou(redrawn, body_mask(edge, 64, 96)) > mask_iou(coarse, body_mask(edge, 64, 96))
 
 
-def test_the_larva_is_followed_from_frame_to_frame_not_a_brighter_clump(monkeypatch, trained):
-    """One larva per dish: a second object the detector scores higher, far from where the larva
-    was a frame before, does not take its place; the first frame takes the best score."""
+def test_the_larva_is_followed_through_a_near_tie_and_a_clear_preference_wins(monkeypatch, trained):
+    """One larva per dish: a second object the detector scores about as high (within
+    segment.track_margin), far from where the larva was a frame before, does not take its place;
+    one it scores clearly higher does (following whatever the score locks onto a food clump);
+    the first frame takes the best score."""
     larva = body_mask(straight_pose(centre=(20.0, 20.0), length=20.0, half_width=4.0), 64, 64)
     clump = np.zeros((64, 64), bool)
     clump[45:60, 45:60] = True
-
-    seen = []
+    # (larva, clump) scores frame by frame: the larva first, then a near tie, then the clump
+    scores = iter([[0.95, 0.6], [0.93, 0.96], [0.93, 0.97], [0.6, 0.96]])
 
     def fake_detect(model, reduced, sizes, device, cpu_precision):
-        out = []
-        for _ in reduced:  # the very first frame: the larva scores higher; then the clump does
-            scores = [0.9, 0.6] if not seen else [0.6, 0.9]
-            seen.append(True)
-            masks = torch.ones((2, 1, 28, 28))  # the mask head's: its whole box
-            boxes = torch.tensor(
-                np.stack([truth_box(larva), truth_box(clump)]), dtype=torch.float32
-            )
-            out.append({"scores": torch.tensor(scores), "boxes": boxes, "masks": masks})
-        return out
+        boxes = torch.tensor(np.stack([truth_box(larva), truth_box(clump)]), dtype=torch.float32)
+        masks = torch.ones((2, 1, 28, 28))  # the mask head's: its whole box
+        return [
+            {"scores": torch.tensor(next(scores)), "boxes": boxes, "masks": masks} for _ in reduced
+        ]
 
     monkeypatch.setattr(segmenters, "detect", fake_detect)
     segmenter = MaskRCNNSegmenter.load(
-        trained.out / seg_train.CHECKPOINT, "cpu", score_threshold=0.3
+        trained.out / seg_train.CHECKPOINT, "cpu", score_threshold=0.3, track_margin=0.05
     )
-    frames = [np.zeros((64, 64), np.uint8)] * 3
-    found = segmenter(frames)
-    masks = [mask.full() for mask, *_ in found]
-    assert all(mask[20, 20] and not mask[52, 52] for mask in masks)  # the larva's box
-    assert [others for *_, others in found] == [1, 1, 1]
+    found = segmenter([np.zeros((64, 64), np.uint8)] * 4)
+    on_larva = [bool(mask.full()[20, 20]) for mask, *_ in found]
+    assert on_larva == [True, True, True, False]
+    assert [others for *_, others in found] == [1, 1, 1, 1]
     segmenter.reset()  # a new video: nothing to follow, the best score wins
-    mask = segmenter(frames[:1])[0][0].full()
+    scores = iter([[0.6, 0.9]])
+    mask = segmenter([np.zeros((64, 64), np.uint8)])[0][0].full()
     assert mask[52, 52] and not mask[20, 20]
+
+
+@pytest.mark.parametrize(
+    ("scores", "last", "margin", "chosen"),
+    [
+        ([0.9, 0.7], None, 0.05, 0),  # nothing to follow: the best score
+        ([0.7, 0.9], ((10.0, 10.0), 5.0), 0.05, 1),  # the near one 0.2 below: the detector's
+        ([0.88, 0.9], ((10.0, 10.0), 5.0), 0.05, 0),  # within the margin: the near one
+        ([0.7, 0.9], ((10.0, 10.0), 5.0), 1.0, 0),  # a margin of 1: always the near one
+        ([0.88, 0.9], ((10.0, 10.0), 5.0), 0.0, 1),  # a margin of 0: always the best score
+        ([0.9, 0.7], ((50.0, 50.0), 5.0), 0.05, 0),  # none near: the best score
+        ([0.2, 0.1], None, 0.05, None),  # none at the threshold: no larva
+    ],
+)
+def test_choose_detection(scores, last, margin, chosen):
+    boxes = np.array([[5.0, 5.0, 15.0, 15.0], [40.0, 40.0, 60.0, 60.0]])
+    last = None if last is None else (np.array(last[0]), last[1])
+    assert segmenters.choose_detection(np.array(scores), boxes, last, 0.3, margin) == chosen
+
+
+def test_a_track_margin_outside_0_1_is_refused():
+    with pytest.raises(ValueError, match=r"segment.track_margin must be in \[0, 1\], got -0.1"):
+        segmenters.Params(track_margin=-0.1)
 
 
 def test_the_checkpoint_records_the_larva_length_the_detector_learned(trained):
