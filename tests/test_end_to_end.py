@@ -124,6 +124,8 @@ def test_every_stage_runs_and_records_its_figures(demo_run):
         "annotation.label_nmpjpe",
         "segment.mask_iou",
         "segment.box_recall50",
+        "segment.mask_iou.round0",  # each round's masks, kept over the passes
+        "segment.mask_iou.round2",
         "pose.nmpjpe.round0",
         "pose.nmpjpe.round1",
         "pose.nmpjpe.round2",

@@ -46,8 +46,9 @@ def score_video(segments_dir, frames_dir, truth) -> dict[str, list]:
 
 
 HISTORY_FILE = "rounds.json"
-#: The figures recorded for every round, as segment.<name>.round<r>.
-ROUND_FIGURES = ("mask_iou", "box_recall50", "mask_iou_classical", "missing_frames")
+#: The figures recorded for every round, as segment.<name>.round<r> (the classical threshold's,
+#: the same every round, only as segment.mask_iou_classical).
+ROUND_FIGURES = ("mask_iou", "box_recall50", "missing_frames")
 
 
 def round_history(previous: dict, segmenter: dict, round_: int, current: dict) -> dict:
@@ -94,7 +95,7 @@ def run(ctx: Context) -> None:
     (ctx.out / "scores.json").write_text(json.dumps(scores, indent=1))
     if not held_out:
         ctx.warn("every video has annotations: the segmenter is scored on frames it may know")
-    for key in ROUND_FIGURES:
+    for key in (*ROUND_FIGURES, "mask_iou_classical"):
         ctx.metric(f"segment.{key}", scores[key])
     round_ = int(labels["round"].max()) if len(labels) else 0
     segmenter = model_record.read(ctx.inputs["segmenter"])
