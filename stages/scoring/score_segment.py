@@ -25,7 +25,7 @@ from pipeline.stage import Context, Stage
 from stages.common.skeleton import body_mask
 from stages.formats import labels as label_table
 from stages.formats import model_record
-from stages.formats.segments import META_FILE, SEGMENTS_FILE, read_mask
+from stages.formats.segments import SEGMENTS_FILE, read_mask
 from stages.formats.truth import load_truth
 from stages.formats.videos import videos_of
 from stages.scoring.mask_scores import score_frame, summary
@@ -52,7 +52,7 @@ ROUND_FIGURES = ("mask_iou", "box_recall50", "missing_frames")
 
 
 def round_history(previous: dict, segmenter: dict, round_: int, current: dict) -> dict:
-    """The rounds' figures by round: `current` (with its segments' "model") as round `round_`'s,
+    """The rounds' figures by round: `current` (with its segmenter's "model") as round `round_`'s,
     and the earlier rounds' of `previous` whose model the segmenter's record (model.json) still
     names for them; a later round's (one since taken away) is dropped."""
     kept = {
@@ -103,8 +103,8 @@ def run(ctx: Context) -> None:
     previous = ctx.previous.get("segment_scores")
     if previous is not None and (previous / HISTORY_FILE).is_file():
         history = json.loads((previous / HISTORY_FILE).read_text())
-    used = json.loads((ctx.inputs["segments"] / scored[0] / META_FILE).read_text())
-    current = {"model": used.get("model"), **{k: scores[k] for k in ROUND_FIGURES}}
+    used = model_record.used_in_round(segmenter, round_)[1]  # the segments' segmenter
+    current = {"model": used, **{k: scores[k] for k in ROUND_FIGURES}}
     history = round_history(history, segmenter, round_, current)
     (ctx.out / HISTORY_FILE).write_text(json.dumps(history, indent=1))
     for r, h in sorted(history.items(), key=lambda item: int(item[0])):
