@@ -72,6 +72,11 @@ SIZE_TOLERANCE = 1.5
 SCALE_FRAMES = 5
 
 
+def near_size(ratio: float) -> bool:
+    """Whether a ratio of two larva lengths is within SIZE_TOLERANCE of 1."""
+    return 1 / SIZE_TOLERANCE <= ratio <= SIZE_TOLERANCE
+
+
 def choose_detection(
     scores: np.ndarray,
     boxes: np.ndarray,
@@ -213,6 +218,20 @@ class MaskRCNNSegmenter:
             self.cpu_precision,
         )  # fmt: skip
 
+    def measure(self, sample: list[np.ndarray], factor: float) -> tuple[list[float], float]:
+        """The sample's frames scaled by `factor` through the detector: the length (frame px)
+        of the best detection in each frame where one is at or above the threshold, and the
+        median best score over the frames (0 where a frame has no detection)."""
+        lengths, scores = [], []
+        for image, out in zip(sample, self._detect(sample, factor), strict=True):
+            found = out["scores"].cpu().numpy()
+            scores.append(float(found[0]) if len(found) else 0.0)
+            if len(found) and found[0] >= self.threshold:
+                axis = detection_mask(out, 0, image.shape[:2]).axis()
+                if axis is not None:
+                    lengths.append(axis[2])
+        return lengths, float(np.median(scores))
+
     def scale_frames(self, sample: list[np.ndarray]) -> float | None:
         """The factor (detector px per frame px) that brings the larva of `sample` to the
         length the detector learned on; None (the default reduction) when it is that length
@@ -222,26 +241,37 @@ class MaskRCNNSegmenter:
         which the larva is found in most sample frames gives its length in frame px. Coarse
         first, because at too fine a scale a detector finds pieces of a larva of the length it
         learned on (a real larva filling the frame: the tail at its learned length, mask IoU
-        0.13), while a larva seen smaller than it learned is still found whole."""
+        0.13), while a larva seen smaller than it learned is still found whole. A length
+        measured so is taken only when, scaled by it, the sample's larva is found again at the
+        learned length and the detector is at least as sure of it there as at the default
+        scale (the median best score): a coarse view can also give a self-consistent wrong
+        length. The between world's round 2 segmenter, retrained on 71 frames, drew blobs of
+        the larva and its glow twice its length at a third of the default scale (scores 0.3-0.96,
+        median 0.79 against the default's 0.94); taken, they segmented its test larva's video at
+        0.28 for 0.5, and 158 of its 415 frames were missing."""
         if self.larva_length is None:
             return None
         default = self.default_factor(sample[0])
+        default_score: float | None = None
         for k in SCALE_STEPS:
             factor = default * 2 ** (k / 2)
             if factor > MAX_ENLARGE:
                 break
-            lengths = []
-            for image, out in zip(sample, self._detect(sample, factor), strict=True):
-                scores = out["scores"].cpu().numpy()
-                if len(scores) and scores[0] >= self.threshold:
-                    axis = detection_mask(out, 0, image.shape[:2]).axis()
-                    if axis is not None:
-                        lengths.append(axis[2])
-            if 2 * len(lengths) > len(sample):
-                wanted = self.larva_length / float(np.median(lengths))
-                if 1 / SIZE_TOLERANCE <= wanted / default <= SIZE_TOLERANCE:
-                    return None
-                return min(wanted, MAX_ENLARGE)
+            lengths, _ = self.measure(sample, factor)
+            if 2 * len(lengths) <= len(sample):
+                continue
+            wanted = min(self.larva_length / float(np.median(lengths)), MAX_ENLARGE)
+            if near_size(wanted / default):
+                return None
+            again, score = self.measure(sample, wanted)
+            if 2 * len(again) <= len(sample):
+                continue
+            if not near_size(float(np.median(again)) * wanted / self.larva_length):
+                continue
+            if default_score is None:
+                default_score = self.measure(sample, default)[1]
+            if score >= default_score:
+                return wanted
         return None
 
     def __call__(self, images: list[np.ndarray]):

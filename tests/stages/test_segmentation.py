@@ -380,6 +380,39 @@ def test_the_checkpoint_records_the_larva_length_the_detector_learned(trained):
     assert MaskRCNNSegmenter.load(trained.out / seg_train.CHECKPOINT, "cpu", 0.3).larva_length
 
 
+def fake_detector(seen_at):
+    """A stand-in for `detect`: `seen_at(factor)` gives the (length in frame px, score) of the
+    one detection in a frame scaled by `factor` (detector px per frame px), or None."""
+
+    def fake_detect(model, reduced, sizes, device, cpu_precision):
+        out = []
+        for image, full in zip(reduced, sizes, strict=True):
+            factor = image.shape[1] / full[1]
+            seen = seen_at(factor)
+            length, score = seen if seen is not None else (0.0, 0.0)
+            box = np.array([100, 100, 100 + length, 100 + 8 / factor])[None]
+            out.append({
+                "scores": torch.tensor([score] if seen else []),
+                "boxes": torch.tensor(box if seen else np.zeros((0, 4)), dtype=torch.float32),
+                "masks": torch.ones((1 if seen else 0, 1, 28, 28)),
+            })  # fmt: skip
+        return out
+
+    return fake_detect
+
+
+def measured_factor(monkeypatch, trained, seen_at) -> float | None:
+    """The factor a segmenter that learned 40 px larvae measures on 1,000 px frames."""
+    monkeypatch.setattr(segmenters, "detect", fake_detector(seen_at))
+    segmenter = MaskRCNNSegmenter.load(trained.out / seg_train.CHECKPOINT, "cpu", 0.3)
+    segmenter.larva_length = 40.0
+    segmenter.reset([np.zeros((1000, 1000), np.uint8)] * 3)
+    factor = segmenter.factor
+    segmenter.reset()
+    assert segmenter.factor is None  # a new video is measured anew
+    return factor
+
+
 @pytest.mark.parametrize("larva_px", [100.0, 600.0, 900.0])
 def test_a_larva_of_another_size_is_brought_to_the_size_the_detector_learned(
     monkeypatch, trained, larva_px
@@ -388,35 +421,37 @@ def test_a_larva_of_another_size_is_brought_to_the_size_the_detector_learned(
     times that long, and a 40 px piece of one that looks longer (what the demo's detector does
     on a real larva filling the frame). The coarse-to-fine search measures the larva where it
     is whole and scales the video to bring it to 40 px; near 40 px it keeps the default."""
-    frame = np.zeros((1000, 1000), np.uint8)
 
-    def fake_detect(model, reduced, sizes, device, cpu_precision):
-        out = []
-        for image, full in zip(reduced, sizes, strict=True):
-            factor = image.shape[1] / full[1]
-            seen = larva_px * factor  # the larva's length in detector px
-            length = seen if seen <= 1.3 * 40 else 40.0  # whole, or a piece
-            found = seen >= 8  # too small to see below 8 px
-            box = np.array([100, 100, 100 + length / factor, 100 + 8 / factor])[None]
-            out.append({
-                "scores": torch.tensor([0.9] if found else []),
-                "boxes": torch.tensor(box if found else np.zeros((0, 4)), dtype=torch.float32),
-                "masks": torch.ones((1 if found else 0, 1, 28, 28)),
-            })  # fmt: skip
-        return out
+    def seen_at(factor):
+        seen = larva_px * factor  # the larva's length in detector px
+        if seen < 8:  # too small to see
+            return None
+        return (larva_px if seen <= 1.3 * 40 else 40.0 / factor), 0.9  # whole, or a piece
 
-    monkeypatch.setattr(segmenters, "detect", fake_detect)
-    segmenter = MaskRCNNSegmenter.load(trained.out / seg_train.CHECKPOINT, "cpu", 0.3)
-    segmenter.larva_length = 40.0
-    segmenter.reset([frame] * 3)
+    factor = measured_factor(monkeypatch, trained, seen_at)
     default = 64 / 1000
     if 40 / 1.5 <= larva_px * default <= 40 * 1.5:
-        assert segmenter.factor is None  # the default reduction: the larva is about 40 px
+        assert factor is None  # the default reduction: the larva is about 40 px
     else:
         # measured at the coarsest scale that finds it (a box's length to a pixel or two)
-        assert segmenter.factor * larva_px == pytest.approx(40, rel=0.08)
-    segmenter.reset()
-    assert segmenter.factor is None  # a new video is measured anew
+        assert factor * larva_px == pytest.approx(40, rel=0.08)
+
+
+@pytest.mark.parametrize("blob_score, taken", [(0.7, False), (0.99, True)])
+def test_a_coarse_blob_is_taken_for_the_larva_only_where_the_detector_is_surer_of_it(
+    monkeypatch, trained, blob_score, taken
+):
+    """A larva of the learned size (600 px at the default 0.064: 38 det px), which a detector
+    seen coarser than it ever learned reads as a blob twice its length. The blob is
+    self-consistent (brought to 40 px it is read again at 40 px), so only the detector's own
+    confidence tells it apart: taken (the video halved) only where it is surer of it than of
+    the larva at the default scale (0.9)."""
+
+    def seen_at(factor):
+        return (1200.0, blob_score) if factor < 0.04 else (600.0, 0.9)
+
+    factor = measured_factor(monkeypatch, trained, seen_at)
+    assert factor == (pytest.approx(40 / 1200, rel=0.08) if taken else None)
 
 
 def test_a_frame_shrunk_below_the_detectors_size_is_set_into_a_field_of_its_border():
