@@ -245,10 +245,10 @@ class MaskRCNNSegmenter:
         measured so is taken only when, scaled by it, the sample's larva is found again at the
         learned length and the detector is at least as sure of it there as at the default
         scale (the median best score): a coarse view can also give a self-consistent wrong
-        length. The between world's round 2 segmenter, retrained on 71 frames, drew blobs of
-        the larva and its glow twice its length at a third of the default scale (scores 0.3-0.96,
-        median 0.79 against the default's 0.94); taken, they segmented its test larva's video at
-        0.28 for 0.5, and 158 of its 415 frames were missing."""
+        length. The between world's round 2 segmenter, retrained on 58 frames, drew blobs of
+        the larva and its glow up to twice its length at a third of the default scale (scores
+        0.3-0.96, median 0.79 against the default's 0.94); taken, they segmented its test
+        larva's video at 0.28 for 0.5, and 158 of its 415 frames were missing."""
         if self.larva_length is None:
             return None
         default = self.default_factor(sample[0])
@@ -260,9 +260,10 @@ class MaskRCNNSegmenter:
             lengths, _ = self.measure(sample, factor)
             if 2 * len(lengths) <= len(sample):
                 continue
-            wanted = min(self.larva_length / float(np.median(lengths)), MAX_ENLARGE)
+            wanted = self.larva_length / float(np.median(lengths))
             if near_size(wanted / default):
                 return None
+            wanted = min(wanted, MAX_ENLARGE)
             again, score = self.measure(sample, wanted)
             if 2 * len(again) <= len(sample):
                 continue
