@@ -31,3 +31,17 @@ def used_in_round(record: dict, round_: int) -> tuple[int | None, str | None]:
     chain entry up to `round_`; (None, the record's own key) for a model with no chain."""
     trained = [(int(r), key) for r, key in record.get("chain", []) if int(r) <= round_]
     return trained[-1] if trained else (None, record.get("model"))
+
+
+def round_history(previous: dict, record: dict, round_: int, current: dict) -> dict:
+    """A scoring stage's figures by round (its rounds.json): `current` (with the "model" it
+    scored) as round `round_`'s, and the earlier rounds' of `previous` whose model the record
+    still names for them (used_in_round); a stale one (its round retrained since) or a later
+    round's (one since taken away) is dropped. Each round is scored when it is the newest; an
+    earlier model is not run again."""
+    kept = {
+        r: h
+        for r, h in previous.items()
+        if int(r) < round_ and h["model"] == used_in_round(record, int(r))[1]
+    }
+    return {**kept, str(round_): current}

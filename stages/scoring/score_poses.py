@@ -66,20 +66,18 @@ def run(ctx: Context) -> None:
     scores["all_videos"] = summary(results["all"][0])
     scores["by_state"] = by_state(result, states)
     (ctx.out / "scores.json").write_text(json.dumps(scores, indent=1))
-    # The figures of the earlier rounds' models, kept while those models are still the chain's
-    # (each round is scored when it is the newest; an earlier model is not run again).
+    # The figures of the earlier rounds' models, kept while those models are still the chain's.
     history = {}
     previous = ctx.previous.get("pose_scores")
     if previous is not None and (previous / HISTORY_FILE).is_file():
         history = json.loads((previous / HISTORY_FILE).read_text())
-    chain = {str(r): k for r, k in info["chain"]}
-    history = {r: h for r, h in history.items() if chain.get(r) == h["model"]}
-    history[str(round_)] = {
+    current = {
         "model": info["model"],
         **{k: scores[k] for k in ROUND_FIGURES},
         "nmpjpe_all": scores["all_videos"]["nmpjpe"],
         "by_state": scores["by_state"],
     }
+    history = model_record.round_history(history, info, round_, current)
     (ctx.out / HISTORY_FILE).write_text(json.dumps(history, indent=1))
     write_rounds(ctx.out, history, held_out)
     for r, h in sorted(history.items(), key=lambda item: int(item[0])):

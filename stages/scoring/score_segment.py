@@ -51,18 +51,6 @@ HISTORY_FILE = "rounds.json"
 ROUND_FIGURES = ("mask_iou", "box_recall50", "missing_frames")
 
 
-def round_history(previous: dict, segmenter: dict, round_: int, current: dict) -> dict:
-    """The rounds' figures by round: `current` (with its segmenter's "model") as round `round_`'s,
-    and the earlier rounds' of `previous` whose model the segmenter's record (model.json) still
-    names for them; a later round's (one since taken away) is dropped."""
-    kept = {
-        r: h
-        for r, h in previous.items()
-        if int(r) < round_ and h["model"] == model_record.used_in_round(segmenter, int(r))[1]
-    }
-    return {**kept, str(round_): current}
-
-
 def run(ctx: Context) -> None:
     videos = videos_of(ctx.inputs["segments"])
     labels = label_table.read(ctx.inputs["labels"])
@@ -105,7 +93,7 @@ def run(ctx: Context) -> None:
         history = json.loads((previous / HISTORY_FILE).read_text())
     used = model_record.used_in_round(segmenter, round_)[1]  # the segments' segmenter
     current = {"model": used, **{k: scores[k] for k in ROUND_FIGURES}}
-    history = round_history(history, segmenter, round_, current)
+    history = model_record.round_history(history, segmenter, round_, current)
     (ctx.out / HISTORY_FILE).write_text(json.dumps(history, indent=1))
     for r, h in sorted(history.items(), key=lambda item: int(item[0])):
         for key in ROUND_FIGURES:
