@@ -13,7 +13,13 @@ widths) taken away and divided by the profile's peak:
 - glow: brightness just past the edge (1.15 < |d| < 1.45): the halo of out-of-focus signal;
 - band_contrast: the segment bands, the spread of brightness along the body (|d| 0.3-0.8,
   trend over a segment's length removed) over its mean;
-- noise: the spread of the background's pixel-to-pixel noise.
+- noise: the spread of the background's pixel-to-pixel noise;
+and along the body, over the pixels within 0.9 half widths of the midline:
+- tail_end: the brightness of the body's second tenth from the tail tip (s 0.1-0.2) over the
+  mid-body's (s 0.3-0.7): the real DLPose larva's terminal segments and posterior spiracles
+  make its tail end its brightest part (1.48 on frames 0-19 of shared/reference), where the
+  simulator's larva is about evenly bright (1.1). A keypoint model needs some such cue to tell
+  a larva's head from its tail.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from stages.common.skeleton import body_length, centerline, widths
 
-LOOK_FIGURES = ("core", "glow", "band_contrast", "noise")
+LOOK_FIGURES = ("core", "glow", "band_contrast", "noise", "tail_end")
 #: |d| bins of the cross profile, in half widths
 PROFILE_EDGES = np.round(np.arange(0.0, 2.01, 0.1), 2)
 
@@ -115,10 +121,16 @@ def _frame_look(image: np.ndarray, points: np.ndarray):
     outside = mid & (np.abs(d) > 2.5)  # beside the mid-body: far from the tips and the edge
     high = image - cv2.GaussianBlur(image, (0, 0), 2.0)
     noise = float(np.std(high.ravel()[index[outside]]) / peak) if outside.any() else np.nan
+    body = np.abs(d) < 0.9
+    end, middle = body & (s >= 0.1) & (s < 0.2), body & (s >= 0.3) & (s < 0.7)
+    tail_end = np.nan
+    if end.any() and middle.any():
+        tail_end = float((values[end].mean() - background) / (values[middle].mean() - background))
     figures = {
         "core": core,
         "glow": glow,
         "band_contrast": band_contrast,
         "noise": noise,
+        "tail_end": tail_end,
     }
     return figures, profile

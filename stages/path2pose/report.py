@@ -719,7 +719,7 @@ def section_real(page: Page) -> str:
             "<h3>How the larvae look</h3><p>Measured against the keypoints, the larva brought "
             "to 96 px (stages/common/appearance.py): the midline's brightness over the sides' "
             "(core), the glow past the edge, the segment bands' contrast, the background's "
-            "noise.</p>",
+            "noise, the tail end's brightness over the mid-body's (tail_end).</p>",
             table_html(["figure", "simulated videos", "real frames"], look_rows),
         ]
     picture = Path(page.inputs["real_scores"]) / "real.png"

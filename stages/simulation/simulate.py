@@ -22,8 +22,8 @@ Artifacts:
   blur_sigma_px (T,) and visible_fraction (T,); debris (n, 5), debris_parts (p, 4),
   debris_xy (T, n_drifting, 2), bubbles (m, 3), rim (3,), in pixels (Truth's fields say what
   each holds); classical_iou: the classical segmenter's IoU on every CLASSICAL_EVERY_S-th frame;
-  look_core, look_glow, look_band_contrast, look_noise: the renders' look, measured on
-  LOOK_FRAMES frames as real frames' are (stages/common/appearance.py).
+  look_core, look_glow, look_band_contrast, look_noise, look_tail_end: the renders' look,
+  measured on LOOK_FRAMES frames as real frames' are (stages/common/appearance.py).
 """
 
 from __future__ import annotations

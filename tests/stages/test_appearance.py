@@ -52,3 +52,20 @@ def test_a_dark_core_and_segment_bands_are_measured_as_drawn():
     assert core == pytest.approx(0.3 + 0.7 * 0.1 / 0.85, abs=0.03)  # its mean over |d| < 0.2
     assert look([flat], points[None])["band_contrast"] < 0.03
     assert look([banded.reshape(SHAPE).astype(np.uint8)], points[None])["band_contrast"] > 0.1
+
+
+def test_a_bright_tail_end_is_measured_as_drawn_and_an_even_body_as_one():
+    """Known answer: the body's second tenth from the tail drawn 1.5 times as bright as the rest
+    gives tail_end 1.5; the head end so drawn, or an even body, gives 1."""
+    points = pose()
+    index, s, _ = body_coordinates(SHAPE, points)
+    inside = body_mask(points, *SHAPE).ravel()[index]
+
+    def drawn(bright):
+        frame = np.full(SHAPE[0] * SHAPE[1], 10.0)
+        frame[index[inside]] += 120.0 * np.where(bright, 1.5, 1.0)[inside]
+        return look([frame.reshape(SHAPE).astype(np.uint8)], points[None])["tail_end"]
+
+    assert drawn((s >= 0.1) & (s < 0.2)) == pytest.approx(1.5, abs=0.02)
+    assert drawn((s >= 0.8) & (s < 0.9)) == pytest.approx(1.0, abs=0.02)
+    assert drawn(np.zeros_like(s, bool)) == pytest.approx(1.0, abs=0.02)
