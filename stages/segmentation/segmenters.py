@@ -70,6 +70,18 @@ MAX_ENLARGE = 2.0
 SIZE_TOLERANCE = 1.5
 #: Frames of a video its larva's size is measured on, spread over it.
 SCALE_FRAMES = 5
+#: A scale other than the default is taken only where the detector is this much surer of the
+#: larva there (median best score) than at the default: the real frames' larva, filling the
+#: frame, scored 0.93 whole at 0.125 against 0.61 for pieces of it at the default 0.31, where a
+#: food clump cut by the frame's edge, read at a finer scale as a larva of the learned length,
+#: scored 0.999 against the larva's 0.995 at the default (a demo detector trained on renders of
+#: a larva with a dark gut core: taken, 389 of its video's 405 frames were segmented as the clump).
+SCORE_MARGIN = 0.1
+#: A larva is long and narrow: its mask's length along its axis, squared, over its area is
+#: about 5 stretched out (0.27 as wide as long, filling 3/4 of that box) and still above 2
+#: curled into a C, where a round object (a food clump, a bubble) gives 4 / pi = 1.3. The scale
+#: search reads the larva's length only off a detection this elongated.
+MIN_ELONGATION = 2.0
 
 
 def near_size(ratio: float) -> bool:
@@ -220,16 +232,21 @@ class MaskRCNNSegmenter:
 
     def measure(self, sample: list[np.ndarray], factor: float) -> tuple[list[float], float]:
         """The sample's frames scaled by `factor` through the detector: the length (frame px)
-        of the best detection in each frame where one is at or above the threshold, and the
-        median best score over the frames (0 where a frame has no detection)."""
+        of the best larva-shaped detection (MIN_ELONGATION) at or above the threshold in each
+        frame that has one, and the median of those detections' scores over the frames (0
+        where a frame has none): a round object (a food clump, a bubble) is passed over."""
         lengths, scores = [], []
         for image, out in zip(sample, self._detect(sample, factor), strict=True):
             found = out["scores"].cpu().numpy()
-            scores.append(float(found[0]) if len(found) else 0.0)
-            if len(found) and found[0] >= self.threshold:
-                axis = detection_mask(out, 0, image.shape[:2]).axis()
-                if axis is not None:
+            score = 0.0
+            for i in np.nonzero(found >= self.threshold)[0]:  # best first
+                mask = detection_mask(out, int(i), image.shape[:2])
+                axis = mask.axis()
+                if axis is not None and axis[2] ** 2 >= MIN_ELONGATION * mask.area:
                     lengths.append(axis[2])
+                    score = float(found[i])
+                    break
+            scores.append(score)
         return lengths, float(np.median(scores))
 
     def scale_frames(self, sample: list[np.ndarray]) -> float | None:
@@ -243,8 +260,8 @@ class MaskRCNNSegmenter:
         learned on (a real larva filling the frame: the tail at its learned length, mask IoU
         0.13), while a larva seen smaller than it learned is still found whole. A length
         measured so is taken only when, scaled by it, the sample's larva is found again at the
-        learned length and the detector is at least as sure of it there as at the default
-        scale (the median best score): a coarse view can also give a self-consistent wrong
+        learned length and the detector is surer of it there than at the default scale by
+        SCORE_MARGIN (the median best score): a coarse view can also give a self-consistent wrong
         length. The between world's round 2 segmenter, retrained on 58 frames, drew blobs of
         the larva and its glow up to twice its length at a third of the default scale (scores
         0.3-0.96, median 0.79 against the default's 0.94); taken, they segmented its test
@@ -271,7 +288,7 @@ class MaskRCNNSegmenter:
                 continue
             if default_score is None:
                 default_score = self.measure(sample, default)[1]
-            if score >= default_score:
+            if score >= default_score + SCORE_MARGIN:
                 return wanted
         return None
 

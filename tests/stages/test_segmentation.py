@@ -381,31 +381,35 @@ def test_the_checkpoint_records_the_larva_length_the_detector_learned(trained):
 
 
 def fake_detector(seen_at):
-    """A stand-in for `detect`: `seen_at(factor)` gives the (length in frame px, score) of the
-    one detection in a frame scaled by `factor` (detector px per frame px), or None."""
+    """A stand-in for `detect`: `seen_at(factor)` gives the detections in a frame scaled by
+    `factor` (detector px per frame px): (length, score), as wide as a larva of that length
+    (0.27 of it), or (length, width, score), in frame px; one, a list of them best first, or
+    None."""
 
     def fake_detect(model, reduced, sizes, device, cpu_precision):
         out = []
         for image, full in zip(reduced, sizes, strict=True):
             factor = image.shape[1] / full[1]
-            seen = seen_at(factor)
-            length, score = seen if seen is not None else (0.0, 0.0)
-            box = np.array([100, 100, 100 + length, 100 + 8 / factor])[None]
+            seen = seen_at(factor) or []
+            seen = [seen] if isinstance(seen, tuple) else seen
+            seen = [d if len(d) == 3 else (d[0], 0.27 * d[0], d[1]) for d in seen]
+            boxes = [[100, 100, 100 + length, 100 + width] for length, width, _ in seen]
             out.append({
-                "scores": torch.tensor([score] if seen else []),
-                "boxes": torch.tensor(box if seen else np.zeros((0, 4)), dtype=torch.float32),
-                "masks": torch.ones((1 if seen else 0, 1, 28, 28)),
+                "scores": torch.tensor([score for *_, score in seen]),
+                "boxes": torch.tensor(np.reshape(boxes, (-1, 4)), dtype=torch.float32),
+                "masks": torch.ones((len(seen), 1, 28, 28)),
             })  # fmt: skip
         return out
 
     return fake_detect
 
 
-def measured_factor(monkeypatch, trained, seen_at) -> float | None:
-    """The factor a segmenter that learned 40 px larvae measures on 1,000 px frames."""
+def measured_factor(monkeypatch, trained, seen_at, learned: float = 40.0) -> float | None:
+    """The factor a segmenter that learned larvae `learned` px long (detector px) measures on
+    1,000 px frames (the default reduction: 0.064)."""
     monkeypatch.setattr(segmenters, "detect", fake_detector(seen_at))
     segmenter = MaskRCNNSegmenter.load(trained.out / seg_train.CHECKPOINT, "cpu", 0.3)
-    segmenter.larva_length = 40.0
+    segmenter.larva_length = learned
     segmenter.reset([np.zeros((1000, 1000), np.uint8)] * 3)
     factor = segmenter.factor
     segmenter.reset()
@@ -441,17 +445,56 @@ def test_a_larva_of_another_size_is_brought_to_the_size_the_detector_learned(
 def test_a_coarse_blob_is_taken_for_the_larva_only_where_the_detector_is_surer_of_it(
     monkeypatch, trained, blob_score, taken
 ):
-    """A larva of the learned size (600 px at the default 0.064: 38 det px), which a detector
-    seen coarser than it ever learned reads as a blob twice its length. The blob is
-    self-consistent (brought to 40 px it is read again at 40 px), so only the detector's own
-    confidence tells it apart: taken (the video halved) only where it is surer of it than of
-    the larva at the default scale (0.9)."""
+    """A larva of the learned size (a detector that learned 20 px larvae; 312 px at the
+    default 0.064), which the detector seen coarser than it ever learned reads as a blob twice
+    its length. The blob is self-consistent (brought to 20 px it is read again at 20 px), so
+    only the detector's own confidence tells it apart: taken (the video halved) only where it
+    is surer of it than of the larva at the default scale (0.85) by the margin (0.1)."""
 
     def seen_at(factor):
-        return (1200.0, blob_score) if factor < 0.04 else (600.0, 0.9)
+        return (625.0, blob_score) if factor < 0.04 else (312.0, 0.85)
 
-    factor = measured_factor(monkeypatch, trained, seen_at)
-    assert factor == (pytest.approx(40 / 1200, rel=0.08) if taken else None)
+    factor = measured_factor(monkeypatch, trained, seen_at, learned=20.0)
+    assert factor == (pytest.approx(20 / 625, rel=0.08) if taken else None)
+
+
+def test_a_round_object_is_not_taken_for_the_larva_however_sure_the_detector_is(
+    monkeypatch, trained
+):
+    """A food clump 200 px across (a third of the larva's length) that the detector scores
+    0.9998 in coarse and fine views, beside a 600 px larva of the learned size (38 detector px
+    at the default 0.064, score 0.85 there). Read as the larva, the clump would scale the
+    video to fit it (by three, and surer there than of the larva by more than the margin);
+    the search reads the larva's length off the elongated detection alone and keeps the
+    default. A clump alone gives no reading at all."""
+
+    def seen_at(factor):
+        clump = (200.0, 200.0, 0.9998)
+        if factor < 0.04:
+            return clump
+        return [clump, (600.0, 0.85)] if factor >= 0.09 else (600.0, 0.85)
+
+    assert measured_factor(monkeypatch, trained, seen_at) is None
+    assert measured_factor(monkeypatch, trained, lambda factor: [(200.0, 200.0, 0.9998)]) is None
+
+
+def test_an_object_read_at_the_learned_length_elsewhere_is_not_taken_unless_clearly_surer(
+    monkeypatch, trained
+):
+    """A 600 px larva of the learned size, found at the default scale (0.064) with score 0.995,
+    and a 400 px object beside it (a food clump cut by the frame's edge: elongated) that the
+    detector, shown coarse views, reads as the larva, and at 0.1, where the object is 40
+    detector px long, scores 0.999: as sure as of the larva, not surer by the margin, so the
+    video stays at the default (the code before the margin scaled it to 0.1)."""
+
+    def seen_at(factor):
+        if factor < 0.04:
+            return (400.0, 0.9)
+        if factor >= 0.09:
+            return [(400.0, 0.999), (600.0, 0.9)]
+        return (600.0, 0.995)
+
+    assert measured_factor(monkeypatch, trained, seen_at) is None
 
 
 def test_a_frame_shrunk_below_the_detectors_size_is_set_into_a_field_of_its_border():
