@@ -72,7 +72,7 @@ SIZE_TOLERANCE = 1.5
 SCALE_FRAMES = 5
 #: A scale other than the default is taken only where the detector is this much surer of the
 #: larva there (median best score) than at the default: the real frames' larva, filling the
-#: frame, scored 0.93 whole at 0.125 against 0.61 for pieces of it at the default 0.31, where a
+#: frame, scored 0.93 whole at 0.11 against 0.61 for pieces of it at the default 0.31, where a
 #: food clump cut by the frame's edge, read at a finer scale as a larva of the learned length,
 #: scored 0.999 against the larva's 0.995 at the default (a demo detector trained on renders of
 #: a larva with a dark gut core: taken, 389 of its video's 405 frames were segmented as the clump).
