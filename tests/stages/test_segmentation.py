@@ -382,17 +382,14 @@ def test_the_checkpoint_records_the_larva_length_the_detector_learned(trained):
 
 def fake_detector(seen_at):
     """A stand-in for `detect`: `seen_at(factor)` gives the detections in a frame scaled by
-    `factor` (detector px per frame px): (length, score), as wide as a larva of that length
-    (0.27 of it), or (length, width, score), in frame px; one, a list of them best first, or
-    None."""
+    `factor` (detector px per frame px), best first: (length, score), as wide as a larva of
+    that length (0.27 of it), or (length, width, score), in frame px."""
 
     def fake_detect(model, reduced, sizes, device, cpu_precision):
         out = []
         for image, full in zip(reduced, sizes, strict=True):
             factor = image.shape[1] / full[1]
-            seen = seen_at(factor) or []
-            seen = [seen] if isinstance(seen, tuple) else seen
-            seen = [d if len(d) == 3 else (d[0], 0.27 * d[0], d[1]) for d in seen]
+            seen = [d if len(d) == 3 else (d[0], 0.27 * d[0], d[1]) for d in seen_at(factor)]
             boxes = [[100, 100, 100 + length, 100 + width] for length, width, _ in seen]
             out.append({
                 "scores": torch.tensor([score for *_, score in seen]),
@@ -429,8 +426,8 @@ def test_a_larva_of_another_size_is_brought_to_the_size_the_detector_learned(
     def seen_at(factor):
         seen = larva_px * factor  # the larva's length in detector px
         if seen < 8:  # too small to see
-            return None
-        return (larva_px if seen <= 1.3 * 40 else 40.0 / factor), 0.9  # whole, or a piece
+            return []
+        return [((larva_px if seen <= 1.3 * 40 else 40.0 / factor), 0.9)]  # whole, or a piece
 
     factor = measured_factor(monkeypatch, trained, seen_at)
     default = 64 / 1000
@@ -452,7 +449,7 @@ def test_a_coarse_blob_is_taken_for_the_larva_only_where_the_detector_is_surer_o
     is surer of it than of the larva at the default scale (0.85) by the margin (0.1)."""
 
     def seen_at(factor):
-        return (625.0, blob_score) if factor < 0.04 else (312.0, 0.85)
+        return [(625.0, blob_score) if factor < 0.04 else (312.0, 0.85)]
 
     factor = measured_factor(monkeypatch, trained, seen_at, learned=20.0)
     assert factor == (pytest.approx(20 / 625, rel=0.08) if taken else None)
@@ -471,8 +468,8 @@ def test_a_round_object_is_not_taken_for_the_larva_however_sure_the_detector_is(
     def seen_at(factor):
         clump = (200.0, 200.0, 0.9998)
         if factor < 0.04:
-            return clump
-        return [clump, (600.0, 0.85)] if factor >= 0.09 else (600.0, 0.85)
+            return [clump]
+        return [clump, (600.0, 0.85)] if factor >= 0.09 else [(600.0, 0.85)]
 
     assert measured_factor(monkeypatch, trained, seen_at) is None
     assert measured_factor(monkeypatch, trained, lambda factor: [(200.0, 200.0, 0.9998)]) is None
@@ -489,10 +486,10 @@ def test_an_object_read_at_the_learned_length_elsewhere_is_not_taken_unless_clea
 
     def seen_at(factor):
         if factor < 0.04:
-            return (400.0, 0.9)
+            return [(400.0, 0.9)]
         if factor >= 0.09:
             return [(400.0, 0.999), (600.0, 0.9)]
-        return (600.0, 0.995)
+        return [(600.0, 0.995)]
 
     assert measured_factor(monkeypatch, trained, seen_at) is None
 
