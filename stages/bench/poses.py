@@ -1,12 +1,12 @@
 """`make bench` figures of the pose stages: frames per second from a stored frame to its pose.
 
-Per frame, as the stages do it: read the stored PNG (decoded while the batch before is
-segmented), the segment stage's Mask R-CNN segmenter (the reduced frame through the model, the
-best detection's mask pasted back at full resolution and its edge redrawn there), the body axis
-and a rotated crop (crop), HRNet on the crop with the flip test (estimate). The models have the
-demo preset's sizes and untrained weights: the cost of a forward pass does not depend on the
-weights, and the score threshold is 0 so that every frame's best detection is pasted and
-cropped, as a trained model's is. Frames are the simulator's (mild nuisances) at 384 x 384, and
+Per frame, as the stages do it: read the stored PNG (decoded while the batch before is segmented),
+the segment stage's Mask R-CNN segmenter (the reduced frame through the model, the best detection's
+mask pasted back at full resolution and its edge redrawn there), the body axis and a rotated crop
+(crop), HRNet on the crop with the flip and turn tests (estimate). The models have the demo preset's
+sizes and untrained weights: the cost of a forward pass does not depend on the weights, and the
+score threshold is 0 so that every frame's best detection is pasted and cropped, as a trained
+model's is. Frames are the simulator's (mild nuisances) at 384 x 384, and
 the same frames scaled to 2000 x 2000 (the paper's size: the detector still sees 192 px, the
 mask and crop are made at full size). Each figure in float32, and with `_bf16` in bfloat16
 (cpu_precision, the demo preset's) where the CPU computes it natively. The classical segmenter
@@ -134,6 +134,7 @@ def benchmark() -> dict[str, float]:
                         "cpu",
                         flip_test=True,
                         cpu_precision=precision,
+                        turn_test=True,
                     )
                     if repeat:
                         estimate_s = min(estimate_s, time.perf_counter() - started)

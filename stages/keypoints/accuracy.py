@@ -72,15 +72,18 @@ def score_crops(
     model, cfg, crops_root: Path, truth_root: Path, videos, device, cpu_precision: str = "fp32"
 ) -> dict:
     """pose_errors of `model` on every segmented crop of `videos` (the crop stage's, from the
-    segmenter's masks: what `estimate` sees), with the flip test, against the simulator's
-    truth: how the demo scores a keypoint model that never made a `poses` artifact."""
+    segmenter's masks: what `estimate` sees), with the flip and turn tests (estimate's
+    defaults), against the simulator's truth: how the demo scores a keypoint model that never
+    made a `poses` artifact."""
     estimate, reference = [], []
     for video in videos:
         crops, table, _ = read_crops(Path(crops_root) / video)
         truth = load_truth(Path(truth_root) / video)
         ok = np.flatnonzero((table["status"] == "ok").to_numpy())
         batch = crops[ok].astype(np.float32) / 255.0
-        points, _ = predict(model, batch, cfg, device, flip_test=True, cpu_precision=cpu_precision)
+        points, _ = predict(
+            model, batch, cfg, device, flip_test=True, cpu_precision=cpu_precision, turn_test=True
+        )
         for i, row in enumerate(ok):
             affine = table.loc[row, AFFINE].to_numpy(np.float64).reshape(2, 3)
             estimate.append(to_frame(points[i], affine))

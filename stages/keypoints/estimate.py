@@ -1,10 +1,10 @@
 """Stage `estimate`: the 22 keypoints of every crop, mapped back to frame coordinates: the poses.
 
-The keypoint model (train-keypoints) runs on each video's crops in batches on the chosen device;
-its heatmaps are decoded to sub-pixel points with a confidence each (stages/keypoints/model.py),
-optionally averaged with the mirrored crop's (`flip_test`), and mapped back through each crop's
-stored transform. A frame the segmenter found no larva in gets a missing pose (NaN), never zeros,
-and is counted.
+The keypoint model (train-keypoints) runs on each video's crops in batches on the chosen device; its
+heatmaps are decoded to sub-pixel points with a confidence each (stages/keypoints/model.py),
+optionally averaged with the mirrored crop's (`flip_test`) and the crop turned 180 degrees
+(`turn_test`), and mapped back through each crop's stored transform. A frame the segmenter found no
+larva in gets a missing pose (NaN), never zeros, and is counted.
 
 Output `poses/<video>/poses.csv`: the pose table (stages/formats/posetable.py) of every kept frame
 in a clip, with the source frame and a confidence per keypoint; estimate.json: the model, counts.
@@ -31,6 +31,14 @@ from stages.keypoints.model import load_model, predict
 class Params:
     batch_size: int = 64
     flip_test: bool = True  # average with the mirrored crop: better, twice the work
+    # Average with the crop turned 180 degrees too (with flip_test: four views, twice the work
+    # again). The crop's up end is the mask's arbitrary choice; with the turn test the pose does
+    # not depend on it. Measured on the demo (democlone at f20d925, the three rounds' models): on
+    # the simulated videos' crops NMPJPE 0.00746 / 0.00747 / 0.00711 -> 0.00721 / 0.00714 /
+    # 0.00676; on the 40 real frames cut from the authors' outline, the rounds 1 and 2 models
+    # had put the head at the crop's bottom whatever the larva showed (head-up frames 100 % / 97
+    # % swapped, head-down 0 %): with the turn test 23 % / 45 % either way up.
+    turn_test: bool = True
     # On the CPU, "bf16" runs the keypoint model under bfloat16 autocast (training.cpu_autocast:
     # 2.7x faster on AMX, the demo's NMPJPE 0.00747 either way); "fp32" is plain float32.
     cpu_precision: str = "fp32"
@@ -61,7 +69,14 @@ def run(ctx: Context) -> None:
         rows = index[start : start + params.batch_size]
         batch = crops[rows].astype(np.float32) / 255.0
         points, c = predict(
-            model, batch, cfg, ctx.device, len(rows), params.flip_test, params.cpu_precision
+            model,
+            batch,
+            cfg,
+            ctx.device,
+            len(rows),
+            params.flip_test,
+            params.cpu_precision,
+            params.turn_test,
         )
         for i, row in enumerate(rows):
             affine = table.loc[row, AFFINE].to_numpy(np.float64).reshape(2, 3)
@@ -84,6 +99,7 @@ def run(ctx: Context) -> None:
         "frames": n,
         "missing": int((~ok).sum()),
         "flip_test": params.flip_test,
+        "turn_test": params.turn_test,
         "model": json.loads((ctx.inputs["keypoint_model"] / "model.json").read_text())["model"],
     }
     (ctx.out / "estimate.json").write_text(json.dumps(info, indent=1))

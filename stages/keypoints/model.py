@@ -191,6 +191,20 @@ def load_weights(model: HeatmapNet, path) -> list[str]:
     return sorted(set(own) - set(matched))
 
 
+#: The crop's own symmetries, as (the axes a view flips, whether it swaps the two sides): the
+#: mirror (flip_test), the 180-degree turn (turn_test), and with both their composition, the
+#: upside-down mirror. A view's heatmaps are flipped back over the same axes.
+MIRROR_VIEW, TURN_VIEW, UPSIDE_DOWN_MIRROR_VIEW = ((-1,), True), ((-2, -1), False), ((-2,), True)
+
+
+def averaged_views(flip_test: bool, turn_test: bool) -> list[tuple[tuple[int, ...], bool]]:
+    """The views predict averages in besides the crop itself."""
+    views = [MIRROR_VIEW] if flip_test else []
+    if turn_test:
+        views += [TURN_VIEW, UPSIDE_DOWN_MIRROR_VIEW] if flip_test else [TURN_VIEW]
+    return views
+
+
 @torch.inference_mode()
 def predict(
     model: HeatmapNet,
@@ -200,26 +214,33 @@ def predict(
     batch: int = 64,
     flip_test: bool = False,
     cpu_precision: str = "fp32",
+    turn_test: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Keypoints (n, 22, 2) in crop px and confidences (n, 22) of crops (n, h, w) in [0, 1].
 
-    With `flip_test`, the mirrored crop's heatmaps (sides swapped back) are averaged in. The
-    network runs at `cpu_precision` on the CPU (training.cpu_autocast); the heatmaps are
-    decoded in float32."""
+    With `flip_test`, the mirrored crop's heatmaps (sides swapped back) are averaged in; with
+    `turn_test`, the crop turned 180 degrees (heatmaps turned back; with both, the upside-down
+    mirror too). The crop stage leaves which end is up undecided, so a model should read the
+    head from the larva and not from where it sits in the crop; the turn test makes the poses
+    exactly independent of that choice: a crop and its turn give the same pose. The network
+    runs at `cpu_precision` on the CPU (training.cpu_autocast); the heatmaps are decoded in
+    float32."""
     model.eval()
     points, conf = [], []
     precision = training.cpu_autocast(device, cpu_precision)
+    views = averaged_views(flip_test, turn_test)
+    swap = torch.from_numpy(MIRROR)
     for start in range(0, len(crops), batch):
         x = torch.from_numpy(np.ascontiguousarray(crops[start : start + batch])[:, None]).to(device)
         with precision:
-            logits = model(x)
-            mirrored_logits = model(torch.flip(x, dims=[-1])) if flip_test else None
-        heat = probabilities(logits.float())
-        if flip_test:
-            mirrored = probabilities(mirrored_logits.float())
-            # Mirrored heatmap cell u stands for crop pixel (w - 1) - pixel(u): flip back, and
-            # swap the two sides' channels.
-            heat = 0.5 * (heat + torch.flip(mirrored, dims=[-1])[:, torch.from_numpy(MIRROR)])
+            logits = [model(x)] + [model(torch.flip(x, dims=axes)) for axes, _ in views]
+        heat = probabilities(logits[0].float())
+        for (axes, swaps), view_logits in zip(views, logits[1:], strict=True):
+            # A flipped view's heatmap cell u stands for crop pixel (w - 1) - pixel(u) along each
+            # flipped axis: flip back, and swap the two sides' channels where the view mirrors.
+            view = torch.flip(probabilities(view_logits.float()), dims=axes)
+            heat = heat + (view[:, swap.to(view.device)] if swaps else view)
+        heat = heat / (1 + len(views))
         p, c = decode(heat.cpu().numpy(), cfg.heatmap_stride, cfg.sigma)
         points.append(p)
         conf.append(c)

@@ -3,13 +3,13 @@ simulated one answers to.
 
 The frames of `inputs.real_frames` (stages/formats/real_frames.py: a lab's own annotated frames,
 or the 40 DLPose frames of shared/reference that `make demo` binds when they are there) go
-through the pipeline as a lab's video would, with the settings of `segment`, `crop` and
-`estimate`: the segmenter on the frames as they are (nothing padded or rescaled by hand), one
-crop scale from the median body length of the masks found, the keypoint model of every round
-of the `keypoint_model` chain (and the pretrained segmenter and keypoint model, when pretrain
-is on), the flip test as `estimate` sets it. Then the same frames turned to other headings,
-shrunk, and set into a larger dish-like field (`turns`, `scales`, `fields`) go through it with
-the last round's models: a model that reads a real larva must read it at any heading and size.
+through the pipeline as a lab's video would, with the settings of `segment`, `crop` and `estimate`:
+the segmenter on the frames as they are (nothing padded or rescaled by hand), one crop scale from
+the median body length of the masks found, the keypoint model of every round of the `keypoint_model`
+chain (and the pretrained segmenter and keypoint model, when pretrain is on), the flip and turn
+tests as `estimate` sets them. Then the same frames turned to other headings, shrunk, and set into a
+larger dish-like field (`turns`, `scales`, `fields`) go through it with the last round's models: a
+model that reads a real larva must read it at any heading and size.
 
 Figures (the reference's outline is skeleton.body_mask of its 22 points; a frame with no larva
 found counts as mask IoU 0 and is left out of the pose means, counted in `real.found`):
@@ -212,6 +212,7 @@ def estimate_poses(model, cfg, frames, found: Found, margin: float, device, sett
         settings.batch_size,
         settings.flip_test,
         settings.cpu_precision,
+        settings.turn_test,
     )
     for i, affine, p in zip(rows, affines, points, strict=True):
         poses[i] = to_frame(p, affine)

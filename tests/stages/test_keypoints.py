@@ -163,6 +163,28 @@ def test_the_flip_test_agrees_with_a_model_that_learnt_the_mirror():
     assert np.abs(wrong - plain).max() > 1.0
 
 
+@pytest.mark.parametrize("flip_test", [False, True])
+def test_the_turn_test_gives_a_crop_and_its_turn_the_same_pose(flip_test):
+    torch.manual_seed(3)
+    model = kp_model.HeatmapNet(CFG)  # untrained: it reads nothing, so only the test can agree
+    crops = np.random.default_rng(3).uniform(0, 1, (4, *CROP)).astype(np.float32)
+    turned = np.ascontiguousarray(crops[:, ::-1, ::-1])
+    corner = np.array([CROP[1] - 1, CROP[0] - 1], np.float64)  # (w - 1, h - 1)
+
+    def poses(views_of, turn_test):
+        return kp_model.predict(model, views_of, CFG, "cpu", 2, flip_test, "fp32", turn_test)
+
+    points, conf = poses(crops, True)
+    turned_points, turned_conf = poses(turned, True)
+    # The turned crop's pose, turned back, is the crop's own: pixel x -> (w - 1) - x, y likewise.
+    np.testing.assert_allclose(corner - turned_points, points, atol=1e-3)
+    np.testing.assert_allclose(turned_conf, conf, atol=1e-5)
+    # The test can tell: without the turn test the model puts the points where its weights say.
+    plain, _ = poses(crops, False)
+    plain_turned, _ = poses(turned, False)
+    assert np.abs(corner - plain_turned - plain).max() > 1.0
+
+
 # --- a tiny HRNet trained by the stage -------------------------------------------------------
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
