@@ -64,6 +64,12 @@ class FrameMask:
     def area(self) -> int:
         return int(self.patch.sum())
 
+    def share_inside(self, other: FrameMask) -> float:
+        """The share of this mask's pixels that `other` covers too (0 for an empty mask)."""
+        h, w = self.patch.shape
+        covered = other.window(self.x0, self.y0, self.x0 + w, self.y0 + h) & self.patch
+        return float(covered.sum()) / self.area if self.area else 0.0
+
     def box(self) -> np.ndarray | None:
         """x0, y0, x1, y1 of its True pixels (pixel i spans [i, i + 1)); None when empty."""
         inner = self.tight()

@@ -77,6 +77,14 @@ SCALE_FRAMES = 5
 #: scored 0.999 against the larva's 0.995 at the default (a demo detector trained on renders of
 #: a larva with a dark gut core: taken, 389 of its video's 405 frames were segmented as the clump).
 SCORE_MARGIN = 0.1
+#: ... or where it is surer there at all and the default's detections are pieces of the larva
+#: found there: the median share of a default detection's mask inside the one found at the
+#: other scale is at least this. The real frames turned 35 degrees: the larva whole at 0.12
+#: (0.92) against confident pieces at the default 0.27 (0.91), 84-95 % inside it; kept at the
+#: default, mask IoU 0.30. A food clump elsewhere in the frame holds none of the larva; the
+#: between world's blob of larva and glow (above) held it whole but was less sure than the
+#: larva's default reading.
+PIECE_INSIDE = 0.5
 #: A larva is long and narrow: its mask's length along its axis, squared, over its area is
 #: about 5 stretched out (0.27 as wide as long, filling 3/4 of that box) and still above 2
 #: curled into a C, where a round object (a food clump, a bubble) gives 4 / pi = 1.3. The scale
@@ -162,6 +170,29 @@ def scaled_input(image: np.ndarray, factor: float, input_size: int, fill: float)
     return small.astype(np.float32) / 255.0, full
 
 
+@dataclass(frozen=True)
+class Reading:
+    """What the detector makes of a video's sample frames at one scale (measure): per frame
+    the best larva-shaped detection's mask and length (frame px), or None; the median score."""
+
+    found: list[tuple[FrameMask, float] | None]
+    score: float
+
+    @property
+    def lengths(self) -> list[float]:
+        return [length for _, length in filter(None, self.found)]
+
+    def holds_pieces_of(self, other: Reading) -> bool:
+        """Whether `other`'s detections lie inside these (PIECE_INSIDE, the median over the
+        frames where both found one): this reading finds whole what `other` finds in pieces."""
+        shares = [
+            theirs[0].share_inside(ours[0])
+            for ours, theirs in zip(self.found, other.found, strict=True)
+            if ours is not None and theirs is not None
+        ]
+        return bool(shares) and float(np.median(shares)) >= PIECE_INSIDE
+
+
 class MaskRCNNSegmenter:
     """A trained Mask R-CNN run on scaled frames in batches; masks back at full resolution.
 
@@ -230,24 +261,25 @@ class MaskRCNNSegmenter:
             self.cpu_precision,
         )  # fmt: skip
 
-    def measure(self, sample: list[np.ndarray], factor: float) -> tuple[list[float], float]:
-        """The sample's frames scaled by `factor` through the detector: the length (frame px)
-        of the best larva-shaped detection (MIN_ELONGATION) at or above the threshold in each
-        frame that has one, and the median of those detections' scores over the frames (0
-        where a frame has none): a round object (a food clump, a bubble) is passed over."""
-        lengths, scores = [], []
+    def measure(self, sample: list[np.ndarray], factor: float) -> Reading:
+        """The sample's frames scaled by `factor` through the detector: the best larva-shaped
+        detection (MIN_ELONGATION) at or above the threshold in each frame (None where a
+        frame has none), its length (frame px) and the median of those detections' scores
+        over the frames (0 where a frame has none): a round object (a food clump, a bubble)
+        is passed over."""
+        masks, scores = [], []
         for image, out in zip(sample, self._detect(sample, factor), strict=True):
             found = out["scores"].cpu().numpy()
-            score = 0.0
+            best, score = None, 0.0
             for i in np.nonzero(found >= self.threshold)[0]:  # best first
                 mask = detection_mask(out, int(i), image.shape[:2])
                 axis = mask.axis()
                 if axis is not None and axis[2] ** 2 >= MIN_ELONGATION * mask.area:
-                    lengths.append(axis[2])
-                    score = float(found[i])
+                    best, score = (mask, axis[2]), float(found[i])
                     break
+            masks.append(best)
             scores.append(score)
-        return lengths, float(np.median(scores))
+        return Reading(masks, float(np.median(scores)))
 
     def scale_frames(self, sample: list[np.ndarray]) -> float | None:
         """The factor (detector px per frame px) that brings the larva of `sample` to the
@@ -265,30 +297,35 @@ class MaskRCNNSegmenter:
         length. The between world's round 2 segmenter, retrained on 58 frames, drew blobs of
         the larva and its glow up to twice its length at a third of the default scale (scores
         0.3-0.96, median 0.79 against the default's 0.94); taken, they segmented its test
-        larva's video at 0.28 for 0.5, and 158 of its 415 frames were missing."""
+        larva's video at 0.28 for 0.5, and 158 of its 415 frames were missing. A detector
+        can also be as sure of the pieces as of the whole larva (the real frames turned 35
+        degrees): then the length is taken where the detector is surer of it at all and the
+        default's detections lie inside the larva it finds (PIECE_INSIDE)."""
         if self.larva_length is None:
             return None
         default = self.default_factor(sample[0])
-        default_score: float | None = None
+        at_default: Reading | None = None
         for k in SCALE_STEPS:
             factor = default * 2 ** (k / 2)
             if factor > MAX_ENLARGE:
                 break
-            lengths, _ = self.measure(sample, factor)
+            lengths = self.measure(sample, factor).lengths
             if 2 * len(lengths) <= len(sample):
                 continue
             wanted = self.larva_length / float(np.median(lengths))
             if near_size(wanted / default):
                 return None
             wanted = min(wanted, MAX_ENLARGE)
-            again, score = self.measure(sample, wanted)
-            if 2 * len(again) <= len(sample):
+            again = self.measure(sample, wanted)
+            if 2 * len(again.lengths) <= len(sample):
                 continue
-            if not near_size(float(np.median(again)) * wanted / self.larva_length):
+            if not near_size(float(np.median(again.lengths)) * wanted / self.larva_length):
                 continue
-            if default_score is None:
-                default_score = self.measure(sample, default)[1]
-            if score >= default_score + SCORE_MARGIN:
+            if at_default is None:
+                at_default = self.measure(sample, default)
+            if again.score >= at_default.score + SCORE_MARGIN or (
+                again.score > at_default.score and again.holds_pieces_of(at_default)
+            ):
                 return wanted
         return None
 

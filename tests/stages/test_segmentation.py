@@ -383,16 +383,18 @@ def test_the_checkpoint_records_the_larva_length_the_detector_learned(trained):
 def fake_detector(seen_at):
     """A stand-in for `detect`: `seen_at(factor)` gives the detections in a frame scaled by
     `factor` (detector px per frame px), best first: (length, score), as wide as a larva of
-    that length (0.27 of it), or (length, width, score), in frame px."""
+    that length (0.27 of it), or (length, width, score), in frame px, the box's top left
+    corner at (100, 100), or (length, width, score, (x, y)) with its corner at (x, y)."""
 
     def fake_detect(model, reduced, sizes, device, cpu_precision):
         out = []
         for image, full in zip(reduced, sizes, strict=True):
             factor = image.shape[1] / full[1]
-            seen = [d if len(d) == 3 else (d[0], 0.27 * d[0], d[1]) for d in seen_at(factor)]
-            boxes = [[100, 100, 100 + length, 100 + width] for length, width, _ in seen]
+            seen = [(d[0], 0.27 * d[0], d[1]) if len(d) == 2 else d for d in seen_at(factor)]
+            seen = [d if len(d) == 4 else (*d, (100, 100)) for d in seen]
+            boxes = [[x, y, x + length, y + width] for length, width, _, (x, y) in seen]
             out.append({
-                "scores": torch.tensor([score for *_, score in seen]),
+                "scores": torch.tensor([score for _, _, score, _ in seen]),
                 "boxes": torch.tensor(np.reshape(boxes, (-1, 4)), dtype=torch.float32),
                 "masks": torch.ones((len(seen), 1, 28, 28)),
             })  # fmt: skip
@@ -481,17 +483,46 @@ def test_an_object_read_at_the_learned_length_elsewhere_is_not_taken_unless_clea
     """A 600 px larva of the learned size, found at the default scale (0.064) with score 0.995,
     and a 400 px object beside it (a food clump cut by the frame's edge: elongated) that the
     detector, shown coarse views, reads as the larva, and at 0.1, where the object is 40
-    detector px long, scores 0.999: as sure as of the larva, not surer by the margin, so the
-    video stays at the default (the code before the margin scaled it to 0.1)."""
+    detector px long, scores 0.999: as sure as of the larva, not surer by the margin, and the
+    larva is not inside it, so the video stays at the default (the code before the margin
+    scaled it to 0.1)."""
+
+    clump = (400.0, 108.0)  # in the frame's lower half, away from the larva
 
     def seen_at(factor):
         if factor < 0.04:
-            return [(400.0, 0.9)]
+            return [(*clump, 0.9, (100, 600))]
         if factor >= 0.09:
-            return [(400.0, 0.999), (600.0, 0.9)]
+            return [(*clump, 0.999, (100, 600)), (600.0, 0.9)]
         return [(600.0, 0.995)]
 
     assert measured_factor(monkeypatch, trained, seen_at) is None
+
+
+@pytest.mark.parametrize(
+    "piece_at, whole_score, taken",
+    [((250, 120), 0.92, True), ((100, 600), 0.92, False), ((250, 120), 0.9, False)],
+)
+def test_pieces_are_given_up_for_the_whole_larva_the_detector_is_surer_of(
+    monkeypatch, trained, piece_at, whole_score, taken
+):
+    """A 600 px larva, twice the length a detector that learned 20 px larvae finds whole at the
+    default scale (0.064, where it finds a 312 px piece of it, score 0.91, as the demo's did
+    on the real frames turned 35 degrees), found whole at coarser scales. Not surer of the
+    whole by SCORE_MARGIN, the search still takes it where the default's piece lies inside it
+    and it is surer of the whole at all; a piece elsewhere, or a whole no surer, keeps the
+    default."""
+
+    def seen_at(factor):
+        seen = 600.0 * factor
+        if seen < 8:
+            return []
+        if seen <= 1.3 * 20:
+            return [(600.0, 162.0, whole_score, (100, 100))]
+        return [(312.0, 84.0, 0.91, piece_at)]
+
+    factor = measured_factor(monkeypatch, trained, seen_at, learned=20.0)
+    assert factor == (pytest.approx(20 / 600, rel=0.08) if taken else None)
 
 
 def test_a_frame_shrunk_below_the_detectors_size_is_set_into_a_field_of_its_border():
