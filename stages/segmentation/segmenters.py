@@ -267,7 +267,7 @@ class MaskRCNNSegmenter:
         frame has none), its length (frame px) and the median of those detections' scores
         over the frames (0 where a frame has none): a round object (a food clump, a bubble)
         is passed over."""
-        masks, scores = [], []
+        readings, scores = [], []
         for image, out in zip(sample, self._detect(sample, factor), strict=True):
             found = out["scores"].cpu().numpy()
             best, score = None, 0.0
@@ -277,9 +277,9 @@ class MaskRCNNSegmenter:
                 if axis is not None and axis[2] ** 2 >= MIN_ELONGATION * mask.area:
                     best, score = (mask, axis[2]), float(found[i])
                     break
-            masks.append(best)
+            readings.append(best)
             scores.append(score)
-        return Reading(masks, float(np.median(scores)))
+        return Reading(readings, float(np.median(scores)))
 
     def scale_frames(self, sample: list[np.ndarray]) -> float | None:
         """The factor (detector px per frame px) that brings the larva of `sample` to the
