@@ -1,18 +1,18 @@
 """`make bench` figures of the pose stages: frames per second from a stored frame to its pose.
 
-Per frame, as the stages do it: read the stored PNG (decoded while the batch before is segmented),
-the segment stage's Mask R-CNN segmenter (the reduced frame through the model, the best detection's
-mask pasted back at full resolution and its edge redrawn there), the body axis and a rotated crop
-(crop), HRNet on the crop with the flip and turn tests (estimate). The models have the demo preset's
-sizes and untrained weights: the cost of a forward pass does not depend on the weights, and the
-score threshold is 0 so that every frame's best detection is pasted and cropped, as a trained
-model's is. Frames are the simulator's (mild nuisances) at 384 x 384, and
+Per frame, as the stages do it: read the stored PNG (decoded while the batch before is
+segmented), the segment stage's Mask R-CNN segmenter (the reduced frame through the model, the
+best detection's mask pasted back at full resolution and its edge redrawn there), the body axis
+and a rotated crop (crop), HRNet on the crop with the flip and turn tests (estimate). The models
+have the demo preset's sizes and untrained weights: the cost of a forward pass does not depend
+on the weights, and the score threshold is 0 so that every frame's best detection is pasted and
+cropped, as a trained model's is. Frames are the simulator's (mild nuisances) at 384 x 384, and
 the same frames scaled to 2000 x 2000 (the paper's size: the detector still sees 192 px, the
 mask and crop are made at full size). Each figure in float32, and with `_bf16` in bfloat16
 (cpu_precision, the demo preset's) where the CPU computes it natively. The classical segmenter
-on the same frames is the baseline run in the same process (`segment.speed_vs_classical`);
-torch uses the engine's threads (2 here). Each timing is the best of REPEATS passes: the
-machine may be shared."""
+on the same frames is the baseline run in the same process (`segment.speed_vs_classical`); torch
+uses the engine's threads (2 here). Each timing is the best of REPEATS passes: the machine may
+be shared."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ import torch
 from pipeline import registry
 from stages.common import training
 from stages.formats.crops import crop_transform, video_scale, warp
-from stages.keypoints.model import HeatmapNet, predict
+from stages.keypoints.model import FLIP_TEST, TURN_TEST, HeatmapNet, predict
 from stages.segmentation.crop import Params as CropParams
 from stages.segmentation.model import build_maskrcnn
 from stages.segmentation.segmenters import ClassicalSegmenter, MaskRCNNSegmenter, prefetched
@@ -132,9 +132,9 @@ def benchmark() -> dict[str, float]:
                         batch[:8] if repeat == 0 else batch,
                         keypoint_cfg,
                         "cpu",
-                        flip_test=True,
+                        flip_test=FLIP_TEST,
                         cpu_precision=precision,
-                        turn_test=True,
+                        turn_test=TURN_TEST,
                     )
                     if repeat:
                         estimate_s = min(estimate_s, time.perf_counter() - started)

@@ -13,7 +13,7 @@ from stages.common.skeleton import HEAD, KEYPOINT_NAMES, PAIRS, TAIL, body_lengt
 from stages.formats import posetable
 from stages.formats.crops import AFFINE, read_crops, to_frame
 from stages.formats.truth import load_truth
-from stages.keypoints.model import predict
+from stages.keypoints.model import FLIP_TEST, TURN_TEST, predict
 
 #: A frame's pose is a gross error when its NMPJPE is above this (a twentieth of the body
 #: length: about twice the paper's DLPose error, where a point sits on the wrong segment) or its
@@ -82,7 +82,13 @@ def score_crops(
         ok = np.flatnonzero((table["status"] == "ok").to_numpy())
         batch = crops[ok].astype(np.float32) / 255.0
         points, _ = predict(
-            model, batch, cfg, device, flip_test=True, cpu_precision=cpu_precision, turn_test=True
+            model,
+            batch,
+            cfg,
+            device,
+            flip_test=FLIP_TEST,
+            cpu_precision=cpu_precision,
+            turn_test=TURN_TEST,
         )
         for i, row in enumerate(ok):
             affine = table.loc[row, AFFINE].to_numpy(np.float64).reshape(2, 3)

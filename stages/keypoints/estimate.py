@@ -24,21 +24,22 @@ from stages.common import training
 from stages.formats import posetable
 from stages.formats.clips import clip_frames
 from stages.formats.crops import AFFINE, read_crops, to_frame
-from stages.keypoints.model import load_model, predict
+from stages.keypoints.model import FLIP_TEST, TURN_TEST, load_model, predict
 
 
 @dataclass(frozen=True)
 class Params:
     batch_size: int = 64
-    flip_test: bool = True  # average with the mirrored crop: better, twice the work
+    flip_test: bool = FLIP_TEST  # average with the mirrored crop: better, twice the work
     # Average with the crop turned 180 degrees too (with flip_test: four views, twice the work
     # again). The crop's up end is the mask's arbitrary choice; with the turn test the pose does
     # not depend on it. Measured on the demo (democlone at f20d925, the three rounds' models): on
     # the simulated videos' crops NMPJPE 0.00746 / 0.00747 / 0.00711 -> 0.00721 / 0.00714 /
     # 0.00676; on the 40 real frames cut from the authors' outline, the rounds 1 and 2 models
     # had put the head at the crop's bottom whatever the larva showed (head-up frames 100 % / 97
-    # % swapped, head-down 0 %): with the turn test 23 % / 45 % either way up.
-    turn_test: bool = True
+    # % swapped, head-down 0 %): with the turn test 23 % / 45 % either way up (a fresh clone's
+    # demo at d99dfe7: real.swap_rate.round1 / 2 0.975 / 0.95 -> 0.10 / 0.075).
+    turn_test: bool = TURN_TEST
     # On the CPU, "bf16" runs the keypoint model under bfloat16 autocast (training.cpu_autocast:
     # 2.7x faster on AMX, the demo's NMPJPE 0.00747 either way); "fp32" is plain float32.
     cpu_precision: str = "fp32"
@@ -74,9 +75,9 @@ def run(ctx: Context) -> None:
             cfg,
             ctx.device,
             len(rows),
-            params.flip_test,
-            params.cpu_precision,
-            params.turn_test,
+            flip_test=params.flip_test,
+            cpu_precision=params.cpu_precision,
+            turn_test=params.turn_test,
         )
         for i, row in enumerate(rows):
             affine = table.loc[row, AFFINE].to_numpy(np.float64).reshape(2, 3)

@@ -197,6 +197,11 @@ def load_weights(model: HeatmapNet, path) -> list[str]:
 MIRROR_VIEW, TURN_VIEW, UPSIDE_DOWN_MIRROR_VIEW = ((-1,), True), ((-2, -1), False), ((-2,), True)
 
 
+#: The views the pose path averages in, `estimate`'s defaults (and so score-real's, and the
+#: demo's scores of models that made no poses): both, for the measured reasons in estimate.Params.
+FLIP_TEST, TURN_TEST = True, True
+
+
 def averaged_views(flip_test: bool, turn_test: bool) -> list[tuple[tuple[int, ...], bool]]:
     """The views predict averages in besides the crop itself."""
     views = [MIRROR_VIEW] if flip_test else []

@@ -210,9 +210,9 @@ def estimate_poses(model, cfg, frames, found: Found, margin: float, device, sett
         cfg,
         device,
         settings.batch_size,
-        settings.flip_test,
-        settings.cpu_precision,
-        settings.turn_test,
+        flip_test=settings.flip_test,
+        cpu_precision=settings.cpu_precision,
+        turn_test=settings.turn_test,
     )
     for i, affine, p in zip(rows, affines, points, strict=True):
         poses[i] = to_frame(p, affine)
