@@ -69,7 +69,8 @@ REFINE_AREA_TOLERANCE = 0.3
 
 def refined_mask(image: np.ndarray, mask: FrameMask, margin_px: float) -> FrameMask:
     """A detector's mask with its boundary redrawn at full resolution: the classical segmenter
-    run only on the pixels within `margin_px` of the mask (everything else set to black).
+    run only on the pixels within `margin_px` of the mask (everything else set to black), the
+    mask's pixels deeper inside than that kept.
 
     The detector says where the larva is, and is not fooled by debris, the rim or a food clump
     elsewhere in the dish; inside that neighbourhood the larva is the one bright object, and
@@ -86,11 +87,18 @@ def refined_mask(image: np.ndarray, mask: FrameMask, margin_px: float) -> FrameM
     y1, x1 = min(mask.y0 + h + margin, height), min(mask.x0 + w + margin, width)
     inside = np.zeros((y1 - y0, x1 - x0), np.uint8)
     inside[mask.y0 - y0 : mask.y0 - y0 + h, mask.x0 - x0 : mask.x0 - x0 + w] = mask.patch
-    near = cv2.dilate(inside, np.ones((2 * margin + 1,) * 2, np.uint8)) > 0
+    square = np.ones((2 * margin + 1,) * 2, np.uint8)
+    near = cv2.dilate(inside, square) > 0
     # the bright object the detector's mask covers most: a food clump or debris reaching into
     # the margin may be larger, and must not take the larva's place
     found = classical_segment(np.where(near, image[y0:y1, x0:x1], 0), near=inside > 0)[0]
-    found &= near
+    # The threshold moves the edge by at most the margin, out or in: the detector's mask deeper
+    # than the margin inside its edge stays larva. One threshold for the whole neighbourhood
+    # cuts a dim part of the body off otherwise: a real larva's front end, dimmer than its
+    # tail (its GCaMP signal), fell below it, and the 40 real frames' mask IoU against the
+    # authors' outline was 0.78; 0.91 with the core kept (the simulated test larva 0.934 ->
+    # 0.936; the detector's mask alone 0.86 and 0.885).
+    found = (found & near) | (cv2.erode(inside, square) > 0)
     if abs(found.sum() / mask.area - 1.0) > REFINE_AREA_TOLERANCE:
         return mask
     return FrameMask(found, int(x0), int(y0), mask.shape)

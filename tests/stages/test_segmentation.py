@@ -318,6 +318,25 @@ def test_a_coarse_mask_is_redrawn_to_the_larvas_edge_and_debris_stays_out():
     assert mask_iou(redrawn, body_mask(edge, 64, 96)) > mask_iou(coarse, body_mask(edge, 64, 96))
 
 
+def test_a_dim_end_of_the_body_is_kept_and_only_the_edge_is_redrawn():
+    """A real larva's front end is dimmer than its tail: one threshold over the mask's
+    neighbourhood falls between them and cut the end off (the rest within the area
+    tolerance). The redraw moves the edge by at most the margin; the detector's mask deeper
+    inside than that stays larva."""
+    from stages.segmentation.classical import refined_mask
+
+    pose = straight_pose(centre=(48.0, 32.0), angle_deg=0.0, length=80.0, half_width=9.0)
+    image = draw(pose, (64, 96), head_spot=False).astype(np.float32)
+    image[:, 64:] = 12 + (image[:, 64:] - 12) * 0.3  # the front quarter, a third as bright
+    image = np.clip(np.rint(image), 0, 255).astype(np.uint8)
+    true = body_mask(pose, 64, 96)
+    refined = refined_mask(image, FrameMask.from_full(true), margin_px=2).full()
+    deep = cv2.erode(true.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert refined[deep].all()  # nothing deeper than the margin is given up (before: 77 %)
+    assert refined[true & (np.arange(96) >= 64)].mean() > 0.5  # the dim end is larva (before: 0)
+    assert mask_iou(refined, true) > 0.85  # before: 0.74
+
+
 def test_the_larva_is_followed_through_a_near_tie_and_a_clear_preference_wins(monkeypatch, trained):
     """One larva per dish: a second object the detector scores about as high (within
     segment.track_margin), far from where the larva was a frame before, does not take its place;
