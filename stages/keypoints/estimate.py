@@ -33,7 +33,7 @@ class Params:
     flip_test: bool = FLIP_TEST  # average with the mirrored crop: better, twice the work
     # Average with the crop turned 180 degrees too (with flip_test: four views, twice the work
     # again). The crop's up end is the mask's arbitrary choice; with the turn test the pose does
-    # not depend on it. Measured on the demo (democlone at f20d925, the three rounds' models): on
+    # not depend on it. Measured on the demo (a fresh clone at f20d925, its rounds' models): on
     # the simulated videos' crops NMPJPE 0.00746 / 0.00747 / 0.00711 -> 0.00721 / 0.00714 /
     # 0.00676; on the 40 real frames cut from the authors' outline, the rounds 1 and 2 models
     # had put the head at the crop's bottom whatever the larva showed (head-up frames 100 % / 97

@@ -234,7 +234,7 @@ def predict(
     points, conf = [], []
     precision = training.cpu_autocast(device, cpu_precision)
     views = averaged_views(flip_test, turn_test)
-    swap = torch.from_numpy(MIRROR)
+    swap = torch.from_numpy(MIRROR).to(device)  # the side-swapping channel order
     for start in range(0, len(crops), batch):
         x = torch.from_numpy(np.ascontiguousarray(crops[start : start + batch])[:, None]).to(device)
         with precision:
@@ -244,7 +244,7 @@ def predict(
             # A flipped view's heatmap cell u stands for crop pixel (w - 1) - pixel(u) along each
             # flipped axis: flip back, and swap the two sides' channels where the view mirrors.
             view = torch.flip(probabilities(view_logits.float()), dims=axes)
-            heat = heat + (view[:, swap.to(view.device)] if swaps else view)
+            heat = heat + (view[:, swap] if swaps else view)
         heat = heat / (1 + len(views))
         p, c = decode(heat.cpu().numpy(), cfg.heatmap_stride, cfg.sigma)
         points.append(p)
