@@ -30,6 +30,7 @@ from pipeline.command import Command
 from pipeline.errors import DlposeError
 from pipeline.runner import duration
 from pipeline.workdir import iter_files
+from stages.common import training
 from stages.refinement.refine import refine_rounds
 
 
@@ -86,7 +87,24 @@ def stage_table(seconds: dict[str, float]) -> str:
 REFERENCE = {
     "machine": "the 2-core AMD EPYC (AVX2) of 2026-12-23",
     "wall_s": 1259.0,
+    # That machine has no native bfloat16, so its calibration is the same in both precisions.
     "calibration_s": 0.60,
+    # The stages whose work is the vision models, which the demo runs in bfloat16 where the CPU
+    # has it natively (the presets' cpu_precision: train-keypoints, train-segmenter, segment and
+    # estimate, and score-real and refine-baseline with their settings), and their share of the
+    # reference run's wall time (the per-video stages at two videos at once). On the Zen 5 EPYC
+    # of 2026-12-24 (AVX512-BF16) those stages ran at 0.40-0.66x the reference's times, the
+    # others (Path2Pose, the simulator, the evaluation: float32) at 0.58-0.77x; one float32
+    # calibration there said 0.81x for all, and the demo took 0.58x.
+    "bf16_stages": (
+        "train-keypoints",
+        "train-segmenter",
+        "segment",
+        "estimate",
+        "score-real",
+        "refine-baseline",
+    ),
+    "bf16_share": 0.59,
     "stages": {
         "train-keypoints": (181.0, 66.0, 62.0),
         "train-path2pose": (219.2,),
@@ -108,9 +126,10 @@ REFERENCE = {
 }
 
 
-def calibration_seconds(repeats: int = 3) -> float:
+def calibration_seconds(repeats: int = 3, precision: str = "fp32") -> float:
     """Seconds of a fixed piece of the demo's main work on this machine (training steps of a
-    small convolutional network on crops, float32, 2 threads, as train-keypoints runs): the
+    small convolutional network on crops, 2 threads, as train-keypoints runs), at `precision`
+    ("bf16": under training.cpu_autocast, float32 where the CPU has no native bfloat16): the
     median of `repeats` after a warm-up, about a second in all. Its ratio to
     REFERENCE["calibration_s"] scales the reference run's times to this machine."""
     threads = torch.get_num_threads()
@@ -132,7 +151,9 @@ def calibration_seconds(repeats: int = 3) -> float:
                 started = time.perf_counter()
                 for _ in range(5):
                     optimizer.zero_grad()
-                    net(crops).square().mean().backward()
+                    with training.cpu_autocast("cpu", precision):
+                        loss = net(crops).float().square().mean()
+                    loss.backward()
                     optimizer.step()
                 return time.perf_counter() - started
 
@@ -145,14 +166,23 @@ def calibration_seconds(repeats: int = 3) -> float:
 def estimate(args) -> None:
     """Say how long the demo will take here, and set each stage's expected time per job
     (shown on its running line): the reference run's, scaled by this machine's speed."""
-    factor = calibration_seconds() / REFERENCE["calibration_s"]
+    reference = REFERENCE["calibration_s"]
+    fp32 = calibration_seconds() / reference
+    # Without native bfloat16 the vision models run in float32 too: one measurement will do.
+    bf16 = calibration_seconds(precision="bf16") / reference if training.cpu_bf16_native() else fp32
+    share = REFERENCE["bf16_share"]
+    factor = share * bf16 + (1 - share) * fp32
     args.expected_s = {
-        stage: [seconds * factor for seconds in runs] for stage, runs in REFERENCE["stages"].items()
+        stage: [seconds * (bf16 if stage in REFERENCE["bf16_stages"] else fp32) for seconds in runs]
+        for stage, runs in REFERENCE["stages"].items()
     }
+    split = ""
+    if bf16 != fp32:
+        split = f": the vision models' bfloat16 {bf16:.2f}x, float32 {fp32:.2f}x"
     print(
         f"demo: a full run takes about {duration(REFERENCE['wall_s'] * factor)} on this machine "
         f"({REFERENCE['wall_s']:.0f} s on {REFERENCE['machine']}; this one does the demo's kind "
-        f"of work in {factor:.2f}x its time); a resumed run takes less"
+        f"of work in {factor:.2f}x its time{split}); a resumed run takes less"
     )
 
 

@@ -43,6 +43,7 @@ def test_the_demo_says_its_time_from_this_machines_speed(monkeypatch, capsys):
     from stages.scoring import demo
 
     reference = demo.REFERENCE
+    monkeypatch.setattr(demo.training, "cpu_bf16_native", lambda: False)
     monkeypatch.setattr(demo, "calibration_seconds", lambda: 2 * reference["calibration_s"])
     args = SimpleNamespace()
     demo.estimate(args)
@@ -58,10 +59,39 @@ def test_the_demo_says_its_time_from_this_machines_speed(monkeypatch, capsys):
     assert set(args.expected_s) == set(reference["stages"])
 
 
+def test_with_native_bfloat16_the_vision_stages_scale_by_its_own_speed(monkeypatch, capsys):
+    """The demo runs its vision models in bfloat16 where the CPU has it, the rest in float32:
+    each stage's expected time scales by the calibration of its precision, the total by both
+    in the reference run's proportions."""
+    from types import SimpleNamespace
+
+    from stages.scoring import demo
+
+    reference = demo.REFERENCE
+    speed = {"fp32": 2.0, "bf16": 0.5}  # this machine's time over the reference's
+    monkeypatch.setattr(demo.training, "cpu_bf16_native", lambda: True)
+    monkeypatch.setattr(
+        demo,
+        "calibration_seconds",
+        lambda precision="fp32": speed[precision] * reference["calibration_s"],
+    )
+    args = SimpleNamespace()
+    demo.estimate(args)
+    out = capsys.readouterr().out
+    factor = reference["bf16_share"] * 0.5 + (1 - reference["bf16_share"]) * 2.0
+    assert f"about {demo.duration(factor * reference['wall_s'])} on this machine" in out
+    assert f"in {factor:.2f}x its time: the vision models' bfloat16 0.50x, float32 2.00x" in out
+    stages = reference["stages"]
+    assert args.expected_s["train-keypoints"] == [0.5 * s for s in stages["train-keypoints"]]
+    assert args.expected_s["train-path2pose"] == [2.0 * s for s in stages["train-path2pose"]]
+    assert set(reference["bf16_stages"]) <= set(stages)
+
+
 def test_the_calibration_is_a_second_of_real_work():
     from stages.scoring.demo import calibration_seconds
 
     assert 0.001 < calibration_seconds(repeats=1) < 30
+    assert 0.001 < calibration_seconds(repeats=1, precision="bf16") < 30
 
 
 def test_a_stages_running_line_says_its_expected_time(tmp_path, toy_registry, capsys):
