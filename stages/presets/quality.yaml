@@ -10,7 +10,8 @@
 # topology with about half its widths, which trains about twice as fast per step on the CPU.
 train-path2pose:
   batch_size: 64     # 8 updates per epoch of the demo's 532 windows (256 would give 2)
-  epochs: 200        # 37 minutes on the AVX2 machine's two cores (11 s an epoch; the Xeon: 23, 7 s)
+  epochs: 200        # 37 minutes on the AVX2 machine's two cores (11 s an epoch; the Xeon: 23, 7 s;
+                     # the Zen 5 EPYC: 23, 7 s)
   lr_g: 5.0e-4
   lr_d: 5.0e-4
   # Annealed over the 200 epochs as the demo's over its 60 (x 0.1 + 0.9 e^-0.015 epoch: 0.15
@@ -18,7 +19,9 @@ train-path2pose:
   lr_decay: 0.015
   # path_weight: the default, 1, chosen on the demo's validation clips at the demo's size
   # (trainer.Params). Before the path loss was in body lengths this preset weighed its MSE 10,
-  # and reached path NMPJPE / CC 0.019 / 0.995; at this size in body lengths it is unmeasured.
+  # and reached path NMPJPE / CC 0.019 / 0.995; in body lengths at weight 1, one seed (the Zen 5
+  # EPYC of 2026-12-24, 23 minutes of training): 0.0014 / 0.99998, classifier accuracy / FP
+  # rate / FDD 0.58 / 0.53 / 3.2, the drawn meander 0.98-1.11 (mean of 8 draws).
   body_units: true
   pose_hidden: 64
   pose_out: 64
