@@ -19,9 +19,10 @@ train-path2pose:
   lr_decay: 0.015
   # path_weight: the default, 1, chosen on the demo's validation clips at the demo's size
   # (trainer.Params). Before the path loss was in body lengths this preset weighed its MSE 10,
-  # and reached path NMPJPE / CC 0.019 / 0.995; in body lengths at weight 1, one seed (the Zen 5
-  # EPYC of 2026-12-24, 23 minutes of training): 0.0014 / 0.99998, classifier accuracy / FP
-  # rate / FDD 0.58 / 0.53 / 3.2, the drawn meander 0.98-1.11 (mean of 8 draws).
+  # and reached path NMPJPE / CC 0.019 / 0.995; in body lengths at weight 1, three seeds (the
+  # Zen 5 EPYC of 2026-12-24, 23-34 minutes of training each): 0.0013 / 0.99998, classifier
+  # accuracy / FP rate / FDD 0.61 / 0.45 / 3.7, the drawn meander 0.95-1.07 (means over the
+  # seeds; the README's table has each seed).
   body_units: true
   pose_hidden: 64
   pose_out: 64
