@@ -169,16 +169,15 @@ def estimate(args) -> None:
     reference = REFERENCE["calibration_s"]
     fp32 = calibration_seconds() / reference
     # Without native bfloat16 the vision models run in float32 too: one measurement will do.
-    bf16 = calibration_seconds(precision="bf16") / reference if training.cpu_bf16_native() else fp32
+    native_bf16 = training.cpu_bf16_native()
+    bf16 = calibration_seconds(precision="bf16") / reference if native_bf16 else fp32
     share = REFERENCE["bf16_share"]
     factor = share * bf16 + (1 - share) * fp32
     args.expected_s = {
         stage: [seconds * (bf16 if stage in REFERENCE["bf16_stages"] else fp32) for seconds in runs]
         for stage, runs in REFERENCE["stages"].items()
     }
-    split = ""
-    if bf16 != fp32:
-        split = f": the vision models' bfloat16 {bf16:.2f}x, float32 {fp32:.2f}x"
+    split = f": the vision models' bfloat16 {bf16:.2f}x, float32 {fp32:.2f}x" if native_bf16 else ""
     print(
         f"demo: a full run takes about {duration(REFERENCE['wall_s'] * factor)} on this machine "
         f"({REFERENCE['wall_s']:.0f} s on {REFERENCE['machine']}; this one does the demo's kind "
