@@ -28,6 +28,19 @@ def capped_threads(threads: int) -> int:
     return max(1, threads)
 
 
+def set_torch_threads(threads: int) -> None:
+    """torch.set_num_threads(threads) where that changes torch's count, and nothing where it
+    already is `threads`. The call is not free when it changes nothing: it also turns MKL's
+    dynamic threading off, after which MKL runs even the smallest matmul on every thread. On the
+    2-core Zen 5 EPYC, whose default is already 2 threads, demo-size Path2Pose training ran about
+    14 % slower per epoch after torch.set_num_threads(2) than without the call (18 of 22
+    alternated pairs slower, 2026-12-24)."""
+    import torch  # here, not at the top: the engine's driver imports torch only for its stages
+
+    if torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)
+
+
 def keep_freed_memory() -> None:
     """Keep freed memory in the process (glibc) instead of returning it to the OS; for the
     processes that allocate and free the same large tensors at every training step.

@@ -34,7 +34,7 @@ from typing import Any, Protocol
 from pipeline import manifest
 from pipeline.config import Config, to_plain
 from pipeline.dag import Graph
-from pipeline.device import capped_threads, resolve_device
+from pipeline.device import capped_threads, resolve_device, set_torch_threads
 from pipeline.errors import DlposeError, GraphError, Waiting
 from pipeline.pools import end_now
 from pipeline.stage import ITEMS_FILE, Context, Stage
@@ -105,7 +105,7 @@ def execute(job: Job) -> Result:
         if "torch" in sys.modules:
             torch = sys.modules["torch"]
             torch.manual_seed(derived)
-            torch.set_num_threads(job.threads)
+            set_torch_threads(job.threads)
         ctx = Context(
             stage=job.stage.name,
             params=job.params,

@@ -14,6 +14,7 @@ import urllib.request
 import numpy as np
 import torch
 
+from pipeline.device import set_torch_threads
 from stages.common.skeleton import contour_from_centerline
 from stages.path2pose import app, synthesize
 from stages.path2pose.inference import InferenceGenerator
@@ -42,7 +43,7 @@ def _model() -> tuple[torch.nn.Module, dict]:
 
 def benchmark(repeats: int = 5) -> dict[str, float]:
     threads = torch.get_num_threads()
-    torch.set_num_threads(2)
+    set_torch_threads(2)
     try:
         G, data = _model()
         synthesizer = app.Synthesizer("(bench)", model=(G, data))
@@ -73,7 +74,7 @@ def benchmark(repeats: int = 5) -> dict[str, float]:
                 raise RuntimeError(f"the bench path gave {pieces} pieces, not {PIECES}")
             times = [first_frame()[0] for _ in range(repeats)]
     finally:
-        torch.set_num_threads(threads)
+        set_torch_threads(threads)
     return {"app.first_frame_s": statistics.median(times)}
 
 

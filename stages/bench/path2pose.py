@@ -19,7 +19,7 @@ import time
 
 import torch
 
-from pipeline.device import keep_freed_memory
+from pipeline.device import keep_freed_memory, set_torch_threads
 from stages.common.skeleton import HEAD
 from stages.path2pose import synthesize
 from stages.path2pose.inference import InferenceGenerator
@@ -72,7 +72,7 @@ def _pieces_per_s(G: torch.nn.Module, real: torch.Tensor, batch: int = 64) -> fl
 def benchmark(train_repeats: int = 3) -> dict[str, float]:
     keep_freed_memory()
     threads = torch.get_num_threads()
-    torch.set_num_threads(2)
+    set_torch_threads(2)
     results = {}
     try:
         with torch.random.fork_rng(devices=[]):
@@ -89,7 +89,7 @@ def benchmark(train_repeats: int = 3) -> dict[str, float]:
                 results[f"path2pose.long145_latency_ms_{name}"] = long_ms
                 results[f"path2pose.paths_per_s_b64_{name}"] = _pieces_per_s(generator, real)
     finally:
-        torch.set_num_threads(threads)
+        set_torch_threads(threads)
     train_default, synth_default = Params().cpu_precision, synthesize.Params().precision
     return {
         "path2pose.train_step_b256_s": results[f"path2pose.train_step_b256_s_{train_default}"],

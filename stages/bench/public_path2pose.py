@@ -8,6 +8,12 @@ path2pose.piece_vs_public: one 35-frame piece at batch 1 (synthesize's default p
 over the public generator's eval-mode forward. 0.33 = three times faster. The public times
 themselves are recorded too (`path2pose.public_step_b256_s`, `path2pose.public_piece_ms`).
 
+path2pose.step_floor_vs_public / piece_floor_vs_public: how low each ratio can go without
+less arithmetic. dlpose's matmul and convolution FLOPs (torch's FlopCounterMode; elementwise
+work not counted) at the rate of one large float32 matmul on this machine (2048 x 2048,
+timed in the same turns), over the public code's measured time. A ratio near its floor
+leaves nothing to gain from kernels or threading, only from computing less.
+
 The public code is not vendored: whoever benches fetches it and names its folder (the clone,
 or its code/path2pose) in P2P_PUBLIC. Without it, or with a folder that does not hold it,
 this says so and records nothing.
@@ -26,8 +32,9 @@ from types import SimpleNamespace
 
 import torch
 import torch.nn as nn
+from torch.utils.flop_counter import FlopCounterMode
 
-from pipeline.device import keep_freed_memory
+from pipeline.device import keep_freed_memory, set_torch_threads
 from stages.common.skeleton import HEAD
 from stages.path2pose import synthesize
 from stages.path2pose.inference import InferenceGenerator
@@ -120,17 +127,37 @@ class PublicStep:
         self.opt_g.step()
 
 
-def alternated_medians(first, second, repeats: int) -> tuple[float, float]:
-    """Median seconds of each of two functions, run in turns after one warm-up run each (so a
-    machine that slows down or speeds up midway weighs on both alike)."""
-    first(), second()
-    times: tuple[list[float], list[float]] = ([], [])
+def alternated_medians(functions, repeats: int) -> list[float]:
+    """Median seconds of each function, run in turns after one warm-up run each (so a machine
+    that slows down or speeds up midway weighs on all alike)."""
+    for fn in functions:
+        fn()
+    times: list[list[float]] = [[] for _ in functions]
     for _ in range(repeats):
-        for fn, out in ((first, times[0]), (second, times[1])):
+        for fn, out in zip(functions, times, strict=True):
             started = time.perf_counter()
             fn()
             out.append(time.perf_counter() - started)
-    return statistics.median(times[0]), statistics.median(times[1])
+    return [statistics.median(t) for t in times]
+
+
+def counted_flops(fn) -> int:
+    """The matmul and convolution FLOPs of one call of fn (torch's FlopCounterMode)."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        fn()
+    return counter.get_total_flops()
+
+
+#: The matmul whose rate stands for the machine's best: large enough for every core to run
+#: at its peak, small enough to take a fraction of a second.
+GEMM_SIZE = 2048
+
+
+def matmul_timer():
+    """A function doing one GEMM_SIZE-square float32 matmul, and the FLOPs it does."""
+    a, b = torch.randn(GEMM_SIZE, GEMM_SIZE), torch.randn(GEMM_SIZE, GEMM_SIZE)
+    return (lambda: a @ b), 2 * GEMM_SIZE**3
 
 
 def benchmark(step_repeats: int = 3, piece_repeats: int = 50) -> dict[str, float]:
@@ -151,7 +178,7 @@ def benchmark(step_repeats: int = 3, piece_repeats: int = 50) -> dict[str, float
         return {}
     keep_freed_memory()
     threads = torch.get_num_threads()
-    torch.set_num_threads(2)
+    set_torch_threads(2)
     try:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(0)
@@ -159,8 +186,10 @@ def benchmark(step_repeats: int = 3, piece_repeats: int = 50) -> dict[str, float
             ours = Trainer(Params(), "cpu")
             # Larva-like magnitudes; the values do not change the work done.
             real = torch.cumsum(torch.randn(BATCH, 40, 22, 2) * 0.01, dim=1)
-            public_step, our_step = alternated_medians(
-                lambda: public(real), lambda: ours.step(real), step_repeats
+            gemm, gemm_flops = matmul_timer()
+            step_flops = counted_flops(lambda: ours.step(real))
+            public_step, our_step, step_gemm = alternated_medians(
+                [lambda: public(real), lambda: ours.step(real), gemm], step_repeats
             )
             public.gen.eval()
             piece_model = InferenceGenerator(ours.G.eval(), DTYPES[synthesize.Params().precision])
@@ -175,12 +204,17 @@ def benchmark(step_repeats: int = 3, piece_repeats: int = 50) -> dict[str, float
                 with torch.inference_mode():
                     piece_model(path, init)
 
-            public_ms, our_ms = alternated_medians(public_piece, our_piece, piece_repeats)
+            piece_flops = counted_flops(our_piece)
+            public_ms, our_ms, piece_gemm = alternated_medians(
+                [public_piece, our_piece, gemm], piece_repeats
+            )
     finally:
-        torch.set_num_threads(threads)
+        set_torch_threads(threads)
     return {
         "path2pose.public_step_b256_s": public_step,
         "path2pose.public_piece_ms": public_ms * 1e3,
         "path2pose.step_vs_public": our_step / public_step,
         "path2pose.piece_vs_public": our_ms / public_ms,
+        "path2pose.step_floor_vs_public": step_flops / gemm_flops * step_gemm / public_step,
+        "path2pose.piece_floor_vs_public": piece_flops / gemm_flops * piece_gemm / public_ms,
     }

@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pipeline.device import capped_threads, keep_freed_memory
+from pipeline.device import capped_threads, keep_freed_memory, set_torch_threads
 from pipeline.errors import InputError, Waiting
 from stages.formats import labels as label_table
 from stages.formats.labels import ID_COLUMNS
@@ -458,5 +458,5 @@ def use_threads() -> int:
     engine gives it, but no more than $DLPOSE_TORCH_THREADS (pipeline/device.py) when that is
     set, for the stages' own commands too."""
     threads = capped_threads(min(torch.get_num_threads(), os.cpu_count() or 1))
-    torch.set_num_threads(threads)
+    set_torch_threads(threads)
     return threads

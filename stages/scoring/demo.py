@@ -27,6 +27,7 @@ import torch
 
 from pipeline import cli, registry
 from pipeline.command import Command
+from pipeline.device import set_torch_threads
 from pipeline.errors import DlposeError
 from pipeline.runner import duration
 from pipeline.workdir import iter_files
@@ -133,7 +134,7 @@ def calibration_seconds(repeats: int = 3, precision: str = "fp32") -> float:
     median of `repeats` after a warm-up, about a second in all. Its ratio to
     REFERENCE["calibration_s"] scales the reference run's times to this machine."""
     threads = torch.get_num_threads()
-    torch.set_num_threads(2)
+    set_torch_threads(2)
     try:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(0)
@@ -160,7 +161,7 @@ def calibration_seconds(repeats: int = 3, precision: str = "fp32") -> float:
             steps()
             return statistics.median(steps() for _ in range(repeats))
     finally:
-        torch.set_num_threads(threads)
+        set_torch_threads(threads)
 
 
 def estimate(args) -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.device import THREADS_ENV, capped_threads
+from pipeline.device import THREADS_ENV, capped_threads, set_torch_threads
 
 
 @pytest.mark.parametrize(
@@ -28,6 +28,18 @@ def test_the_cap_lowers_the_engine_s_threads_and_ignores_what_is_not_a_count(
 def test_a_job_gets_at_least_one_thread(monkeypatch):
     monkeypatch.delenv(THREADS_ENV, raising=False)
     assert capped_threads(0) == 1
+
+
+def test_torch_s_thread_count_is_set_only_where_it_changes(monkeypatch):
+    import torch
+
+    calls = []
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
+    monkeypatch.setattr(torch, "set_num_threads", calls.append)
+    set_torch_threads(2)  # already 2: no call, MKL keeps its dynamic threading
+    assert calls == []
+    set_torch_threads(1)
+    assert calls == [1]
 
 
 _FAULTS = """

@@ -53,3 +53,19 @@ def test_without_the_public_code_the_bench_says_so_and_records_nothing(
     with caplog.at_level(logging.INFO, logger="dlpose"):
         assert bench.benchmark() == {}
     assert f"P2P_PUBLIC={tmp_path} holds no models/generator_attn_cn.py" in caplog.text
+
+
+def test_the_floor_counts_a_matmul_s_flops():
+    import torch
+
+    a, b = torch.ones(2, 3), torch.ones(3, 4)
+    assert bench.counted_flops(lambda: a @ b) == 2 * 2 * 3 * 4
+    gemm, flops = bench.matmul_timer()
+    assert flops == bench.counted_flops(gemm) == 2 * bench.GEMM_SIZE**3
+
+
+def test_alternated_medians_run_each_function_in_turns_after_a_warm_up():
+    calls = []
+    medians = bench.alternated_medians([lambda: calls.append("a"), lambda: calls.append("b")], 3)
+    assert calls == ["a", "b"] * 4
+    assert len(medians) == 2 and all(m >= 0 for m in medians)
