@@ -1,18 +1,18 @@
 """`make bench` figures of the pose stages: frames per second from a stored frame to its pose.
 
-Per frame, as the stages do it: read the stored PNG (decoded while the batch before is
-segmented), the segment stage's Mask R-CNN segmenter (the reduced frame through the model, the
-best detection's mask pasted back at full resolution and its edge redrawn there), the body axis
-and a rotated crop (crop), HRNet on the crop with the flip and turn tests (estimate). The models
-have the demo preset's sizes and untrained weights: the cost of a forward pass does not depend
-on the weights, and the score threshold is 0 so that every frame's best detection is pasted and
-cropped, as a trained model's is. Frames are the simulator's (mild nuisances) at 384 x 384, and
-the same frames scaled to 2000 x 2000 (the paper's size: the detector still sees 192 px, the
-mask and crop are made at full size). Each figure in float32, and with `_bf16` in bfloat16
-(cpu_precision, the demo preset's) where the CPU computes it natively. The classical segmenter
-on the same frames is the baseline run in the same process (`segment.speed_vs_classical`); torch
-uses the engine's threads (2 here). Each timing is the best of REPEATS passes: the machine may
-be shared."""
+Per frame, as the stages do it: read the stored PNG (decoded while the batch before is segmented),
+the segment stage's Mask R-CNN segmenter (the reduced frame and its quarter turn through the model,
+turn_test; the best detection's mask pasted back at full resolution and its edge redrawn there),
+the body axis and a rotated crop (crop), HRNet on the crop with the flip and turn tests (estimate).
+The models have the demo preset's sizes and untrained weights: the cost of a forward pass does not
+depend on the weights, and the score threshold is 0 so that every frame's best detection is pasted
+and cropped, as a trained model's is. Frames are the simulator's (mild nuisances) at 384 x 384, and
+the same frames scaled to 2000 x 2000 (the paper's size: the detector still sees 192 px, the mask
+and crop are made at full size). Each figure in float32, and with `_bf16` in bfloat16
+(cpu_precision, the demo preset's) where the CPU computes it natively. The classical segmenter on
+the same frames is the baseline run in the same process (`segment.speed_vs_classical`); torch uses
+the engine's threads (2 here). Each timing is the best of REPEATS passes: the machine may be
+shared."""
 
 from __future__ import annotations
 
@@ -92,7 +92,7 @@ def benchmark() -> dict[str, float]:
     detector = build_maskrcnn(segmenter_cfg).eval()
     keypoints = HeatmapNet(keypoint_cfg).eval()
     # the stage's segmenters; the best detection whatever its score, the edge redrawn
-    margin = SegmentParams().refine_margin  # the demo's
+    margin, turn_test = SegmentParams().refine_margin, SegmentParams().turn_test  # the demo's
     classical = ClassicalSegmenter()
     # float32 (the default keys) and, where the CPU computes it natively, bfloat16 (the demo
     # preset's cpu_precision: the `_bf16` keys)
@@ -111,7 +111,9 @@ def benchmark() -> dict[str, float]:
                 for _ in range(REPEATS)
             )
             for precision, kind in precisions:
-                maskrcnn = MaskRCNNSegmenter(detector, segmenter_cfg, "cpu", 0.0, margin, precision)
+                maskrcnn = MaskRCNNSegmenter(
+                    detector, segmenter_cfg, "cpu", 0.0, margin, precision, turn_test=turn_test
+                )
                 _segment_and_crop(paths[:BATCH], maskrcnn, keypoint_cfg.crop_size)  # warm-up
                 # each timing is the best of REPEATS (the machine may be shared)
                 runs = [

@@ -307,6 +307,8 @@ def run(ctx: Context) -> None:
             segment.score_threshold,
             segment.refine_margin,
             segment.cpu_precision,
+            segment.track_margin,
+            segment.turn_test,
         )
         pre = {"pretrained": load_checkpoint_model(pretrained / WEIGHTS_FILE, ctx.device)}
         score(as_is, seg, pre, ".pretrained")

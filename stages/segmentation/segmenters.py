@@ -44,6 +44,14 @@ class Params:
     # The detection near where the larva was in the frame before is kept over a better-scoring
     # one elsewhere only while the detector scores it within this of the best (choose_detection).
     track_margin: float = 0.05
+    # The detector also reads each frame turned a quarter, and the larger of the two larvae it
+    # finds is kept (the detector reads the frame twice). A detector's failures depend on the
+    # larva's heading: the demo's, on the real frames 0-19 (score-real's tuning half), found the
+    # larva whole when it lay up or down the frame (mask IoU 0.93 / 0.92) and cut off its head
+    # end when it lay across it (0.84 turned 90 degrees, 0.90 at 270; NMPJPE 0.044 / 0.037
+    # against 0.035); with the turned reading 0.92-0.93 at every heading, NMPJPE 0.035-0.036.
+    # The larger, not the surer: by score the same frames gave 0.86-0.92.
+    turn_test: bool = True
 
     def __post_init__(self):
         if self.batch_size < 1:
@@ -212,6 +220,7 @@ class MaskRCNNSegmenter:
         cpu_precision: str = "fp32",
         larva_length: float | None = None,
         track_margin: float = Params.track_margin,
+        turn_test: bool = False,
     ):
         # Channels-last weights make the convolutions channels-last (oneDNN's native layout):
         # the demo's detector on 8 frames 0.157 -> 0.123 s (bf16), detections equal to 1e-5.
@@ -220,6 +229,7 @@ class MaskRCNNSegmenter:
         self.device, self.threshold = device, score_threshold
         self.refine_margin, self.cpu_precision = refine_margin, cpu_precision
         self.larva_length, self.track_margin = larva_length, track_margin
+        self.turn_test = turn_test
         self.last: tuple[np.ndarray, float] | None = None  # the larva's centre and length
         self.factor: float | None = None  # detector px per frame px; None: the default
 
@@ -232,14 +242,16 @@ class MaskRCNNSegmenter:
         refine_margin: float = 0.0,
         cpu_precision: str = "fp32",
         track_margin: float = Params.track_margin,
+        turn_test: bool = False,
     ) -> MaskRCNNSegmenter:
         """The segmenter of a train-segmenter (or pretrain) checkpoint."""
         ckpt = training.load_checkpoint(checkpoint, FORMAT, "segmenter")
         model, cfg = model_of(ckpt, device)
         length = ckpt.get("larva_length")
         return cls(
-            model, cfg, device, score_threshold, refine_margin, cpu_precision, length, track_margin
-        )
+            model, cfg, device, score_threshold, refine_margin, cpu_precision, length,
+            track_margin, turn_test,
+        )  # fmt: skip
 
     def reset(self, sample: list[np.ndarray] = ()) -> None:
         """Forget the larva of the frames before (a new video starts), and measure its size on
@@ -332,34 +344,60 @@ class MaskRCNNSegmenter:
     def __call__(self, images: list[np.ndarray]):
         """(mask, score, box, other objects) of each frame, in order, or None where no larva is
         found (choose_detection: the best-scoring confident detection, or one near where the
-        larva was in the frame before that scores within `track_margin` of it)."""
+        larva was in the frame before that scores within `track_margin` of it). With
+        turn_test, the larger of that larva and the one found so in the frame turned a quarter."""
+        outputs = self._outputs(images)
+        if self.turn_test:
+            turned = self._outputs([np.ascontiguousarray(np.rot90(image)) for image in images])
+        results = []
+        for n, (image, out) in enumerate(zip(images, outputs, strict=True)):
+            found = self._larva(image, out, turned=False)
+            if self.turn_test:
+                other = self._larva(image, turned[n], turned=True)
+                if other is not None and (found is None or other[0].area > found[0].area):
+                    found = other
+            if found is not None:
+                axis = found[0].axis()
+                if axis is not None:
+                    self.last = (np.asarray(axis[0], np.float64), float(axis[2]))
+            results.append(found)
+        return results
+
+    def _outputs(self, images: list[np.ndarray]) -> list[dict]:
+        """The detector's detections of each frame, boxes in frame px."""
         if self.factor is None:
             reduced = [reduce(image, self.cfg.input_size)[0] for image in images]
             sizes = [i.shape[:2] for i in images]
-            outputs = detect(self.model, reduced, sizes, self.device, self.cpu_precision)
+            return detect(self.model, reduced, sizes, self.device, self.cpu_precision)
+        return self._detect(images, self.factor)
+
+    def _larva(self, image: np.ndarray, out: dict, turned: bool):
+        """(mask, score, box, other objects) of the larva in `out`, the detections of `image`
+        (turned: of image turned a quarter counter-clockwise; boxes and mask are turned back),
+        with its edge redrawn; None where none is confident."""
+        scores, boxes = out["scores"].cpu().numpy(), out["boxes"].cpu().numpy()
+        if turned:  # x = width - y', y = x' (continuous coordinates, np.rot90's turn undone)
+            width = image.shape[1]
+            boxes = np.stack(
+                [width - boxes[:, 3], boxes[:, 0], width - boxes[:, 1], boxes[:, 2]], axis=1
+            )
+        best = choose_detection(scores, boxes, self.last, self.threshold, self.track_margin)
+        if best is None:
+            return None
+        keep = np.flatnonzero(scores >= self.threshold)
+        others = sum(box_iou(boxes[i], boxes[best]) < 0.5 for i in keep if i != best)
+        if turned:
+            mask = detection_mask(out, best, (image.shape[1], image.shape[0]))
+            mask = mask.rot90().rot90().rot90()
         else:
-            outputs = self._detect(images, self.factor)
-        results = []
-        for image, out in zip(images, outputs, strict=True):
-            scores, boxes = out["scores"].cpu().numpy(), out["boxes"].cpu().numpy()
-            best = choose_detection(scores, boxes, self.last, self.threshold, self.track_margin)
-            if best is None:
-                results.append(None)
-                continue
-            keep = np.flatnonzero(scores >= self.threshold)
-            others = sum(box_iou(boxes[i], boxes[best]) < 0.5 for i in keep if i != best)
             mask = detection_mask(out, best, image.shape[:2])
-            if self.refine_margin > 0:  # in detector pixels: the frame's are 1 / factor times
-                factor = self.factor or self.default_factor(image)
-                mask = refined_mask(image, mask, self.refine_margin / factor)
-            mask = mask.tight()
-            axis = mask.axis()
-            if axis is not None:
-                self.last = (np.asarray(axis[0], np.float64), float(axis[2]))
-            # the larva's box is its mask's (the redrawn edge may reach past the detector's box)
-            box = mask.box()
-            results.append((mask, float(scores[best]), boxes[best] if box is None else box, others))
-        return results
+        if self.refine_margin > 0:  # in detector pixels: the frame's are 1 / factor times
+            factor = self.factor or self.default_factor(image)
+            mask = refined_mask(image, mask, self.refine_margin / factor)
+        mask = mask.tight()
+        # the larva's box is its mask's (the redrawn edge may reach past the detector's box)
+        box = mask.box()
+        return mask, float(scores[best]), boxes[best] if box is None else box, others
 
 
 class ClassicalSegmenter:
@@ -393,6 +431,7 @@ def load_segmenter(folder: Path, device: str, params: Params):
         params.refine_margin,
         params.cpu_precision,
         params.track_margin,
+        params.turn_test,
     )
     return segmenter, info
 

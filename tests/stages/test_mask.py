@@ -69,3 +69,12 @@ def test_frames_are_read_ahead_in_order_and_a_bad_one_is_named(tmp_path):
         list(prefetched(tmp_path, batches))
     with pytest.raises(InputError, match=r"000004\.png"):
         read_frames(tmp_path, names)
+
+
+def test_a_mask_turns_a_quarter_as_its_frame_does():
+    rng = np.random.default_rng(0)
+    full = np.zeros((9, 14), bool)
+    full[2:6, 3:11] = rng.uniform(size=(4, 8)) > 0.3
+    mask = FrameMask.from_full(full)
+    assert np.array_equal(mask.rot90().full(), np.rot90(full))
+    assert np.array_equal(mask.rot90().rot90().rot90().rot90().full(), full)

@@ -369,6 +369,38 @@ def test_the_larva_is_followed_through_a_near_tie_and_a_clear_preference_wins(mo
     assert mask[52, 52] and not mask[20, 20]
 
 
+@pytest.mark.parametrize("turn_test", [False, True])
+def test_the_quarter_turned_reading_keeps_a_larva_the_detector_cuts_short_across_the_frame(
+    monkeypatch, trained, turn_test
+):
+    """A detector that finds only the tail half of a larva lying across the frame, and all of
+    it lying along: with the turn test the whole larva, back in the frame's own orientation."""
+
+    def fake_detect(model, reduced, sizes, device, cpu_precision):
+        out = []
+        for height, width in sizes:
+            # the larva spans x 20-76, y 30-38 of the 64 x 96 frame; turned a quarter
+            # counter-clockwise it spans x 30-38, y 20-76 of the 96 x 64 one
+            box = [20.0, 30.0, 48.0, 38.0] if width > height else [30.0, 20.0, 38.0, 76.0]
+            out.append({
+                "scores": torch.tensor([0.9]),
+                "boxes": torch.tensor([box]),
+                "masks": torch.ones((1, 1, 28, 28)),  # the mask head's: its whole box
+            })  # fmt: skip
+        return out
+
+    monkeypatch.setattr(segmenters, "detect", fake_detect)
+    segmenter = MaskRCNNSegmenter.load(
+        trained.out / seg_train.CHECKPOINT, "cpu", 0.3, turn_test=turn_test
+    )
+    mask, score, box, others = segmenter([np.zeros((64, 96), np.uint8)])[0]
+    full = mask.full()
+    assert full.shape == (64, 96) and full[34, 25] and score == pytest.approx(0.9)
+    assert full[34, 70] == turn_test  # the head end, past the half the detector reads across
+    wanted = [20, 30, 76, 38] if turn_test else [20, 30, 48, 38]
+    assert np.allclose(box, wanted, atol=1) and others == 0
+
+
 @pytest.mark.parametrize(
     ("scores", "last", "margin", "chosen"),
     [
