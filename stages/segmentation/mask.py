@@ -70,13 +70,15 @@ class FrameMask:
         covered = other.window(self.x0, self.y0, self.x0 + w, self.y0 + h) & self.patch
         return float(covered.sum()) / self.area if self.area else 0.0
 
-    def rot90(self) -> FrameMask:
-        """The same mask in the frame turned a quarter counter-clockwise, as np.rot90 turns it:
-        pixel (row r, column c) of a frame w wide goes to (w - 1 - c, r)."""
-        w = self.patch.shape[1]
-        x0 = self.y0
-        y0 = self.shape[1] - self.x0 - w
-        return FrameMask(np.rot90(self.patch), x0, y0, (self.shape[1], self.shape[0]))
+    def rot90(self, k: int = 1) -> FrameMask:
+        """The same mask in the frame turned k quarters counter-clockwise, as np.rot90(frame, k)
+        turns it: each quarter takes pixel (row r, column c) of a frame w wide to (w - 1 - c, r)."""
+        mask = self
+        for _ in range(k % 4):
+            w = mask.patch.shape[1]
+            x0, y0 = mask.y0, mask.shape[1] - mask.x0 - w
+            mask = FrameMask(np.rot90(mask.patch), x0, y0, (mask.shape[1], mask.shape[0]))
+        return mask
 
     def box(self) -> np.ndarray | None:
         """x0, y0, x1, y1 of its True pixels (pixel i spans [i, i + 1)); None when empty."""

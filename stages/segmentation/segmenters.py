@@ -387,8 +387,7 @@ class MaskRCNNSegmenter:
         keep = np.flatnonzero(scores >= self.threshold)
         others = sum(box_iou(boxes[i], boxes[best]) < 0.5 for i in keep if i != best)
         if turned:
-            mask = detection_mask(out, best, (image.shape[1], image.shape[0]))
-            mask = mask.rot90().rot90().rot90()
+            mask = detection_mask(out, best, (image.shape[1], image.shape[0])).rot90(-1)
         else:
             mask = detection_mask(out, best, image.shape[:2])
         if self.refine_margin > 0:  # in detector pixels: the frame's are 1 / factor times

@@ -76,5 +76,6 @@ def test_a_mask_turns_a_quarter_as_its_frame_does():
     full = np.zeros((9, 14), bool)
     full[2:6, 3:11] = rng.uniform(size=(4, 8)) > 0.3
     mask = FrameMask.from_full(full)
-    assert np.array_equal(mask.rot90().full(), np.rot90(full))
-    assert np.array_equal(mask.rot90().rot90().rot90().rot90().full(), full)
+    for k in (1, 2, 3, -1):
+        assert np.array_equal(mask.rot90(k).full(), np.rot90(full, k))
+    assert np.array_equal(mask.rot90().rot90(-1).full(), full)
