@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+from contextlib import contextmanager
 
 from pipeline.errors import DlposeError
 
@@ -39,6 +40,20 @@ def set_torch_threads(threads: int) -> None:
 
     if torch.get_num_threads() != threads:
         torch.set_num_threads(threads)
+
+
+@contextmanager
+def torch_threads(threads: int):
+    """torch computes with `threads` threads inside the block, with its count before after it
+    (set_torch_threads both ways: no call where the count is already right)."""
+    import torch
+
+    before = torch.get_num_threads()
+    set_torch_threads(threads)
+    try:
+        yield
+    finally:
+        set_torch_threads(before)
 
 
 def keep_freed_memory() -> None:

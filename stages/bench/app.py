@@ -14,7 +14,7 @@ import urllib.request
 import numpy as np
 import torch
 
-from pipeline.device import set_torch_threads
+from pipeline.device import torch_threads
 from stages.common.skeleton import contour_from_centerline
 from stages.path2pose import app, synthesize
 from stages.path2pose.inference import InferenceGenerator
@@ -42,9 +42,7 @@ def _model() -> tuple[torch.nn.Module, dict]:
 
 
 def benchmark(repeats: int = 5) -> dict[str, float]:
-    threads = torch.get_num_threads()
-    set_torch_threads(2)
-    try:
+    with torch_threads(2):
         G, data = _model()
         synthesizer = app.Synthesizer("(bench)", model=(G, data))
         per_piece = 0.03 * G.cfg.n_synth  # body lengths walked per piece
@@ -73,8 +71,6 @@ def benchmark(repeats: int = 5) -> dict[str, float]:
             if pieces != PIECES:
                 raise RuntimeError(f"the bench path gave {pieces} pieces, not {PIECES}")
             times = [first_frame()[0] for _ in range(repeats)]
-    finally:
-        set_torch_threads(threads)
     return {"app.first_frame_s": statistics.median(times)}
 
 

@@ -19,7 +19,7 @@ import time
 
 import torch
 
-from pipeline.device import keep_freed_memory, set_torch_threads
+from pipeline.device import keep_freed_memory, torch_threads
 from stages.common.skeleton import HEAD
 from stages.path2pose import synthesize
 from stages.path2pose.inference import InferenceGenerator
@@ -71,25 +71,20 @@ def _pieces_per_s(G: torch.nn.Module, real: torch.Tensor, batch: int = 64) -> fl
 
 def benchmark(train_repeats: int = 3) -> dict[str, float]:
     keep_freed_memory()
-    threads = torch.get_num_threads()
-    set_torch_threads(2)
     results = {}
-    try:
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(0)
-            # Larva-like magnitudes; the values do not change the work done.
-            real = torch.cumsum(torch.randn(256, 40, 22, 2) * 0.01, dim=1)
-            for precision in ("fp32", "bf16"):
-                step_s, G = _train_step_seconds(precision, real, train_repeats)
-                results[f"path2pose.train_step_b256_s_{precision}"] = step_s
-            generators = {"eager": G, **{p: InferenceGenerator(G, d) for p, d in DTYPES.items()}}
-            for name, generator in generators.items():
-                piece_ms, long_ms = _latencies_ms(generator, real)
-                results[f"path2pose.piece_latency_ms_{name}"] = piece_ms
-                results[f"path2pose.long145_latency_ms_{name}"] = long_ms
-                results[f"path2pose.paths_per_s_b64_{name}"] = _pieces_per_s(generator, real)
-    finally:
-        set_torch_threads(threads)
+    with torch_threads(2), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        # Larva-like magnitudes; the values do not change the work done.
+        real = torch.cumsum(torch.randn(256, 40, 22, 2) * 0.01, dim=1)
+        for precision in ("fp32", "bf16"):
+            step_s, G = _train_step_seconds(precision, real, train_repeats)
+            results[f"path2pose.train_step_b256_s_{precision}"] = step_s
+        generators = {"eager": G, **{p: InferenceGenerator(G, d) for p, d in DTYPES.items()}}
+        for name, generator in generators.items():
+            piece_ms, long_ms = _latencies_ms(generator, real)
+            results[f"path2pose.piece_latency_ms_{name}"] = piece_ms
+            results[f"path2pose.long145_latency_ms_{name}"] = long_ms
+            results[f"path2pose.paths_per_s_b64_{name}"] = _pieces_per_s(generator, real)
     train_default, synth_default = Params().cpu_precision, synthesize.Params().precision
     return {
         "path2pose.train_step_b256_s": results[f"path2pose.train_step_b256_s_{train_default}"],

@@ -34,7 +34,7 @@ import torch
 import torch.nn as nn
 from torch.utils.flop_counter import FlopCounterMode
 
-from pipeline.device import keep_freed_memory, set_torch_threads
+from pipeline.device import keep_freed_memory, torch_threads
 from stages.common.skeleton import HEAD
 from stages.path2pose import synthesize
 from stages.path2pose.inference import InferenceGenerator
@@ -177,39 +177,34 @@ def benchmark(step_repeats: int = 3, piece_repeats: int = 50) -> dict[str, float
         )
         return {}
     keep_freed_memory()
-    threads = torch.get_num_threads()
-    set_torch_threads(2)
-    try:
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(0)
-            public = PublicStep(*load_public(root))
-            ours = Trainer(Params(), "cpu")
-            # Larva-like magnitudes; the values do not change the work done.
-            real = torch.cumsum(torch.randn(BATCH, 40, 22, 2) * 0.01, dim=1)
-            gemm, gemm_flops = matmul_timer()
-            step_flops = counted_flops(lambda: ours.step(real))
-            public_step, our_step, step_gemm = alternated_medians(
-                [lambda: public(real), lambda: ours.step(real), gemm], step_repeats
-            )
-            public.gen.eval()
-            piece_model = InferenceGenerator(ours.G.eval(), DTYPES[synthesize.Params().precision])
-            init, path = real[:1, :5], real[:1, 5:, HEAD]
-            hist = init.reshape(1, 5, -1)
+    with torch_threads(2), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        public = PublicStep(*load_public(root))
+        ours = Trainer(Params(), "cpu")
+        # Larva-like magnitudes; the values do not change the work done.
+        real = torch.cumsum(torch.randn(BATCH, 40, 22, 2) * 0.01, dim=1)
+        gemm, gemm_flops = matmul_timer()
+        step_flops = counted_flops(lambda: ours.step(real))
+        public_step, our_step, step_gemm = alternated_medians(
+            [lambda: public(real), lambda: ours.step(real), gemm], step_repeats
+        )
+        public.gen.eval()
+        piece_model = InferenceGenerator(ours.G.eval(), DTYPES[synthesize.Params().precision])
+        init, path = real[:1, :5], real[:1, 5:, HEAD]
+        hist = init.reshape(1, 5, -1)
 
-            def public_piece():
-                with torch.inference_mode():
-                    public.gen(path, hist)
+        def public_piece():
+            with torch.inference_mode():
+                public.gen(path, hist)
 
-            def our_piece():
-                with torch.inference_mode():
-                    piece_model(path, init)
+        def our_piece():
+            with torch.inference_mode():
+                piece_model(path, init)
 
-            piece_flops = counted_flops(our_piece)
-            public_ms, our_ms, piece_gemm = alternated_medians(
-                [public_piece, our_piece, gemm], piece_repeats
-            )
-    finally:
-        set_torch_threads(threads)
+        piece_flops = counted_flops(our_piece)
+        public_ms, our_ms, piece_gemm = alternated_medians(
+            [public_piece, our_piece, gemm], piece_repeats
+        )
     return {
         "path2pose.public_step_b256_s": public_step,
         "path2pose.public_piece_ms": public_ms * 1e3,

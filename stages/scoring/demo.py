@@ -27,7 +27,7 @@ import torch
 
 from pipeline import cli, registry
 from pipeline.command import Command
-from pipeline.device import set_torch_threads
+from pipeline.device import torch_threads
 from pipeline.errors import DlposeError
 from pipeline.runner import duration
 from pipeline.workdir import iter_files
@@ -133,35 +133,30 @@ def calibration_seconds(repeats: int = 3, precision: str = "fp32") -> float:
     ("bf16": under training.cpu_autocast, float32 where the CPU has no native bfloat16): the
     median of `repeats` after a warm-up, about a second in all. Its ratio to
     REFERENCE["calibration_s"] scales the reference run's times to this machine."""
-    threads = torch.get_num_threads()
-    set_torch_threads(2)
-    try:
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(0)
-            net = torch.nn.Sequential(
-                torch.nn.Conv2d(1, 32, 3, padding=1),
-                torch.nn.ReLU(),
-                torch.nn.Conv2d(32, 32, 3, padding=1),
-                torch.nn.ReLU(),
-                torch.nn.Conv2d(32, 22, 1),
-            )
-            crops = torch.randn(16, 1, 128, 64)
-            optimizer = torch.optim.SGD(net.parameters(), lr=1e-3)
+    with torch_threads(2), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        net = torch.nn.Sequential(
+            torch.nn.Conv2d(1, 32, 3, padding=1),
+            torch.nn.ReLU(),
+            torch.nn.Conv2d(32, 32, 3, padding=1),
+            torch.nn.ReLU(),
+            torch.nn.Conv2d(32, 22, 1),
+        )
+        crops = torch.randn(16, 1, 128, 64)
+        optimizer = torch.optim.SGD(net.parameters(), lr=1e-3)
 
-            def steps() -> float:
-                started = time.perf_counter()
-                for _ in range(5):
-                    optimizer.zero_grad()
-                    with training.cpu_autocast("cpu", precision):
-                        loss = net(crops).float().square().mean()
-                    loss.backward()
-                    optimizer.step()
-                return time.perf_counter() - started
+        def steps() -> float:
+            started = time.perf_counter()
+            for _ in range(5):
+                optimizer.zero_grad()
+                with training.cpu_autocast("cpu", precision):
+                    loss = net(crops).float().square().mean()
+                loss.backward()
+                optimizer.step()
+            return time.perf_counter() - started
 
-            steps()
-            return statistics.median(steps() for _ in range(repeats))
-    finally:
-        set_torch_threads(threads)
+        steps()
+        return statistics.median(steps() for _ in range(repeats))
 
 
 def estimate(args) -> None:

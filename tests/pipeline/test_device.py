@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.device import THREADS_ENV, capped_threads, set_torch_threads
+from pipeline.device import THREADS_ENV, capped_threads, set_torch_threads, torch_threads
 
 
 @pytest.mark.parametrize(
@@ -40,6 +40,23 @@ def test_torch_s_thread_count_is_set_only_where_it_changes(monkeypatch):
     assert calls == []
     set_torch_threads(1)
     assert calls == [1]
+
+
+def test_a_block_runs_on_its_threads_and_leaves_the_count_as_it_found_it(monkeypatch):
+    import torch
+
+    count = [2]
+    calls = []
+    monkeypatch.setattr(torch, "get_num_threads", lambda: count[0])
+    monkeypatch.setattr(
+        torch, "set_num_threads", lambda n: (calls.append(n), count.__setitem__(0, n))
+    )
+    with torch_threads(1):
+        assert count == [1]
+    assert count == [2] and calls == [1, 2]
+    with torch_threads(2):  # already 2: no call either way
+        pass
+    assert calls == [1, 2]
 
 
 _FAULTS = """
