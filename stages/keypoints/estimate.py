@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -24,7 +25,8 @@ from stages.common import training
 from stages.formats import posetable
 from stages.formats.clips import clip_frames
 from stages.formats.crops import AFFINE, read_crops, to_frame
-from stages.keypoints.model import FLIP_TEST, TURN_TEST, load_model, predict
+from stages.keypoints.model import FLIP_TEST, TURN_TEST, load_model
+from stages.keypoints.reading import read_keypoints, recut
 
 
 @dataclass(frozen=True)
@@ -43,11 +45,30 @@ class Params:
     # On the CPU, "bf16" runs the keypoint model under bfloat16 autocast (training.cpu_autocast:
     # 2.7x faster on AMX, the demo's NMPJPE 0.00747 either way); "fp32" is plain float32.
     cpu_precision: str = "fp32"
+    # A frame whose pose lies more than recut_offset body lengths off its crop's middle, or
+    # turned more than recut_angle degrees off its axis, is cut again around the pose and read
+    # again, up to recut_passes times; the surer read is kept (stages/keypoints/reading.py).
+    # Chosen on the annotated larvae (larva_00-02, not the test larva) of a world with food
+    # clumps on the larvae's paths, round 2's model, poses already recut at 0.1 L / 20 degrees:
+    # 95 of their 1,241 frames lie past 0.05 L or 10 degrees (masks that took a clump in);
+    # recut, 26 read better by > 0.005 NMPJPE and 2 worse, gross errors 6 -> 2. In the default
+    # demo no annotated larva's frame lies past them (at most 0.027 L, 1.5 degrees).
+    recut_passes: int = 2
+    recut_offset: float = 0.05
+    recut_angle: float = 10.0
 
     def __post_init__(self):
         if self.batch_size < 1:
             raise ValueError(f"estimate.batch_size must be at least 1, got {self.batch_size}")
         training.check_cpu_precision(self.cpu_precision, "estimate")
+        if self.recut_passes < 0:
+            raise ValueError(f"estimate.recut_passes must be 0 or more, got {self.recut_passes}")
+        if not self.recut_offset > 0:
+            raise ValueError(f"estimate.recut_offset must be above 0, got {self.recut_offset}")
+        if not 0 < self.recut_angle <= 90:
+            raise ValueError(
+                f"estimate.recut_angle must be in (0, 90] degrees, got {self.recut_angle}"
+            )
 
 
 def run(ctx: Context) -> None:
@@ -63,35 +84,41 @@ def run(ctx: Context) -> None:
         )
     ok = (table["status"] == "ok").to_numpy()
     n = len(table)
-    keypoints = np.full((n, 22, 2), np.nan, np.float32)
+    keypoints = np.full((n, 22, 2), np.nan)
     conf = np.zeros((n, 22), np.float32)
+    affines = table[AFFINE].to_numpy(np.float64).reshape(n, 2, 3)
     index = np.flatnonzero(ok)
     for start in ctx.progress(range(0, len(index), params.batch_size), desc="batches"):
         rows = index[start : start + params.batch_size]
-        batch = crops[rows].astype(np.float32) / 255.0
-        points, c = predict(
-            model,
-            batch,
-            cfg,
-            ctx.device,
-            len(rows),
-            flip_test=params.flip_test,
-            cpu_precision=params.cpu_precision,
-            turn_test=params.turn_test,
+        points, conf[rows] = read_keypoints(model, cfg, crops[rows], ctx.device, params)
+        for row, p in zip(rows, points, strict=True):
+            keypoints[row] = to_frame(p, affines[row])
+    frames_dir = ctx.inputs["frames"]
+    stored = pd.read_csv(frames_dir / "frames.csv").set_index("frame")
+    recut_frames = 0
+    if params.recut_passes and len(index):
+
+        def image_of(row: int) -> np.ndarray:
+            file = frames_dir / stored.loc[int(table["frame"].iat[row]), "file"]
+            image = cv2.imread(str(file), cv2.IMREAD_GRAYSCALE)
+            if image is None:
+                raise InputError(file, "cannot read the stored frame")
+            return image
+
+        scale = meta["scale"]
+        length = meta["size"][0] / (meta["margin"] * scale)  # the video's median body length
+        recut_frames = recut(
+            model, cfg, ctx.device, params, keypoints, conf, affines, image_of, scale, length
         )
-        for i, row in enumerate(rows):
-            affine = table.loc[row, AFFINE].to_numpy(np.float64).reshape(2, 3)
-            keypoints[row] = to_frame(points[i], affine)
-            conf[row] = c[i]
-    frames = clip_frames(ctx.inputs["frames"], ctx.inputs["clips"]).set_index("frame")
-    times = pd.read_csv(ctx.inputs["frames"] / "frames.csv").set_index("frame")["time_s"]
+    frames = clip_frames(frames_dir, ctx.inputs["clips"]).set_index("frame")
+    times = stored["time_s"]
     kept = table["frame"].to_numpy()
     poses = posetable.make_table(
         ctx.item or "",
         frames.loc[kept, "clip"].to_numpy(),
         kept,
         times.loc[kept].to_numpy(),
-        keypoints,
+        keypoints.astype(np.float32),
         conf,
         source_frame=table["source_frame"].to_numpy(),
     )
@@ -101,12 +128,15 @@ def run(ctx: Context) -> None:
         "missing": int((~ok).sum()),
         "flip_test": params.flip_test,
         "turn_test": params.turn_test,
+        "recut": recut_frames,
         "model": json.loads((ctx.inputs["keypoint_model"] / "model.json").read_text())["model"],
     }
     (ctx.out / "estimate.json").write_text(json.dumps(info, indent=1))
     if info["missing"]:
         ctx.warn(f"{info['missing']} of {n} frames have no pose (no larva segmented in them)")
     ctx.metric(f"estimate.missing.{ctx.item}", info["missing"])
+    if params.recut_passes:
+        ctx.metric(f"estimate.recut.{ctx.item}", recut_frames)
 
 
 STAGE = Stage(

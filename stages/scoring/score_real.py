@@ -48,7 +48,8 @@ from stages.formats.crops import body_axis, crop_transform, to_crop, to_frame, v
 from stages.formats.pretrained import INFO_FILE, SEGMENTER_FILE, WEIGHTS_FILE
 from stages.keypoints import trainer as kp
 from stages.keypoints.accuracy import pose_errors
-from stages.keypoints.model import load_checkpoint_model, load_model, predict
+from stages.keypoints.model import load_checkpoint_model, load_model
+from stages.keypoints.reading import read_keypoints, recut
 from stages.segmentation.classical import mask_iou
 from stages.segmentation.segmenters import (
     ClassicalSegmenter,
@@ -193,8 +194,9 @@ def segment_frames(segmenter, frames: list[np.ndarray], batch_size: int) -> Foun
 
 
 def estimate_poses(model, cfg, frames, found: Found, margin: float, device, settings) -> np.ndarray:
-    """The keypoint model on the crops `crop` cuts from the masks found: poses (n, 22, 2) in
-    frame px, NaN where no larva was found."""
+    """The keypoint model on the crops `crop` cuts from the masks found, recut as `estimate`
+    recuts (stages/keypoints/reading.py): poses (n, 22, 2) in frame px, NaN where no larva was
+    found."""
     size = tuple(cfg.crop_size)
     lengths = np.array([a[2] for a in found.axes if a is not None])
     scale = video_scale(lengths, size, margin)
@@ -202,20 +204,15 @@ def estimate_poses(model, cfg, frames, found: Found, margin: float, device, sett
     rows = [i for i, a in enumerate(found.axes) if a is not None]
     if not rows:
         return poses
-    affines = [crop_transform(found.axes[i][0], found.axes[i][1], scale, size) for i in rows]
+    affines = np.stack([crop_transform(*found.axes[i][:2], scale, size) for i in rows])
     crops = np.stack([warp(frames[i], a, size) for i, a in zip(rows, affines, strict=True)])
-    points, _ = predict(
-        model,
-        crops.astype(np.float32) / 255.0,
-        cfg,
-        device,
-        settings.batch_size,
-        flip_test=settings.flip_test,
-        cpu_precision=settings.cpu_precision,
-        turn_test=settings.turn_test,
-    )
-    for i, affine, p in zip(rows, affines, points, strict=True):
-        poses[i] = to_frame(p, affine)
+    points, conf = read_keypoints(model, cfg, crops, device, settings)
+    read = np.stack([to_frame(p, a) for p, a in zip(points, affines, strict=True)])
+    if settings.recut_passes:
+        length = size[0] / (margin * scale)
+        image_of = [frames[i] for i in rows].__getitem__
+        recut(model, cfg, device, settings, read, conf, affines, image_of, scale, length)
+    poses[rows] = read
     return poses
 
 

@@ -268,12 +268,12 @@ def crops_folder(tmp_path, frames, poses, found: list[bool], size=CROP):
     return folder, clips
 
 
-def run_estimate(tmp_path, model_dir, frames, crops, clips) -> Context:
+def run_estimate(tmp_path, model_dir, frames, crops, clips, **settings) -> Context:
     out = tmp_path / "poses"
-    out.mkdir()
+    out.mkdir(parents=True)
     ctx = Context(
         stage="estimate",
-        params=estimate.Params(batch_size=2),
+        params=estimate.Params(batch_size=2, **settings),
         inputs={"crops": crops, "frames": frames, "clips": clips, "keypoint_model": model_dir},
         outputs={"poses": out},
         device="cpu",
@@ -301,6 +301,30 @@ def test_a_frame_with_no_larva_gets_a_missing_pose_never_zeros(trained, tmp_path
     # The poses are in frame coordinates: near the drawn larva (30 steps teach little more).
     centre = np.nanmean(kp[0], axis=0)
     assert np.hypot(*(centre - poses[0].mean(axis=0))) < 20
+
+
+def test_with_recut_on_the_stage_reads_the_frames_again_and_counts_the_recuts(trained, tmp_path):
+    ctx, frames, poses = trained
+    crops, clips = crops_folder(tmp_path, frames, poses, [True, False, True, True])
+    # A recut at an offset this small takes every frame whose read the model is as sure of.
+    result = run_estimate(
+        tmp_path, ctx.out, frames, crops, clips, recut_passes=1, recut_offset=1e-6
+    )
+    kp = posetable.keypoints(posetable.read(result.out))
+    assert np.isnan(kp[1]).all() and np.isfinite(kp[[0, 2, 3]]).all()
+    info = json.loads((result.out / "estimate.json").read_text())
+    assert 0 <= info["recut"] <= 3
+    assert result.metrics["estimate.recut.vid"] == info["recut"]
+    # The recut reads the stored frames: one that cannot be read is named.
+    gone = frames / pd.read_csv(frames / "frames.csv")["file"][2]
+    saved = gone.read_bytes()
+    gone.write_bytes(b"")
+    try:
+        with pytest.raises(InputError, match=f"{gone.name}.*cannot read the stored frame"):
+            run_estimate(tmp_path / "again", ctx.out, frames, crops, clips, recut_passes=1,
+                         recut_offset=1e-6)  # fmt: skip
+    finally:
+        gone.write_bytes(saved)
 
 
 def test_crops_of_another_size_than_the_model_read_are_refused(trained, tmp_path):
