@@ -5,10 +5,10 @@ food clump merged into it, the glow past a real larva's edge, an end cut off), t
 the larva and can leave an end of it out: the pose read there is wrong at that end. The pose
 knows better where the larva is. Its outline's centre and axis (the same `body_axis` the crop
 stage takes of a mask) give the crop a right mask would have given; a frame whose pose lies more
-than `offset` body lengths off its crop's middle, or turned more than `angle` degrees off its
-axis, is cut again there, at the video's scale, and read again, up to `passes` times. The new
-read is kept only where the model is at least as sure of it (mean keypoint confidence), so a
-frame the mask got right keeps its pose.
+than `recut_offset` body lengths off its crop's middle, or turned more than `recut_angle` degrees
+off its axis, is cut again there, at the video's scale, and read again, up to `recut_passes`
+times (estimate's settings). The new read is kept only where the model is at least as sure of it
+(mean keypoint confidence), so a frame the mask got right keeps its pose.
 """
 
 from __future__ import annotations
