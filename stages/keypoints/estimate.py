@@ -95,21 +95,18 @@ def run(ctx: Context) -> None:
             keypoints[row] = to_frame(p, affines[row])
     frames_dir = ctx.inputs["frames"]
     stored = pd.read_csv(frames_dir / "frames.csv").set_index("frame")
-    recut_frames = 0
-    if params.recut_passes and len(index):
 
-        def image_of(row: int) -> np.ndarray:
-            file = frames_dir / stored.loc[int(table["frame"].iat[row]), "file"]
-            image = cv2.imread(str(file), cv2.IMREAD_GRAYSCALE)
-            if image is None:
-                raise InputError(file, "cannot read the stored frame")
-            return image
+    def image_of(row: int) -> np.ndarray:
+        file = frames_dir / stored.loc[int(table["frame"].iat[row]), "file"]
+        image = cv2.imread(str(file), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise InputError(file, "cannot read the stored frame")
+        return image
 
-        scale = meta["scale"]
-        length = meta["size"][0] / (meta["margin"] * scale)  # the video's median body length
-        recut_frames = recut(
-            model, cfg, ctx.device, params, keypoints, conf, affines, image_of, scale, length
-        )
+    scale, margin = meta["scale"], meta["margin"]
+    recut_frames = recut(
+        model, cfg, ctx.device, params, keypoints, conf, affines, image_of, scale, margin
+    )
     frames = clip_frames(frames_dir, ctx.inputs["clips"]).set_index("frame")
     times = stored["time_s"]
     kept = table["frame"].to_numpy()

@@ -76,14 +76,15 @@ def recut(
     affines: np.ndarray,
     image_of: Callable[[int], np.ndarray],
     scale: float,
-    length: float,
+    margin: float,
 ) -> int:
     """Cut again around the pose every crop its pose lies off (module docstring), read it, keep
     the surer read, as `settings` (estimate's Params: recut_passes, recut_offset, recut_angle)
     say. Updates poses (n, 22, 2) frame px, conf (n, 22) and affines (n, 2, 3) in
-    place; image_of(i) is row i's frame; `scale` is the video's crop scale and `length` its
-    median body length (frame px). Returns how many frames took a recut read."""
+    place; image_of(i) is row i's frame; `scale` and `margin` are the video's crop scale and
+    crop.margin. Returns how many frames took a recut read."""
     size = tuple(cfg.crop_size)
+    length = size[0] / (margin * scale)  # the median body length video_scale fitted, frame px
     candidates = np.flatnonzero(np.isfinite(poses).all(axis=(1, 2)))
     taken: set[int] = set()
     for _ in range(settings.recut_passes):

@@ -208,10 +208,8 @@ def estimate_poses(model, cfg, frames, found: Found, margin: float, device, sett
     crops = np.stack([warp(frames[i], a, size) for i, a in zip(rows, affines, strict=True)])
     points, conf = read_keypoints(model, cfg, crops, device, settings)
     read = np.stack([to_frame(p, a) for p, a in zip(points, affines, strict=True)])
-    if settings.recut_passes:
-        length = size[0] / (margin * scale)
-        image_of = [frames[i] for i in rows].__getitem__
-        recut(model, cfg, device, settings, read, conf, affines, image_of, scale, length)
+    image_of = [frames[i] for i in rows].__getitem__
+    recut(model, cfg, device, settings, read, conf, affines, image_of, scale, margin)
     poses[rows] = read
     return poses
 

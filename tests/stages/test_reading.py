@@ -97,7 +97,7 @@ def test_a_crop_the_mask_put_off_the_larva_is_cut_again_around_the_pose(monkeypa
     settings = estimate.Params(recut_passes=3)
     cfg = SimpleNamespace(crop_size=SIZE)
     kept = reading.recut(
-        None, cfg, "cpu", settings, poses, conf, affines, lambda i: image, scale, LENGTH
+        None, cfg, "cpu", settings, poses, conf, affines, lambda i: image, scale, 1.3
     )
     assert kept == 1
     np.testing.assert_array_equal(poses[0], before[0])  # the right crop keeps its read
@@ -120,7 +120,7 @@ def test_a_recut_read_the_model_is_less_sure_of_is_not_taken(monkeypatch):
     settings = estimate.Params(recut_passes=2)
     cfg = SimpleNamespace(crop_size=SIZE)
     kept = reading.recut(
-        None, cfg, "cpu", settings, poses, conf, affines, lambda i: blank, scale, LENGTH
+        None, cfg, "cpu", settings, poses, conf, affines, lambda i: blank, scale, 1.3
     )
     assert kept == 0
     np.testing.assert_array_equal(poses, before)
